@@ -1,0 +1,33 @@
+"""What every back-end returns, and the signature every back-end has.
+
+A back-end is a function ``run(recording, config, progress=None) -> BackendResult`` registered in
+``sonarslam.pipeline.backends.BACKENDS``. It never writes files: ``pipeline.run`` owns the outputs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+# progress(done, total, stage): called now and then on long work; the CLI turns it into a progress bar.
+ProgressFn = Callable[[int, int, str], None]
+
+
+@dataclass
+class BackendResult:
+    backend: str
+    t: np.ndarray                 # (N,) [s] stamps of the corrected trajectory (the odometry stamps)
+    poses: np.ndarray             # (N, 3) corrected robot pose [x m, y m, yaw rad] at each stamp
+    grid: Any                     # sonarslam.gridmap.OccupancyGrid: the final log-odds map
+    counts: dict[str, Any] = field(default_factory=dict)      # readings used / rejected by reason
+    timings_s: dict[str, float] = field(default_factory=dict)  # wall time per stage [s]
+    extra: dict[str, Any] = field(default_factory=dict)        # back-end specific summary entries
+
+
+def no_progress(done: int, total: int, stage: str) -> None:  # noqa: ARG001 - the null ProgressFn
+    return None
+
+
+def progress_or_null(progress: Optional[ProgressFn]) -> ProgressFn:
+    return progress if progress is not None else no_progress

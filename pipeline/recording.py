@@ -1,0 +1,256 @@
+"""The Recording: what every reader produces and every back-end consumes.
+
+All quantities are SI and REP-103 (x forward, y left, yaw counter-clockwise):
+metres, radians, seconds. Readers convert at the edge; nothing in here knows
+about millimetres or degrees.
+
+A Recording holds
+- an odometry stream: ``odom_t`` (N,) [s] strictly increasing, ``odom_pose`` (N, 3) [x m, y m, yaw rad]
+  in the odometry frame (odom -> base_link);
+- a stream of range readings, each with its own time, sensor index and range:
+  ``range_t`` (M,) [s] non-decreasing, ``range_sensor`` (M,) int, ``range_m`` (M,) [m],
+  NaN = no echo (nothing detected within the sensor's maximum range);
+- the sensor ``ring`` (geometry in the robot frame);
+- optional ground truth ``truth_t`` (K,), ``truth_pose`` (K, 3) in a world frame;
+- free-form ``metadata`` (source, units converted from, ...) and ``rejected``: readings a reader
+  refused by a rule, counted per reason (they are not in the arrays, but they are never silent).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+RADIATION_ULTRASOUND = 0
+RADIATION_INFRARED = 1
+
+
+class RecordingError(ValueError):
+    """A Recording (or the file it came from) breaks a rule; the message names the field and the rule."""
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """One range sensor, its pose in the robot frame (base_link) and its beam."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    beam_half_angle_rad: float
+    min_range_m: float
+    max_range_m: float
+    radiation_type: int = RADIATION_ULTRASOUND
+
+    def __post_init__(self) -> None:
+        for name in ("x_m", "y_m", "yaw_rad", "beam_half_angle_rad", "min_range_m", "max_range_m"):
+            if not np.isfinite(getattr(self, name)):
+                raise RecordingError(f"sensor field {name} must be finite, got {getattr(self, name)}")
+        if not 0.0 < self.beam_half_angle_rad < np.pi / 2:
+            raise RecordingError(
+                f"sensor beam_half_angle_rad must be in (0, pi/2), got {self.beam_half_angle_rad}")
+        if not 0.0 <= self.min_range_m < self.max_range_m:
+            raise RecordingError(
+                f"sensor needs 0 <= min_range_m < max_range_m, got {self.min_range_m}, {self.max_range_m}")
+        if self.radiation_type not in (RADIATION_ULTRASOUND, RADIATION_INFRARED):
+            raise RecordingError(f"sensor radiation_type must be 0 (ultrasound) or 1 (infrared), "
+                                 f"got {self.radiation_type}")
+
+
+@dataclass(frozen=True)
+class Ring:
+    """The sensors of a robot, in index order (reading ``range_sensor == i`` is ``sensors[i]``)."""
+
+    name: str
+    sensors: tuple[Sensor, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.sensors) == 0:
+            raise RecordingError(f"ring {self.name!r} has no sensors")
+        object.__setattr__(self, "sensors", tuple(self.sensors))
+
+    def __len__(self) -> int:
+        return len(self.sensors)
+
+    def poses(self) -> np.ndarray:
+        """(S, 3) sensor poses [x m, y m, yaw rad] in the robot frame."""
+        return np.array([[s.x_m, s.y_m, s.yaw_rad] for s in self.sensors], dtype=float)
+
+    def beam_half_angles(self) -> np.ndarray:
+        return np.array([s.beam_half_angle_rad for s in self.sensors], dtype=float)
+
+    def min_ranges(self) -> np.ndarray:
+        return np.array([s.min_range_m for s in self.sensors], dtype=float)
+
+    def max_ranges(self) -> np.ndarray:
+        return np.array([s.max_range_m for s in self.sensors], dtype=float)
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """SE(2) composition a (+) b for (..., 3) arrays: b expressed in a's frame, returned in a's parent."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    return np.stack([x, y, wrap_angle(a[..., 2] + b[..., 2])], axis=-1)
+
+
+def inverse(a: np.ndarray) -> np.ndarray:
+    """SE(2) inverse for (..., 3) arrays."""
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = -c * a[..., 0] - s * a[..., 1]
+    y = s * a[..., 0] - c * a[..., 1]
+    return np.stack([x, y, wrap_angle(-a[..., 2])], axis=-1)
+
+
+def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """SE(2) relative pose a^-1 (+) b: b expressed in the frame of a."""
+    return compose(inverse(a), b)
+
+
+def interpolate_poses(t_query: np.ndarray, t: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Poses at ``t_query`` by linear interpolation of x, y and the unwrapped yaw of ``poses`` at ``t``.
+
+    Queries outside [t[0], t[-1]] are held at the end poses (a reading a few ms before the first
+    odometry message is placed at the first pose rather than extrapolated).
+    """
+    t_query = np.asarray(t_query, dtype=float)
+    t = np.asarray(t, dtype=float)
+    poses = np.asarray(poses, dtype=float)
+    if len(t) == 0:
+        raise RecordingError("cannot interpolate poses: the pose stream is empty")
+    if len(t) == 1:
+        return np.repeat(poses[:1], len(t_query), axis=0)
+    yaw = np.unwrap(poses[:, 2])
+    out = np.empty((len(t_query), 3))
+    out[:, 0] = np.interp(t_query, t, poses[:, 0])
+    out[:, 1] = np.interp(t_query, t, poses[:, 1])
+    out[:, 2] = wrap_angle(np.interp(t_query, t, yaw))
+    return out
+
+
+def _check_1d(name: str, a: np.ndarray, n: int | None = None) -> None:
+    if a.ndim != 1:
+        raise RecordingError(f"{name} must be 1-D, got shape {a.shape}")
+    if n is not None and len(a) != n:
+        raise RecordingError(f"{name} has {len(a)} entries but must match {n}")
+
+
+def _check_increasing(name: str, t: np.ndarray, strict: bool) -> None:
+    if not np.all(np.isfinite(t)):
+        bad = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise RecordingError(f"{name}[{bad}] is {t[bad]}: timestamps must be finite")
+    d = np.diff(t)
+    bad = np.flatnonzero(d <= 0) if strict else np.flatnonzero(d < 0)
+    if len(bad):
+        i = int(bad[0])
+        rule = "strictly increasing (no duplicates)" if strict else "non-decreasing"
+        raise RecordingError(f"{name}[{i + 1}] = {t[i + 1]!r} after {t[i]!r}: timestamps must be {rule}")
+
+
+@dataclass
+class Recording:
+    odom_t: np.ndarray
+    odom_pose: np.ndarray
+    range_t: np.ndarray
+    range_sensor: np.ndarray
+    range_m: np.ndarray
+    ring: Ring
+    truth_t: np.ndarray | None = None
+    truth_pose: np.ndarray | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.odom_t = np.asarray(self.odom_t, dtype=float)
+        self.odom_pose = np.asarray(self.odom_pose, dtype=float).reshape(-1, 3)
+        self.range_t = np.asarray(self.range_t, dtype=float)
+        self.range_sensor = np.asarray(self.range_sensor, dtype=np.int64)
+        self.range_m = np.asarray(self.range_m, dtype=float)
+        if self.truth_t is not None:
+            self.truth_t = np.asarray(self.truth_t, dtype=float)
+            self.truth_pose = np.asarray(self.truth_pose, dtype=float).reshape(-1, 3)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise RecordingError naming the first broken rule."""
+        _check_1d("odom_t", self.odom_t)
+        if len(self.odom_t) < 1:
+            raise RecordingError("odom_t is empty: a recording needs odometry")
+        if self.odom_pose.shape != (len(self.odom_t), 3):
+            raise RecordingError(f"odom_pose has shape {self.odom_pose.shape}, "
+                                 f"must be ({len(self.odom_t)}, 3) to match odom_t")
+        _check_increasing("odom_t", self.odom_t, strict=True)
+        if not np.all(np.isfinite(self.odom_pose)):
+            bad = int(np.flatnonzero(~np.isfinite(self.odom_pose).all(axis=1))[0])
+            raise RecordingError(f"odom_pose[{bad}] = {self.odom_pose[bad]} must be finite")
+        _check_1d("range_t", self.range_t)
+        _check_1d("range_sensor", self.range_sensor, len(self.range_t))
+        _check_1d("range_m", self.range_m, len(self.range_t))
+        _check_increasing("range_t", self.range_t, strict=False)
+        if len(self.range_sensor) and (self.range_sensor.min() < 0 or self.range_sensor.max() >= len(self.ring)):
+            bad = int(np.flatnonzero((self.range_sensor < 0) | (self.range_sensor >= len(self.ring)))[0])
+            raise RecordingError(f"range_sensor[{bad}] = {self.range_sensor[bad]} is not a sensor of ring "
+                                 f"{self.ring.name!r} (0..{len(self.ring) - 1})")
+        finite = np.isfinite(self.range_m)
+        if np.any(np.isinf(self.range_m)):
+            bad = int(np.flatnonzero(np.isinf(self.range_m))[0])
+            raise RecordingError(f"range_m[{bad}] is {self.range_m[bad]}: use NaN for no echo, "
+                                 f"infinite ranges have no meaning here")
+        if np.any(self.range_m[finite] < 0):
+            bad = int(np.flatnonzero(finite & (self.range_m < 0))[0])
+            raise RecordingError(f"range_m[{bad}] = {self.range_m[bad]} is negative")
+        if self.truth_t is not None:
+            _check_1d("truth_t", self.truth_t)
+            if self.truth_pose is None or self.truth_pose.shape != (len(self.truth_t), 3):
+                raise RecordingError("truth_pose must have shape (len(truth_t), 3)")
+            _check_increasing("truth_t", self.truth_t, strict=True)
+            if not np.all(np.isfinite(self.truth_pose)):
+                raise RecordingError("truth_pose must be finite")
+
+    # --- derived views -------------------------------------------------------------------------
+    @property
+    def n_readings(self) -> int:
+        return len(self.range_t)
+
+    @property
+    def duration_s(self) -> float:
+        t0 = min(self.odom_t[0], self.range_t[0] if self.n_readings else self.odom_t[0])
+        t1 = max(self.odom_t[-1], self.range_t[-1] if self.n_readings else self.odom_t[-1])
+        return float(t1 - t0)
+
+    def reading_poses(self, t: np.ndarray | None = None, poses: np.ndarray | None = None) -> np.ndarray:
+        """(M, 3) robot pose of each reading, interpolated from odometry (or from the given stream)."""
+        if t is None:
+            t, poses = self.odom_t, self.odom_pose
+        return interpolate_poses(self.range_t, t, poses)
+
+    def sensor_poses(self, robot_poses: np.ndarray) -> np.ndarray:
+        """(M, 3) world pose of each reading's sensor, given the (M, 3) robot pose of each reading."""
+        return compose(robot_poses, self.ring.poses()[self.range_sensor])
+
+    def with_ring(self, ring: Ring) -> "Recording":
+        """The same data with another ring (e.g. ``--ring`` overriding a file's geometry)."""
+        if len(ring) < (int(self.range_sensor.max()) + 1 if self.n_readings else 0):
+            raise RecordingError(f"ring {ring.name!r} has {len(ring)} sensors but the recording uses "
+                                 f"sensor index {int(self.range_sensor.max())}")
+        return Recording(self.odom_t, self.odom_pose, self.range_t, self.range_sensor, self.range_m, ring,
+                         self.truth_t, self.truth_pose, dict(self.metadata), dict(self.rejected))
+
+    def time_slice(self, t0: float, t1: float) -> "Recording":
+        """The part of the recording with t0 <= t <= t1 (for small tests and quick looks)."""
+        o = (self.odom_t >= t0) & (self.odom_t <= t1)
+        r = (self.range_t >= t0) & (self.range_t <= t1)
+        tt = tp = None
+        if self.truth_t is not None:
+            g = (self.truth_t >= t0) & (self.truth_t <= t1)
+            tt, tp = self.truth_t[g], self.truth_pose[g]
+        return Recording(self.odom_t[o], self.odom_pose[o], self.range_t[r], self.range_sensor[r],
+                         self.range_m[r], self.ring, tt, tp, dict(self.metadata), dict(self.rejected))
