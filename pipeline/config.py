@@ -1,0 +1,71 @@
+"""The typed configuration of a run: one pydantic model, YAML in and out.
+
+Each section is defined by the part that uses it; this module only assembles them, loads and dumps.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from sonarslam.gridmap.config import GridConfig, SonarModelConfig
+
+from .backends.graph_config import GraphConfig
+from .backends.thesis_config import ThesisConfig
+
+
+class ConfigError(ValueError):
+    """An unreadable or invalid configuration; the message names the file and the key."""
+
+
+class Config(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    backend: Literal["odometry", "thesis", "graph"] = "thesis"
+    grid: GridConfig = Field(default_factory=GridConfig)
+    sonar_model: SonarModelConfig = Field(default_factory=SonarModelConfig)
+    thesis: ThesisConfig = Field(default_factory=ThesisConfig)
+    graph: GraphConfig = Field(default_factory=GraphConfig)
+
+
+def _format_validation(e: ValidationError, source: str) -> str:
+    parts = []
+    for err in e.errors():
+        loc = ".".join(str(x) for x in err["loc"])
+        parts.append(f"{source}: key {loc}: {err['msg']}")
+    return "; ".join(parts)
+
+
+def config_from_dict(d: dict[str, Any] | None, source: str = "config") -> Config:
+    try:
+        return Config.model_validate(d or {})
+    except ValidationError as e:
+        raise ConfigError(_format_validation(e, source)) from None
+
+
+def apply_overrides(cfg: Config, overrides: dict[str, Any], source: str = "overrides") -> Config:
+    """Deep-merge a nested dict of overrides (e.g. from a suite file) into a config, validated."""
+    def merge(a: dict, b: dict) -> dict:
+        out = dict(a)
+        for k, v in b.items():
+            out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        return out
+    return config_from_dict(merge(cfg.model_dump(), overrides), source)
+
+
+def load_config(path: str | Path) -> Config:
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"config file {p} does not exist")
+    try:
+        d = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"config file {p} is not valid YAML: {e}") from None
+    if d is not None and not isinstance(d, dict):
+        raise ConfigError(f"config file {p}: the top level must be a mapping, got {type(d).__name__}")
+    return config_from_dict(d, str(p))
+
+
+def dump_config(cfg: Config) -> str:
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
