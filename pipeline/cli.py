@@ -1,0 +1,150 @@
+"""The ``sonarslam`` command line: parses arguments and calls the library, nothing else."""
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+from typing import Iterator, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Mapping for robots with a few sonars or ToF rangers and wheel odometry.")
+config_app = typer.Typer(no_args_is_help=True, help="Show or check configurations.")
+app.add_typer(config_app, name="config")
+console = Console(stderr=True)
+
+BACKEND_HELP = "Back-end: odometry, thesis or graph."
+
+
+class CliError(Exception):
+    pass
+
+
+def _fail(e: Exception) -> None:
+    console.print(f"[bold red]error:[/] {e}")
+    raise typer.Exit(code=2)
+
+
+@contextlib.contextmanager
+def _errors() -> Iterator[None]:
+    """Turn the library's input errors into one clear line and exit code 2."""
+    from sonarslam.pipeline.config import ConfigError
+    from sonarslam.pipeline.recording import RecordingError
+    try:
+        yield
+    except (RecordingError, ConfigError, CliError, FileNotFoundError, KeyError) as e:
+        _fail(e)
+
+
+@contextlib.contextmanager
+def _progress(description: str) -> Iterator:
+    """A rich progress bar; yields a ProgressFn(done, total, stage)."""
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=console, transient=True,
+                  disable=not console.is_terminal) as bar:
+        task = bar.add_task(description, total=None)
+
+        def update(done: int, total: int, stage: str) -> None:
+            bar.update(task, completed=done, total=total, description=f"{description}: {stage}")
+        yield update
+
+
+def _load_config(config_path: Optional[Path], backend: Optional[str], online: bool = False):
+    from sonarslam.pipeline.config import Config, apply_overrides, load_config
+    cfg = load_config(config_path) if config_path else Config()
+    over: dict = {}
+    if backend:
+        over["backend"] = backend
+    if online:
+        over["graph"] = {"online": True}
+    return apply_overrides(cfg, over, "command line") if over else cfg
+
+
+@app.command()
+def simulate(scenario: str = typer.Argument(..., help="Scenario: thesis-hallway, thesis-room, loop, open-hall."),
+             output: Path = typer.Option(..., "-o", "--output", help="Recording to write (.mcap)."),
+             seed: int = typer.Option(0, help="Random seed: the same seed gives the same recording."),
+             ring: Optional[str] = typer.Option(None, help="Ring preset or ring YAML (default: the scenario's)."),
+             duration_s: Optional[float] = typer.Option(None, help="Stop after this many seconds of driving.")):
+    """Simulate a built-in scenario with ground truth and write it as a Recording (MCAP)."""
+    with _errors():
+        from sonarslam.evaluation.sim import simulate as run_sim
+        from sonarslam.pipeline.mcap_io import write_recording
+        from sonarslam.pipeline.rings import load_ring
+        kwargs = {"duration_s": duration_s} if duration_s else {}
+        rec = run_sim(scenario, seed=seed, ring=load_ring(ring) if ring else None, **kwargs)
+        write_recording(rec, output)
+    console.print(f"wrote {output}: {len(rec.odom_t)} odometry poses, {rec.n_readings} readings, "
+                  f"{rec.duration_s:.1f} s, ring {rec.ring.name}")
+
+
+@app.command("map")
+def map_cmd(log: Path = typer.Argument(..., help="Log to map (a Recording .mcap, or another supported format)."),
+            output: Path = typer.Option(..., "-o", "--output", help="Output folder."),
+            backend: Optional[str] = typer.Option(None, "--backend", "-b", help=BACKEND_HELP),
+            ring: Optional[str] = typer.Option(None, help="Ring preset or YAML file: supplies or overrides the geometry."),
+            config: Optional[Path] = typer.Option(None, "--config", "-c", help="Config YAML (see `config dump`)."),
+            fmt: Optional[str] = typer.Option(None, "--format", help="Log format, if not clear from the name."),
+            online: bool = typer.Option(False, "--online", help="Graph back-end: incremental ISAM2 in time order.")):
+    """Map a log: writes map.yaml/.pgm/.png, trajectory.tum, summary.json and config.yaml into OUTPUT."""
+    with _errors():
+        from sonarslam.pipeline.readers import load_recording
+        from sonarslam.pipeline.rings import load_ring
+        from sonarslam.pipeline.run import map_recording, write_outputs
+        cfg = _load_config(config, backend, online)
+        rec = load_recording(log, ring=load_ring(ring) if ring else None, fmt=fmt)
+        with _progress(f"map ({cfg.backend})") as progress:
+            result = map_recording(rec, cfg, progress)
+        summary = write_outputs(output, rec, result, cfg)
+    rej = {k: v for k, v in summary["readings"].get("rejected", {}).items() if v}
+    console.print(f"{cfg.backend}: {summary['readings'].get('used', 0)} readings used"
+                  + (f", rejected {rej}" if rej else "") + f"; wrote {output}/")
+
+
+@app.command()
+def evaluate(output: Path = typer.Argument(..., help="A folder written by `sonarslam map`."),
+             truth: Path = typer.Option(..., "--truth", help="The recording with ground truth (simulated .mcap).")):
+    """Score a mapping output against ground truth: writes OUTPUT/metrics.json."""
+    with _errors():
+        from sonarslam.pipeline.evaluate import evaluate_output
+        m = evaluate_output(output, truth)
+    console.print_json(data=m)
+
+
+@app.command()
+def demo(output: Path = typer.Option(Path("demo-out"), "-o", "--output", help="Folder for everything the demo writes."),
+         seed: int = typer.Option(0, help="Simulation seed."),
+         scenario: str = typer.Option("thesis-hallway", help="Scenario to simulate.")):
+    """Simulate a scenario, map it with every back-end, evaluate, print a table."""
+    with _errors():
+        from sonarslam.pipeline.demo import run_demo
+        with _progress("demo") as progress:
+            rows = run_demo(output, scenario=scenario, seed=seed, progress=progress)
+    table = Table(title=f"sonarslam demo: {scenario}, seed {seed}")
+    for col in ("backend", "ATE RMSE [m]", "RPE 1 m [m]", "map F1", "time [s]"):
+        table.add_column(col, justify="right" if col != "backend" else "left")
+    for r in rows:
+        table.add_row(r["backend"], f"{r['ate_rmse_m']:.3f}", f"{r['rpe_1m_trans_m']:.3f}",
+                      "-" if r.get("f1") is None else f"{r['f1']:.3f}", f"{r['time_s']:.1f}")
+    Console().print(table)
+    console.print(f"everything is in {output}/")
+
+
+@config_app.command("dump")
+def config_dump(config: Optional[Path] = typer.Option(None, "--config", "-c", help="Config to check and print; default: the defaults.")):
+    """Print a configuration as YAML (the defaults, or a file after validation)."""
+    with _errors():
+        from sonarslam.pipeline.config import dump_config
+        typer.echo(dump_config(_load_config(config, None)), nl=False)
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

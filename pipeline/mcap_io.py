@@ -1,0 +1,411 @@
+"""The native Recording file: MCAP with ROS 2 messages, as a ROS 2 robot records them.
+
+Written and read without a ROS install: the MCAP container by the ``mcap`` package, the messages
+CDR-encoded with the ROS 2 Humble message definitions of the ``rosbags`` typestore (the same schema
+text a rosbag2 recorder stores, encoding ``ros2msg``, message encoding ``cdr``).
+
+Topics
+- ``/sonar/<i>``  ``sensor_msgs/msg/Range``, frame_id ``sonar_<i>``; beam half-angle = field_of_view / 2,
+  min_range, max_range, radiation_type; the reading time is the header stamp. REP 117: +inf = nothing
+  detected (a NaN range in the Recording), -inf = too close, NaN = invalid (both counted and left out).
+- ``/tf_static``  ``tf2_msgs/msg/TFMessage``: base_link -> sonar_<i> for every sensor.
+- ``/odom``  ``nav_msgs/msg/Odometry``: odom -> base_link.
+- ``/ground_truth``  ``nav_msgs/msg/Odometry``: map -> base_link (simulated runs).
+- An MCAP metadata record ``sonarslam`` with the ring name and the Recording's metadata and reader
+  rejections as JSON.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import tempfile
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from .recording import Recording, RecordingError, Ring, Sensor, wrap_angle
+
+TOPIC_ODOM = "/odom"
+TOPIC_TRUTH = "/ground_truth"
+TOPIC_TF_STATIC = "/tf_static"
+SONAR_TOPIC_RE = re.compile(r"^/sonar/(\d+)$")
+METADATA_NAME = "sonarslam"
+FORMAT_VERSION = "1"
+
+_TS = None
+
+
+def typestore():
+    """The ROS 2 Humble typestore (built once)."""
+    global _TS
+    if _TS is None:
+        _TS = get_typestore(Stores.ROS2_HUMBLE)
+    return _TS
+
+
+# rosbag2's QoS profile strings: /tf_static is latched (transient local), the rest reliable/volatile.
+_QOS = ("- history: 3\n  depth: 0\n  reliability: 1\n  durability: {durability}\n"
+        "  deadline:\n    sec: 2147483647\n    nsec: 4294967295\n"
+        "  lifespan:\n    sec: 2147483647\n    nsec: 4294967295\n"
+        "  liveliness: 1\n  liveliness_lease_duration:\n    sec: 2147483647\n    nsec: 4294967295\n"
+        "  avoid_ros_namespace_conventions: false\n")
+
+
+def _stamp_ns(t: float) -> int:
+    return int(round(t * 1e9))
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by yaw about z."""
+    return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class _RosMcapWriter:
+    """A thin writer of CDR-encoded ROS 2 messages into an MCAP file."""
+
+    def __init__(self, stream):
+        self.ts = typestore()
+        self.w = Writer(stream, compression=CompressionType.ZSTD)
+        self.w.start(profile="ros2", library="sonarslam")
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.sequence: dict[int, int] = defaultdict(int)
+
+    def channel(self, topic: str, msgtype: str, latched: bool = False) -> int:
+        if topic in self.channels:
+            return self.channels[topic]
+        if msgtype not in self.schemas:
+            text = self.ts.generate_msgdef(msgtype, ros_version=2)[0]
+            self.schemas[msgtype] = self.w.register_schema(msgtype, "ros2msg", text.encode())
+        cid = self.w.register_channel(topic, "cdr", self.schemas[msgtype], {
+            "offered_qos_profiles": _QOS.format(durability=1 if latched else 2)})
+        self.channels[topic] = cid
+        return cid
+
+    def write(self, topic: str, msg: Any, t_ns: int) -> None:
+        cid = self.channels[topic]
+        data = self.ts.serialize_cdr(msg, msg.__msgtype__)
+        self.w.add_message(cid, log_time=t_ns, data=bytes(data), publish_time=t_ns,
+                           sequence=self.sequence[cid])
+        self.sequence[cid] += 1
+
+    def finish(self) -> None:
+        self.w.finish()
+
+
+def _msg_builders():
+    T = typestore().types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+
+    def header(t_ns: int, frame: str):
+        return Header(stamp=Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000), frame_id=frame)
+
+    def odometry(t_ns: int, frame: str, child: str, x: float, y: float, yaw: float):
+        qx, qy, qz, qw = yaw_to_quaternion(yaw)
+        pose = T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))
+        twist = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                                             angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0))
+        return T["nav_msgs/msg/Odometry"](
+            header=header(t_ns, frame), child_frame_id=child,
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
+
+    def transform(t_ns: int, parent: str, child: str, x: float, y: float, yaw: float):
+        qx, qy, qz, qw = yaw_to_quaternion(yaw)
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=header(t_ns, parent), child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=float(x), y=float(y), z=0.0),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw)))
+
+    def range_msg(t_ns: int, frame: str, s: Sensor, r: float):
+        return T["sensor_msgs/msg/Range"](
+            header=header(t_ns, frame), radiation_type=int(s.radiation_type),
+            field_of_view=float(2.0 * s.beam_half_angle_rad), min_range=float(s.min_range_m),
+            max_range=float(s.max_range_m), range=float(r))
+
+    return header, odometry, transform, range_msg
+
+
+def _atomic_target(path: Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    return os.fdopen(fd, "wb"), Path(tmp)
+
+
+def write_recording(rec: Recording, path: str | Path) -> None:
+    """Write a Recording as MCAP (temp file + rename: a failure leaves no half file)."""
+    path = Path(path)
+    header, odometry, transform, range_msg = _msg_builders()
+    T = typestore().types
+    f, tmp = _atomic_target(path)
+    try:
+        with f:
+            w = _RosMcapWriter(f)
+            t0_ns = _stamp_ns(min(rec.odom_t[0], rec.range_t[0] if rec.n_readings else rec.odom_t[0]))
+            w.channel(TOPIC_TF_STATIC, "tf2_msgs/msg/TFMessage", latched=True)
+            tfs = [transform(t0_ns, "base_link", f"sonar_{i}", s.x_m, s.y_m, s.yaw_rad)
+                   for i, s in enumerate(rec.ring.sensors)]
+            w.write(TOPIC_TF_STATIC, T["tf2_msgs/msg/TFMessage"](transforms=tfs), t0_ns)
+            w.channel(TOPIC_ODOM, "nav_msgs/msg/Odometry")
+            for i in range(len(rec.ring)):
+                w.channel(f"/sonar/{i}", "sensor_msgs/msg/Range")
+            if rec.truth_t is not None:
+                w.channel(TOPIC_TRUTH, "nav_msgs/msg/Odometry")
+            # Messages in time order, as a recorder writes them.
+            events: list[tuple[int, int, int]] = []  # (t_ns, kind, index); kind 0 odom, 1 range, 2 truth
+            events += [(_stamp_ns(t), 0, k) for k, t in enumerate(rec.odom_t)]
+            events += [(_stamp_ns(t), 1, k) for k, t in enumerate(rec.range_t)]
+            if rec.truth_t is not None:
+                events += [(_stamp_ns(t), 2, k) for k, t in enumerate(rec.truth_t)]
+            events.sort()
+            for t_ns, kind, k in events:
+                if kind == 0:
+                    x, y, yaw = rec.odom_pose[k]
+                    w.write(TOPIC_ODOM, odometry(t_ns, "odom", "base_link", x, y, yaw), t_ns)
+                elif kind == 1:
+                    i = int(rec.range_sensor[k])
+                    r = rec.range_m[k]
+                    w.write(f"/sonar/{i}", range_msg(t_ns, f"sonar_{i}", rec.ring.sensors[i],
+                                                     math.inf if np.isnan(r) else r), t_ns)
+                else:
+                    x, y, yaw = rec.truth_pose[k]
+                    w.write(TOPIC_TRUTH, odometry(t_ns, "map", "base_link", x, y, yaw), t_ns)
+            w.w.add_metadata(METADATA_NAME, {
+                "format_version": FORMAT_VERSION,
+                "ring_name": rec.ring.name,
+                "metadata_json": json.dumps(rec.metadata, sort_keys=True, default=_json_default),
+                "rejected_json": json.dumps(rec.rejected, sort_keys=True),
+            })
+            w.finish()
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    raise TypeError(f"metadata value of type {type(o).__name__} is not JSON serialisable")
+
+
+def _iter_raw(path: Path, allow_truncated: bool, counts: dict[str, int]) -> Iterable:
+    """(schema, channel, message) of every message; a truncated file is an error unless allowed."""
+    with open(path, "rb") as f:
+        magic = f.read(8)
+        if magic != b"\x89MCAP0\r\n":
+            raise RecordingError(f"{path}: not an MCAP file (bad magic bytes)")
+        f.seek(0)
+        try:
+            reader = make_reader(f, validate_crcs=True)
+            yield from reader.iter_messages(log_time_order=True)
+            return
+        except (McapError, EOFError, ValueError, KeyError, AssertionError, OSError) as e:
+            first_error = e
+        # No usable summary/footer: read the records in file order and stop at the first broken one.
+        f.seek(0)
+        try:
+            from mcap.stream_reader import StreamReader
+            from mcap.records import Channel, Message, Schema
+            schemas, channels, out = {}, {}, []
+            try:
+                for rec in StreamReader(f, skip_magic=False, validate_crcs=True).records:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = rec
+                    elif isinstance(rec, Message):
+                        ch = channels.get(rec.channel_id)
+                        if ch is None:
+                            raise RecordingError(f"{path}: message on unknown channel {rec.channel_id}")
+                        out.append((schemas.get(ch.schema_id), ch, rec))
+            except RecordingError:
+                raise
+            except Exception as e:  # the stream ends in a partial record
+                if not allow_truncated:
+                    raise RecordingError(f"{path}: truncated or corrupt MCAP file ({type(e).__name__}: {e}); "
+                                         f"read {len(out)} complete messages before the damage") from None
+                counts["truncated_file"] = counts.get("truncated_file", 0) + 1
+            if not allow_truncated:
+                raise RecordingError(f"{path}: MCAP file has no valid summary/footer ({first_error}); "
+                                     f"it was probably cut short")
+            out.sort(key=lambda m: m[2].log_time)
+            yield from out
+        except RecordingError:
+            raise
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    with open(path, "rb") as f:
+        try:
+            for m in make_reader(f).iter_metadata():
+                if m.name == METADATA_NAME:
+                    return dict(m.metadata)
+        except Exception:  # noqa: BLE001 - metadata is optional; a damaged summary is reported elsewhere
+            return {}
+    return {}
+
+
+def read_recording(path: str | Path, ring: Ring | None = None, allow_truncated: bool = False) -> Recording:
+    """Read a Recording written by ``write_recording`` (or by any ROS 2 recorder using the same topics).
+
+    ``ring`` supplies or overrides the sensor geometry (``--ring``). Errors name the file, topic and field.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(f"{path}: file does not exist")
+    ts = typestore()
+    rejected: dict[str, int] = defaultdict(int)
+    odom, truth = [], []
+    readings: dict[int, list[tuple[float, float]]] = defaultdict(list)
+    range_geometry: dict[int, tuple[float, float, float, int]] = {}
+    tf_geometry: dict[int, tuple[float, float, float]] = {}
+    unknown_topics: dict[str, int] = defaultdict(int)
+    expected_types = {TOPIC_ODOM: "nav_msgs/msg/Odometry", TOPIC_TRUTH: "nav_msgs/msg/Odometry",
+                      TOPIC_TF_STATIC: "tf2_msgs/msg/TFMessage"}
+    for schema, channel, message in _iter_raw(path, allow_truncated, rejected):
+        topic = channel.topic
+        m = SONAR_TOPIC_RE.match(topic)
+        want = "sensor_msgs/msg/Range" if m else expected_types.get(topic)
+        if want is None:
+            unknown_topics[topic] += 1
+            continue
+        if schema is None or schema.name != want:
+            raise RecordingError(f"{path}: topic {topic} has type {schema.name if schema else None!r}, "
+                                 f"expected {want}")
+        if channel.message_encoding != "cdr":
+            raise RecordingError(f"{path}: topic {topic} uses message encoding {channel.message_encoding!r}, "
+                                 f"expected 'cdr'")
+        try:
+            msg = ts.deserialize_cdr(message.data, want)
+        except Exception as e:  # noqa: BLE001 - any decoding failure is a corrupt message
+            raise RecordingError(f"{path}: topic {topic} message {message.sequence} (log time "
+                                 f"{message.log_time} ns) does not decode as {want}: {e}") from None
+        if m:
+            i = int(m.group(1))
+            t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            r = float(msg.range)
+            geom = (float(msg.field_of_view) / 2.0, float(msg.min_range), float(msg.max_range),
+                    int(msg.radiation_type))
+            range_geometry.setdefault(i, geom)
+            if math.isnan(r):
+                rejected["range_nan_invalid"] += 1       # REP 117: NaN = invalid measurement
+                continue
+            if r == -math.inf:
+                rejected["range_too_close"] += 1         # REP 117: -inf = object too close to measure
+                continue
+            if r < 0:
+                raise RecordingError(f"{path}: topic {topic} message {message.sequence}: field range = {r} "
+                                     f"is negative (REP 117 allows -inf only)")
+            readings[i].append((t, math.nan if r == math.inf else r))
+        elif topic == TOPIC_TF_STATIC:
+            for tf in msg.transforms:
+                mm = re.match(r"^sonar_(\d+)$", tf.child_frame_id)
+                if mm and tf.header.frame_id.lstrip("/") == "base_link":
+                    q = tf.transform.rotation
+                    tf_geometry[int(mm.group(1))] = (float(tf.transform.translation.x),
+                                                    float(tf.transform.translation.y),
+                                                    quaternion_to_yaw(q.x, q.y, q.z, q.w))
+        else:
+            t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            row = (t, float(p.x), float(p.y), quaternion_to_yaw(q.x, q.y, q.z, q.w))
+            if not all(math.isfinite(v) for v in row):
+                raise RecordingError(f"{path}: topic {topic} message {message.sequence}: pose {row[1:]} at "
+                                     f"t={row[0]} is not finite")
+            (odom if topic == TOPIC_ODOM else truth).append(row)
+    if not odom:
+        raise RecordingError(f"{path}: no nav_msgs/msg/Odometry messages on {TOPIC_ODOM}")
+    odom_a = np.array(odom)
+    _check_stream(path, TOPIC_ODOM, odom_a[:, 0])
+    if ring is None:
+        ring = _ring_from_messages(path, range_geometry, tf_geometry)
+    n_sensors = max(readings) + 1 if readings else 0
+    if n_sensors > len(ring):
+        raise RecordingError(f"{path}: topic /sonar/{n_sensors - 1} has no sensor in ring {ring.name!r} "
+                             f"({len(ring)} sensors)")
+    rt, rs, rm = [], [], []
+    for i in sorted(readings):
+        a = np.array(readings[i])
+        _check_stream(path, f"/sonar/{i}", a[:, 0], strict=False)
+        rt.append(a[:, 0])
+        rm.append(a[:, 1])
+        rs.append(np.full(len(a), i))
+    if rt:
+        range_t, range_sensor, range_m = np.concatenate(rt), np.concatenate(rs), np.concatenate(rm)
+        order = np.lexsort((range_sensor, range_t))
+        range_t, range_sensor, range_m = range_t[order], range_sensor[order], range_m[order]
+    else:
+        range_t, range_sensor, range_m = np.zeros(0), np.zeros(0, dtype=int), np.zeros(0)
+    truth_t = truth_pose = None
+    if truth:
+        ta = np.array(truth)
+        _check_stream(path, TOPIC_TRUTH, ta[:, 0])
+        truth_t, truth_pose = ta[:, 0], ta[:, 1:]
+    meta_raw = read_metadata(path) if not rejected.get("truncated_file") else {}
+    metadata: dict[str, Any] = {}
+    if "metadata_json" in meta_raw:
+        try:
+            metadata = json.loads(meta_raw["metadata_json"])
+        except json.JSONDecodeError as e:
+            raise RecordingError(f"{path}: metadata record {METADATA_NAME!r} field metadata_json is not "
+                                 f"valid JSON: {e}") from None
+        for k, v in json.loads(meta_raw.get("rejected_json", "{}")).items():
+            rejected[k] += int(v)
+    metadata.setdefault("source", str(path))
+    if unknown_topics:
+        metadata["ignored_topics"] = dict(unknown_topics)
+    return Recording(odom_a[:, 0], odom_a[:, 1:], range_t, range_sensor, range_m, ring, truth_t, truth_pose,
+                     metadata, dict(rejected))
+
+
+def _check_stream(path: Path, topic: str, t: np.ndarray, strict: bool = True) -> None:
+    d = np.diff(t)
+    bad = np.flatnonzero(d <= 0 if strict else d < 0)
+    if len(bad):
+        k = int(bad[0]) + 1
+        what = "duplicate" if d[k - 1] == 0 else "non-monotonic"
+        raise RecordingError(f"{path}: topic {topic} message {k}: {what} timestamp {t[k]:.9f} after "
+                             f"{t[k - 1]:.9f} (header stamps must increase)")
+
+
+def _ring_from_messages(path: Path, range_geometry, tf_geometry) -> Ring:
+    if not range_geometry:
+        raise RecordingError(f"{path}: no sensor_msgs/msg/Range messages on /sonar/<i> topics, so the ring "
+                             f"cannot be known; give --ring NAME|FILE")
+    n = max(range_geometry) + 1
+    missing = [i for i in range(n) if i not in tf_geometry]
+    if missing:
+        raise RecordingError(f"{path}: {TOPIC_TF_STATIC} has no base_link -> sonar_{missing[0]} transform "
+                             f"(sensor poses unknown); give --ring NAME|FILE")
+    sensors = []
+    for i in range(n):
+        if i not in range_geometry:
+            raise RecordingError(f"{path}: sensor {i} has a transform but no Range messages; give --ring")
+        half, rmin, rmax, rad = range_geometry[i]
+        x, y, yaw = tf_geometry[i]
+        try:
+            sensors.append(Sensor(x, y, float(wrap_angle(yaw)), half, rmin, rmax, rad))
+        except RecordingError as e:
+            raise RecordingError(f"{path}: topic /sonar/{i}: {e}") from None
+    name = read_metadata(path).get("ring_name", "from-file")
+    return Ring(name, tuple(sensors))

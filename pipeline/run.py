@@ -1,0 +1,76 @@
+"""One mapping run, top to bottom: load, map with a back-end, write the outputs.
+
+    rec = load_recording(path, ring)             # pipeline.readers
+    result = map_recording(rec, config)           # a back-end from pipeline.backends
+    write_outputs(out_dir, rec, result, config)   # map.yaml/.pgm/.png, trajectory.tum, summary.json, config.yaml
+
+Everything is computed before the first file is written, and each file is written atomically, so a
+failure leaves no half output.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Optional
+
+from sonarslam.gridmap import export
+
+from .backends import get_backend
+from .backends.base import BackendResult, ProgressFn
+from .config import Config, dump_config
+from .outputs import atomic_write_bytes, atomic_write_text, json_text, tum_text
+from .recording import Recording
+
+
+def map_recording(rec: Recording, config: Config, progress: Optional[ProgressFn] = None) -> BackendResult:
+    """Run the configured back-end on a Recording (no files written)."""
+    backend = get_backend(config.backend)
+    t0 = time.perf_counter()
+    result = backend(rec, config, progress)
+    result.timings_s.setdefault("total", time.perf_counter() - t0)
+    return result
+
+
+def summary_of(rec: Recording, result: BackendResult, config: Config) -> dict[str, Any]:
+    return {
+        "backend": result.backend,
+        "input": {
+            "source": rec.metadata.get("source"),
+            "ring": rec.ring.name,
+            "sensors": len(rec.ring),
+            "odometry_messages": int(len(rec.odom_t)),
+            "readings": int(rec.n_readings),
+            "duration_s": rec.duration_s,
+            "rejected_by_reader": dict(rec.rejected),
+        },
+        "readings": result.counts,
+        "timings_s": result.timings_s,
+        "map": {
+            "cell_size_m": config.grid.cell_size_m,
+            "shape_cells": list(result.grid.logodds.shape),
+            "origin_xy_m": [float(v) for v in result.grid.origin_xy],
+        },
+        **({"backend_details": result.extra} if result.extra else {}),
+        "config": config.model_dump(mode="json"),
+    }
+
+
+def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, config: Config) -> dict[str, Any]:
+    """Write OUT/map.yaml, map.pgm, map.png, trajectory.tum, summary.json, config.yaml."""
+    out = Path(out_dir)
+    t0 = time.perf_counter()
+    occ = result.grid.thresholded(config.grid.occupied_prob, config.grid.free_prob)
+    pgm = export.map_server_pgm(occ)
+    yaml_text = export.map_server_yaml("map.pgm", config.grid.cell_size_m, result.grid.origin_xy)
+    png = export.png_bytes(result.grid, occ)
+    tum = tum_text(result.t, result.poses)
+    result.timings_s["export"] = time.perf_counter() - t0
+    summary = summary_of(rec, result, config)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / "map.pgm", pgm)
+    atomic_write_text(out / "map.yaml", yaml_text)
+    atomic_write_bytes(out / "map.png", png)
+    atomic_write_text(out / "trajectory.tum", tum)
+    atomic_write_text(out / "config.yaml", dump_config(config))
+    atomic_write_text(out / "summary.json", json_text(summary))
+    return summary
