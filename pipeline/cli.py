@@ -32,11 +32,16 @@ def _fail(e: Exception) -> None:
 @contextlib.contextmanager
 def _errors() -> Iterator[None]:
     """Turn the library's input errors into one clear line and exit code 2."""
+    from sonarslam.evaluation.metrics import MetricsError
+    from sonarslam.evaluation.sim.world import WorldError
+    from sonarslam.gridmap.export import MapFormatError
+    from sonarslam.pipeline.backends import UnknownBackendError
     from sonarslam.pipeline.config import ConfigError
     from sonarslam.pipeline.recording import RecordingError
     try:
         yield
-    except (RecordingError, ConfigError, CliError, FileNotFoundError, KeyError) as e:
+    except (RecordingError, ConfigError, CliError, MapFormatError, WorldError, MetricsError,
+            UnknownBackendError, FileNotFoundError) as e:
         _fail(e)
 
 

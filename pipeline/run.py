@@ -59,10 +59,9 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
     """Write OUT/map.yaml, map.pgm, map.png, trajectory.tum, summary.json, config.yaml."""
     out = Path(out_dir)
     t0 = time.perf_counter()
-    occ = result.grid.thresholded(config.grid.occupied_prob, config.grid.free_prob)
-    pgm = export.map_server_pgm(occ)
-    yaml_text = export.map_server_yaml("map.pgm", config.grid.cell_size_m, result.grid.origin_xy)
-    png = export.png_bytes(result.grid, occ)
+    pgm, yaml_text = export.to_map_server(result.grid, "map.pgm", config.grid.occupied_prob,
+                                          config.grid.free_prob)
+    png = export.png_bytes(export.png_image(result.grid))
     tum = tum_text(result.t, result.poses)
     result.timings_s["export"] = time.perf_counter() - t0
     summary = summary_of(rec, result, config)
