@@ -25,23 +25,18 @@ class CliError(Exception):
 
 
 def _fail(e: Exception) -> None:
-    console.print(f"[bold red]error:[/] {e}")
+    console.print(f"error: {e}", style="bold red", markup=False, highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
 
 
 @contextlib.contextmanager
 def _errors() -> Iterator[None]:
     """Turn the library's input errors into one clear line and exit code 2."""
-    from sonarslam.evaluation.metrics import MetricsError
-    from sonarslam.evaluation.sim.world import WorldError
-    from sonarslam.gridmap.export import MapFormatError
-    from sonarslam.pipeline.backends import UnknownBackendError
-    from sonarslam.pipeline.config import ConfigError
-    from sonarslam.pipeline.recording import RecordingError
+    # Every library module raises its own ValueError subclass for bad input (RecordingError, ConfigError,
+    # RingError, WorldError, MapFormatError, ...): one clear line and exit code 2, never a traceback.
     try:
         yield
-    except (RecordingError, ConfigError, CliError, MapFormatError, WorldError, MetricsError,
-            UnknownBackendError, FileNotFoundError) as e:
+    except (ValueError, CliError, FileNotFoundError, IsADirectoryError, PermissionError) as e:
         _fail(e)
 
 
@@ -123,12 +118,14 @@ def evaluate(output: Path = typer.Argument(..., help="A folder written by `sonar
 @app.command()
 def demo(output: Path = typer.Option(Path("demo-out"), "-o", "--output", help="Folder for everything the demo writes."),
          seed: int = typer.Option(0, help="Simulation seed."),
-         scenario: str = typer.Option("thesis-hallway", help="Scenario to simulate.")):
+         scenario: str = typer.Option("thesis-hallway", help="Scenario to simulate."),
+         duration_s: Optional[float] = typer.Option(None, help="Simulate only this many seconds (quick look).")):
     """Simulate a scenario, map it with every back-end, evaluate, print a table."""
     with _errors():
         from sonarslam.pipeline.demo import run_demo
+        kwargs = {"duration_s": duration_s} if duration_s else {}
         with _progress("demo") as progress:
-            rows = run_demo(output, scenario=scenario, seed=seed, progress=progress)
+            rows = run_demo(output, scenario=scenario, seed=seed, progress=progress, **kwargs)
     table = Table(title=f"sonarslam demo: {scenario}, seed {seed}")
     for col in ("backend", "ATE RMSE [m]", "RPE 1 m [m]", "map F1", "time [s]"):
         table.add_column(col, justify="right" if col != "backend" else "left")

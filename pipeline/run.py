@@ -2,7 +2,8 @@
 
     rec = load_recording(path, ring)             # pipeline.readers
     result = map_recording(rec, config)           # a back-end from pipeline.backends
-    write_outputs(out_dir, rec, result, config)   # map.yaml/.pgm/.png, trajectory.tum, summary.json, config.yaml
+    write_outputs(out_dir, rec, result, config)   # map.yaml/.pgm/.png, trajectory.tum, result.mcap,
+                                                  # graph.g2o (graph back-end), summary.json, config.yaml
 
 Everything is computed before the first file is written, and each file is written atomically, so a
 failure leaves no half output.
@@ -20,6 +21,7 @@ from .backends.base import BackendResult, ProgressFn
 from .config import Config, dump_config
 from .outputs import atomic_write_bytes, atomic_write_text, json_text, tum_text
 from .recording import Recording
+from .writers import g2o_text, write_results_mcap
 
 
 def map_recording(rec: Recording, config: Config, progress: Optional[ProgressFn] = None) -> BackendResult:
@@ -29,6 +31,14 @@ def map_recording(rec: Recording, config: Config, progress: Optional[ProgressFn]
     result = backend(rec, config, progress)
     result.timings_s.setdefault("total", time.perf_counter() - t0)
     return result
+
+
+def _reading_counts(counts: dict[str, Any]) -> dict[str, Any]:
+    """Group the back-end's reading counts: used, rejected by reason, and the rest."""
+    from .readings import REASONS
+    out = {k: v for k, v in counts.items() if k not in REASONS}
+    out["rejected"] = {k: int(counts.get(k, 0)) for k in REASONS}
+    return out
 
 
 def summary_of(rec: Recording, result: BackendResult, config: Config) -> dict[str, Any]:
@@ -43,7 +53,7 @@ def summary_of(rec: Recording, result: BackendResult, config: Config) -> dict[st
             "duration_s": rec.duration_s,
             "rejected_by_reader": dict(rec.rejected),
         },
-        "readings": result.counts,
+        "readings": _reading_counts(result.counts),
         "timings_s": result.timings_s,
         "map": {
             "cell_size_m": config.grid.cell_size_m,
@@ -56,7 +66,7 @@ def summary_of(rec: Recording, result: BackendResult, config: Config) -> dict[st
 
 
 def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, config: Config) -> dict[str, Any]:
-    """Write OUT/map.yaml, map.pgm, map.png, trajectory.tum, summary.json, config.yaml."""
+    """Write OUT/map.yaml, map.pgm, map.png, trajectory.tum, result.mcap, [graph.g2o], summary.json, config.yaml."""
     out = Path(out_dir)
     t0 = time.perf_counter()
     pgm, yaml_text = export.to_map_server(result.grid, "map.pgm", config.grid.occupied_prob,
@@ -66,6 +76,10 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
     result.timings_s["export"] = time.perf_counter() - t0
     summary = summary_of(rec, result, config)
     out.mkdir(parents=True, exist_ok=True)
+    write_results_mcap(out / "result.mcap", rec, result.t, result.poses, result.grid,
+                       config.grid.occupied_prob, config.grid.free_prob)
+    if result.pose_graph is not None:
+        atomic_write_text(out / "graph.g2o", g2o_text(*result.pose_graph))
     atomic_write_bytes(out / "map.pgm", pgm)
     atomic_write_text(out / "map.yaml", yaml_text)
     atomic_write_bytes(out / "map.png", png)

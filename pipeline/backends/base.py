@@ -23,6 +23,9 @@ class BackendResult:
     counts: dict[str, Any] = field(default_factory=dict)      # readings used / rejected by reason
     timings_s: dict[str, float] = field(default_factory=dict)  # wall time per stage [s]
     extra: dict[str, Any] = field(default_factory=dict)        # back-end specific summary entries
+    # Optional optimised pose graph for the g2o export: (node poses (K, 3), edges [(i, j, (dx, dy, dyaw),
+    # information 3x3)]).
+    pose_graph: Optional[tuple[np.ndarray, list]] = None
 
 
 def no_progress(done: int, total: int, stage: str) -> None:  # noqa: ARG001 - the null ProgressFn

@@ -1,0 +1,84 @@
+"""Every command on small data, and the bad-input rules at the command line (exit 2, one clear line,
+no output written)."""
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from sonarslam.pipeline.cli import app
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    r = runner.invoke(app, ["simulate", "thesis-hallway", "-o", str(d / "run.mcap"), "--seed", "3",
+                            "--duration-s", "40"])
+    assert r.exit_code == 0, r.output
+    return d
+
+
+def test_help_on_every_command():
+    for cmd in ([], ["simulate"], ["map"], ["evaluate"], ["demo"], ["config", "dump"]):
+        r = runner.invoke(app, cmd + ["--help"])
+        assert r.exit_code == 0 and "Usage" in r.output
+
+
+@pytest.mark.parametrize("backend", ["odometry", "thesis"])
+def test_map_and_evaluate(small_run, backend):
+    out = small_run / f"out-{backend}"
+    r = runner.invoke(app, ["map", str(small_run / "run.mcap"), "--backend", backend, "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    for f in ("map.yaml", "map.pgm", "map.png", "trajectory.tum", "summary.json", "config.yaml", "result.mcap"):
+        assert (out / f).stat().st_size > 0, f
+    s = json.loads((out / "summary.json").read_text())
+    assert s["backend"] == backend
+    assert s["readings"]["used"] > 0
+    assert set(s["readings"]["rejected"]) >= {"no_echo", "below_min_range", "above_max_range"}
+    assert s["config"]["backend"] == backend
+    r = runner.invoke(app, ["evaluate", str(out), "--truth", str(small_run / "run.mcap")])
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert 0 <= m["ate_rmse_m"] < 1.0 and 0 <= m["f1"] <= 1
+    # the trajectory has a pose at every odometry stamp, with >= 6 decimals
+    first = [ln for ln in (out / "trajectory.tum").read_text().splitlines() if not ln.startswith("#")][0]
+    assert len(first.split()[0].split(".")[1]) >= 6
+
+
+def test_config_dump_round_trip(tmp_path):
+    r = runner.invoke(app, ["config", "dump"])
+    assert r.exit_code == 0 and "cell_size_m" in r.output
+    p = tmp_path / "c.yaml"
+    p.write_text(r.output)
+    r2 = runner.invoke(app, ["config", "dump", "-c", str(p)])
+    assert r2.exit_code == 0 and r2.output == r.output
+
+
+def test_demo_small(tmp_path):
+    r = runner.invoke(app, ["demo", "-o", str(tmp_path / "d"), "--duration-s", "30"])
+    assert r.exit_code == 0, r.output
+    res = json.loads((tmp_path / "d" / "results.json").read_text())
+    assert {row["backend"] for row in res["rows"]} >= {"odometry", "thesis"}
+    assert all(np.isfinite(row["ate_rmse_m"]) for row in res["rows"])
+
+
+@pytest.mark.parametrize("args, words", [
+    (["simulate", "moon-base", "-o", "{d}/x.mcap"], "unknown scenario"),
+    (["simulate", "loop", "-o", "{d}/x.mcap", "--ring", "nope"], "unknown ring"),
+    (["map", "{d}/missing.mcap", "-o", "{d}/out"], "does not exist"),
+    (["map", "{run}", "-o", "{d}/out", "--backend", "magic"], "backend"),
+    (["map", "{run}", "-o", "{d}/out", "--config", "{d}/bad.yaml"], "cell_size_m"),
+    (["map", "{d}/notes.txt", "-o", "{d}/out"], "format"),
+    (["map", "{d}/garbage.mcap", "-o", "{d}/out"], "not an MCAP file"),
+])
+def test_bad_input_exits_2_and_writes_nothing(small_run, tmp_path, args, words):
+    (tmp_path / "bad.yaml").write_text("grid: {cell_size_m: -0.1}\n")
+    (tmp_path / "notes.txt").write_text("hello\n")
+    (tmp_path / "garbage.mcap").write_bytes(b"\x00" * 100)
+    argv = [a.format(d=tmp_path, run=small_run / "run.mcap") for a in args]
+    r = runner.invoke(app, argv)
+    assert r.exit_code == 2, r.output
+    assert "error" in r.output and words in r.output
+    assert not (tmp_path / "out").exists() and not (tmp_path / "x.mcap").exists()
