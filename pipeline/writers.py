@@ -136,7 +136,9 @@ def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: n
                     w.write("/pose", T["geometry_msgs/msg/PoseStamped"](header=header(t_ns, "map"),
                                                                         pose=_pose_msg(T, *poses[k])), t_ns)
                     # echo points since the previous pose message, one cloud each
-                    hi = int(np.searchsorted(range_ns, t_ns, side="right"))
+                    # the last cloud also takes the readings after the last pose stamp
+                    hi = (len(range_ns) if k == keep[-1] else
+                          int(np.searchsorted(range_ns, t_ns, side="right")))
                     idx = np.flatnonzero(ok[last_cloud_k:hi]) + last_cloud_k
                     if len(idx):
                         w.write("/sonar/points_raw", _cloud(T, header(t_ns, "odom"), end_raw[idx]), t_ns)
@@ -170,8 +172,12 @@ def _decimate(t: np.ndarray, rate_hz: float) -> np.ndarray:
 
 
 def g2o_text(poses: np.ndarray, edges: Iterable[tuple[int, int, Sequence[float], np.ndarray]],
-             fixed: Sequence[int] = (0,)) -> str:
-    """g2o 2-D pose graph: ``VERTEX_SE2 id x y theta``, ``EDGE_SE2 i j dx dy dtheta I11 I12 I13 I22 I23 I33``."""
+             fixed: Sequence[int] = ()) -> str:
+    """g2o 2-D pose graph: ``VERTEX_SE2 id x y theta``, ``EDGE_SE2 i j dx dy dtheta I11 I12 I13 I22 I23 I33``.
+
+    No ``FIX`` lines by default: GTSAM's ``readG2o`` stops reading at one (g2o itself fixes vertex 0
+    when nothing is fixed).
+    """
     lines = [f"VERTEX_SE2 {k} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f}" for k, p in enumerate(poses)]
     for k in fixed:
         lines.append(f"FIX {k}")
