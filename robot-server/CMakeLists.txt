@@ -1,0 +1,60 @@
+cmake_minimum_required(VERSION 3.16)
+project(robot_server CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE RelWithDebInfo)
+endif()
+add_compile_options(-Wall -Wextra -Wpedantic)
+
+find_package(Threads REQUIRED)
+
+add_library(robot_core STATIC
+  src/sim_plant.cpp
+  src/odometry.cpp
+  src/pi_controller.cpp
+  src/trajectory.cpp
+  src/smc.cpp
+  src/ekf_bank.cpp
+  src/controller.cpp
+  src/sim_runner.cpp
+  src/rt_loop.cpp
+  src/app.cpp)
+target_include_directories(robot_core PUBLIC include)
+target_link_libraries(robot_core PUBLIC Threads::Threads)
+
+# ComediHal is built whenever comedilib is installed (Debian libcomedi-dev), card or not.
+find_path(COMEDI_INCLUDE_DIR comedilib.h)
+find_library(COMEDI_LIBRARY comedi)
+if(COMEDI_INCLUDE_DIR AND COMEDI_LIBRARY)
+  message(STATUS "comedilib found: ${COMEDI_LIBRARY} (building ComediHal)")
+  target_sources(robot_core PRIVATE src/comedi_hal.cpp)
+  target_include_directories(robot_core PRIVATE ${COMEDI_INCLUDE_DIR})
+  target_link_libraries(robot_core PUBLIC ${COMEDI_LIBRARY})
+  target_compile_definitions(robot_core PUBLIC ROBOT_HAVE_COMEDI=1)
+else()
+  message(WARNING "comedilib not found: ComediHal not built (install libcomedi-dev)")
+endif()
+
+add_executable(robot-server src/main.cpp)
+target_link_libraries(robot-server PRIVATE robot_core)
+
+add_executable(loop_jitter_bench bench/loop_jitter_bench.cpp)
+target_link_libraries(loop_jitter_bench PRIVATE robot_core)
+
+enable_testing()
+find_package(GTest REQUIRED)
+include(GoogleTest)
+set(ROBOT_TESTS test_odometry test_pi test_trajectory test_smc test_ekf_bank test_controller
+    test_hal test_app)
+foreach(t ${ROBOT_TESTS})
+  add_executable(${t} tests/${t}.cpp)
+  target_link_libraries(${t} PRIVATE robot_core GTest::gtest_main)
+  gtest_discover_tests(${t} DISCOVERY_TIMEOUT 30)
+endforeach()
+# Separate binary: it replaces global operator new to count allocations inside step().
+add_executable(test_no_alloc tests/test_no_alloc.cpp)
+target_link_libraries(test_no_alloc PRIVATE robot_core GTest::gtest)
+gtest_discover_tests(test_no_alloc DISCOVERY_TIMEOUT 30)
