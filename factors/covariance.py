@@ -1,0 +1,200 @@
+"""Likelihood fields over target points, and the covariance of a match from its score surface.
+
+The score of a candidate pose is the summed (weighted) log-likelihood of the transformed source points
+in a likelihood field built from the target points (Thrun's "likelihood field" range model: a point at
+distance d from the nearest target point has likelihood floor + (1 - floor) exp(-d^2 / 2 sigma^2)).
+
+The covariance follows Olson, "Real-time correlative scan matching" (ICRA 2009): treat
+exp(temperature * (score - best)) on a local lattice of poses as an unnormalised posterior and take its
+second moment about the best pose. Along a straight corridor the score does not change, so the
+posterior is flat along it and the variance is large; across, it falls off within a cell or two. A
+direction whose variance approaches that of a uniform distribution over the sampled window is flat
+everywhere we looked: it is declared unconstrained and given a large variance, so the factor says
+nothing along it rather than "within the window".
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from .registration import MatchParams, transform_points
+
+
+@dataclass(frozen=True)
+class LikelihoodField:
+    """Log-likelihood per cell of a point in the target frame; cells outside hold ``floor_logl``."""
+
+    origin_xy: np.ndarray      # (2,) [m] lower-left corner of element [0, 0] in the target frame
+    cell_size_m: float
+    logl: np.ndarray           # (ny, nx) log-likelihood, row = y index, column = x index
+    floor_logl: float
+    inlier_logl: float         # logl at inlier_distance_m: a point scoring above it is an inlier
+    tree: cKDTree              # the target points, for the exact (continuous) log-likelihood
+    sigma_m: float
+    floor: float
+    support_logl: float        # logl at 4 sigma: a point scoring above it has a target point near it
+
+    def indices(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ix, iy) int64 cell indices of (N, 2) points (may be outside the array)."""
+        u = np.floor((xy - self.origin_xy) / self.cell_size_m).astype(np.int64)
+        return u[:, 0], u[:, 1]
+
+    def lookup(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) log-likelihood of each point (nearest cell)."""
+        ix, iy = self.indices(xy)
+        ny, nx = self.logl.shape
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        out = np.full(len(xy), self.floor_logl)
+        out[inside] = self.logl[iy[inside], ix[inside]]
+        return out
+
+    def exact(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) log-likelihood from the exact distance to the nearest target point (no lattice)."""
+        cutoff = 4.0 * self.sigma_m
+        d, _ = self.tree.query(xy, k=1, distance_upper_bound=cutoff)
+        d = np.minimum(d, cutoff)
+        return np.log(self.floor + (1.0 - self.floor) * np.exp(-0.5 * (d / self.sigma_m) ** 2))
+
+    def lookup_bilinear(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) log-likelihood interpolated bilinearly between cell centres (for sub-cell refinement)."""
+        u = (xy - self.origin_xy) / self.cell_size_m - 0.5
+        return ndimage.map_coordinates(self.logl, [u[:, 1], u[:, 0]], order=1, mode="constant",
+                                       cval=self.floor_logl, prefilter=False)
+
+
+def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: float) -> LikelihoodField:
+    """The likelihood field of ``target`` (N, 2) on a lattice of ``params.cell_size_m`` cells covering
+    the points plus ``margin_m`` (and the field's own reach) of border."""
+    c = params.cell_size_m
+    reach = margin_m + 4.0 * params.field_sigma_m + 2.0 * c
+    lo = np.floor((target.min(axis=0) - reach) / c) * c
+    hi = target.max(axis=0) + reach
+    nx, ny = (np.ceil((hi - lo) / c).astype(np.int64) + 1)
+    # Distance from every cell centre to the nearest target point (continuous, so the target is not
+    # quantised to the lattice; beyond 4 sigma the likelihood is the floor to 3 significant digits).
+    cx = lo[0] + (np.arange(nx) + 0.5) * c
+    cy = lo[1] + (np.arange(ny) + 0.5) * c
+    centres = np.stack(np.meshgrid(cx, cy, indexing="xy"), axis=-1).reshape(-1, 2)
+    cutoff = 4.0 * params.field_sigma_m
+    tree = cKDTree(target)
+    d, _ = tree.query(centres, k=1, distance_upper_bound=cutoff)
+    d = np.minimum(d, cutoff).reshape(ny, nx)
+    floor = params.field_floor
+    logl = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (d / params.field_sigma_m) ** 2))
+    dl = params.inlier_distance_m
+    inlier = float(np.log(floor + (1.0 - floor) * np.exp(-0.5 * (dl / params.field_sigma_m) ** 2)))
+    support = float(np.log(floor + (1.0 - floor) * np.exp(-8.0)))
+    return LikelihoodField(lo, c, logl, float(np.log(floor)), inlier, tree, params.field_sigma_m, floor,
+                           support + 1e-9)
+
+
+def mean_score(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_support_fraction: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Mean log-likelihood over the *supported* source points (those with a target point within
+    4 sigma) and the supported weight fraction; -inf where the fraction is below ``min_support_fraction``.
+
+    ``values`` (..., N). Why a mean over supported points rather than a sum over all: a sum grows with
+    the overlap, so along a featureless corridor it drags every match towards where the other submap
+    has more wall (backwards, for a robot driving on); a mean over the points that have a partner is
+    flat along the corridor and still falls when points move off a wall sideways (they keep a partner
+    within 4 sigma but score lower), which is the anisotropy the factor should carry.
+    """
+    sup = values > field.support_logl
+    cnt = sup.astype(float) @ w
+    num = np.where(sup, values, 0.0) @ w
+    total = max(float(np.sum(w)), 1e-12)
+    frac = cnt / total
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(frac >= min_support_fraction, num / np.maximum(cnt, 1e-12), -np.inf)
+    return mean, frac
+
+
+def score_poses(field: LikelihoodField, src: np.ndarray, w: np.ndarray, poses: np.ndarray,
+                bilinear: bool = False) -> np.ndarray:
+    """Summed weighted log-likelihood of ``src`` (N, 2) at each of ``poses`` (K, 3)."""
+    out = np.empty(len(poses))
+    look = field.lookup_bilinear if bilinear else field.lookup
+    for k, p in enumerate(poses):
+        out[k] = float(np.dot(w, look(transform_points(p, src))))
+    return out
+
+
+def inlier_fraction(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.ndarray) -> float:
+    v = field.lookup(transform_points(pose, src))
+    return float(np.sum(w * (v >= field.inlier_logl)) / max(np.sum(w), 1e-12))
+
+
+def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.ndarray,
+                       params: MatchParams) -> tuple[np.ndarray, int]:
+    """Covariance (3, 3) over (x, y, yaw) in the target frame of the match at ``pose``, and the number
+    of translational directions (0, 1 or 2) that the surface constrains.
+
+    The surface is sampled on a lattice of +-covariance_half_width_cells cells and
+    +-covariance_half_width_yaw_steps yaw steps about ``pose``.
+    """
+    c = params.cell_size_m
+    kx = params.covariance_half_width_cells
+    ky = params.covariance_half_width_yaw_steps
+    dxy = np.arange(-kx, kx + 1) * c
+    dyaw = np.arange(-ky, ky + 1) * params.yaw_step_rad
+    # Score every lattice pose; translations are applied after rotation, so rotate once per yaw.
+    scores = np.empty((len(dyaw), len(dxy), len(dxy)))
+    gx, gy = np.meshgrid(dxy, dxy, indexing="ij")     # [a, b] -> (dx = dxy[a], dy = dxy[b])
+    for k, dth in enumerate(dyaw):
+        q = transform_points(np.array([pose[0], pose[1], pose[2] + dth]), src)
+        for a, dx in enumerate(dxy):
+            # (len(dxy), N) lookups for one dx and all dy: bilinear so that the surface is smooth
+            # below one cell (the pose itself is sub-cell after refinement).
+            pts = np.repeat(q[None, :, :], len(dxy), axis=0)
+            pts[:, :, 0] += dx
+            pts[:, :, 1] += dxy[:, None]
+            v = field.lookup_bilinear(pts.reshape(-1, 2)).reshape(len(dxy), -1)
+            scores[k, a, :] = mean_score(v, w, field, params.min_support_fraction)[0]
+    # The mean times the total weight is on the scale of a summed log-likelihood: the temperature keeps
+    # its meaning (1 = independent points).
+    s = params.score_temperature * float(np.sum(w)) * (scores - scores.max())
+    p = np.exp(s)
+    p /= p.sum()
+    offs = np.stack([np.broadcast_to(gx[None], p.shape), np.broadcast_to(gy[None], p.shape),
+                     np.broadcast_to(dyaw[:, None, None], p.shape)], axis=-1).reshape(-1, 3)
+    pw = p.reshape(-1)
+    mean = pw @ offs
+    d = offs - mean
+    cov = (d * pw[:, None]).T @ d
+    # Quantisation floor: the lattice cannot resolve below a cell / a yaw step (uniform: step^2 / 12).
+    cov += np.diag([c * c / 12.0, c * c / 12.0, params.yaw_step_rad ** 2 / 12.0])
+    # Unconstrained directions: compare each translational eigen-variance with the variance of a
+    # uniform distribution over the window, (2 k c)^2 / 12.
+    uniform_xy = (2 * kx * c) ** 2 / 12.0
+    uniform_yaw = (2 * ky * params.yaw_step_rad) ** 2 / 12.0
+    evals, evecs = np.linalg.eigh(cov[:2, :2])
+    constrained = 0
+    for i in range(2):
+        if evals[i] >= params.unconstrained_ratio * uniform_xy:
+            evals[i] = params.unconstrained_sigma_m ** 2
+        else:
+            constrained += 1
+    txy = (evecs * evals) @ evecs.T
+    out = cov.copy()
+    if constrained < 2:
+        # Drop the translation-yaw coupling along an unconstrained direction (it was measured on a
+        # window too small to see it) by keeping only the coupling of the constrained directions.
+        proj = np.zeros((2, 2))
+        for i in range(2):
+            if evals[i] != params.unconstrained_sigma_m ** 2:
+                proj += np.outer(evecs[:, i], evecs[:, i])
+        out[:2, 2] = proj @ cov[:2, 2]
+        out[2, :2] = out[:2, 2]
+    out[:2, :2] = txy
+    if cov[2, 2] >= params.unconstrained_ratio * uniform_yaw:
+        out[2, 2] = params.unconstrained_sigma_rad ** 2
+        out[:2, 2] = 0.0
+        out[2, :2] = 0.0
+    # Make sure the result is positive definite (coupling terms measured on a coarse lattice).
+    ev = np.linalg.eigvalsh(out)
+    if ev.min() <= 0:
+        out += np.eye(3) * (1e-9 - ev.min())
+    return out, constrained

@@ -1,0 +1,165 @@
+"""Registration front-ends, score-surface covariance, odometry noise and the GTSAM pose graph."""
+import numpy as np
+import pytest
+
+from sonarslam.factors.graph import Isam2Session, PoseGraph
+from sonarslam.factors.odometry import OdometryNoise, path_increments
+from sonarslam.factors.registration import (REASON_TOO_FEW_SOURCE_POINTS, MatchParams, RegistrationError,
+                                            to_between_covariance, transform_points)
+from sonarslam.factors.registration_correlative import match_correlative
+from sonarslam.factors.registration_icp import match_icp, match_kiss
+from sonarslam.pipeline.recording import between, compose, inverse
+
+
+def walls(segs, step):
+    pts = []
+    for x0, y0, x1, y1 in segs:
+        n = int(np.hypot(x1 - x0, y1 - y0) / step) + 1
+        t = np.linspace(0.0, 1.0, n)
+        pts.append(np.c_[x0 + t * (x1 - x0), y0 + t * (y1 - y0)])
+    return np.vstack(pts)
+
+
+# A 3 m x 2 m room with a 0.5 m partition: constrains x, y and yaw.
+ROOM = [(0, 0, 3, 0), (3, 0, 3, 2), (3, 2, 0, 2), (0, 2, 0, 0), (1, 1, 1.5, 1)]
+TRUE = np.array([0.08, -0.05, 0.04])      # target_T_source, inside the default +-0.25 m / +-0.1 rad window
+
+
+def room_pair(step_target=0.035, seed=0):
+    rng = np.random.default_rng(seed)
+    target = walls(ROOM, step_target)
+    sample = walls(ROOM, 0.035)
+    sample = sample[rng.random(len(sample)) < 0.5]
+    source = transform_points(inverse(TRUE), sample)     # the same walls seen from the source frame
+    return source, target
+
+
+def test_correlative_recovers_known_offset():
+    source, target = room_pair()
+    r = match_correlative(source, target, np.zeros(3), MatchParams())
+    assert r.ok
+    # exact distances in the refinement: sub-millimetre on noise-free points
+    assert np.allclose(r.pose, TRUE, atol=2e-3)
+    assert r.inlier_fraction > 0.95
+
+
+@pytest.mark.parametrize("front_end", ["icp", "gicp", "kiss"])
+def test_icp_front_ends_recover_known_offset(front_end):
+    # ICP pairs points with their nearest neighbours: on a target sampled at one cell (35 mm) it stops
+    # within a cell; on a dense (5 mm) target it reaches the offset to millimetres.
+    source, target = room_pair(step_target=0.005)
+    p = MatchParams(icp_max_iterations=200)
+    if front_end == "kiss":
+        r = match_kiss(source, target, np.zeros(3), p)
+    else:
+        r = match_icp(source, target, np.zeros(3), p, method="gicp" if front_end == "gicp" else "point_to_point")
+    assert r.ok, r.reason
+    assert np.allclose(r.pose[:2], TRUE[:2], atol=0.01)
+    assert abs(r.pose[2] - TRUE[2]) < 0.01
+
+
+def test_corridor_covariance_weak_along_strong_across():
+    # Two parallel walls along x, 1.2 m apart, no features: x unobservable, y and yaw observable.
+    cor = walls([(0, 0, 4, 0), (0, 1.2, 4, 1.2)], 0.035)
+    src = transform_points(inverse(TRUE), cor[(cor[:, 0] > 1) & (cor[:, 0] < 2.5)])
+    r = match_correlative(src, cor, np.zeros(3), MatchParams())
+    assert r.ok
+    assert r.constrained_directions == 1
+    assert abs(r.pose[1] - TRUE[1]) < 0.005          # across: recovered
+    var_along, var_across = r.covariance_target[0, 0], r.covariance_target[1, 1]
+    assert var_along > 100 * var_across
+    # Rotated corridor (walls along the 45 deg diagonal): the weak axis rotates with it.
+    rot = np.array([0.0, 0.0, np.pi / 4])
+    r2 = match_correlative(transform_points(rot, src), transform_points(rot, cor),
+                           np.zeros(3), MatchParams())
+    assert r2.ok
+    evals, evecs = np.linalg.eigh(r2.covariance_target[:2, :2])
+    weak = evecs[:, np.argmax(evals)]
+    assert abs(abs(weak @ np.array([1, 1]) / np.sqrt(2)) - 1) < 0.05
+
+
+def test_uninformative_submap_gives_no_factor():
+    # An open hall: a handful of points from one far pillar.
+    target = walls(ROOM, 0.035)
+    src = np.array([[1.0, 1.0], [1.03, 1.0], [1.06, 1.0], [1.0, 1.03]])
+    r = match_correlative(src, target, np.zeros(3), MatchParams())
+    assert not r.ok and r.reason == REASON_TOO_FEW_SOURCE_POINTS
+    r = match_kiss(src, target, np.zeros(3), MatchParams())
+    assert not r.ok and r.reason == REASON_TOO_FEW_SOURCE_POINTS
+
+
+def test_bad_input_names_the_argument():
+    with pytest.raises(RegistrationError, match="source"):
+        match_correlative(np.zeros((5, 3)), np.zeros((30, 2)), np.zeros(3), MatchParams())
+    with pytest.raises(RegistrationError, match="window_xy_m"):
+        MatchParams(window_xy_m=-1.0)
+
+
+def test_between_covariance_rotates_translation_into_source_frame():
+    # Pose with yaw 90 deg: a target-frame x uncertainty is the source frame's -y... i.e. xi_t = R^T d_t
+    # with R = [[0, -1], [1, 0]]: d_t = (1, 0) -> xi_t = (0, -1): variance moves from x to y.
+    cov_t = np.diag([4.0, 1.0, 0.5])
+    out = to_between_covariance(np.array([0.0, 0.0, np.pi / 2]), cov_t)
+    assert np.allclose(out, np.diag([1.0, 4.0, 0.5]), atol=1e-12)
+
+
+def test_odometry_noise_grows_with_distance_and_rotation():
+    n = OdometryNoise()
+    a = n.covariance(0.0, 0.0)
+    b = n.covariance(1.0, 0.0)
+    c = n.covariance(1.0, 1.0)
+    # var_xy(1 m) = 0.005^2 + 4e-4 * 1 = 4.25e-4; var_yaw(1 m, 1 rad) = 0.002^2 + 1e-4 + 4e-4 = 5.04e-4
+    assert np.isclose(b[0, 0], 4.25e-4) and np.isclose(c[2, 2], 5.04e-4)
+    assert a[0, 0] < b[0, 0] and b[2, 2] < c[2, 2]
+    d, r = path_increments(np.array([[0, 0, 0], [1, 0, 0.5], [1, 1, 0.0]]))
+    assert np.allclose(d, [0, 1, 2]) and np.allclose(r, [0, 0.5, 1.0])
+
+
+def _square_graph(kernel):
+    truth = np.array([[0, 0, 0], [1, 0, np.pi / 2], [1, 1, np.pi], [0, 1, -np.pi / 2], [0, 0, 0]], float)
+    rng = np.random.default_rng(1)
+    pg = PoseGraph(kernel)
+    est = truth[0].copy()
+    for k in range(5):
+        if k > 0:
+            z = between(truth[k - 1], truth[k]) + rng.normal(0, 0.05, 3)
+            est = compose(est, z)
+        pg.add_node(est)
+        if k == 0:
+            pg.add("prior", 0, 0, truth[0], np.eye(3) * 1e-6)
+        else:
+            pg.add("odometry", k - 1, k, z, np.eye(3) * 0.05 ** 2)
+    pg.add("loop", 0, 4, np.zeros(3), np.eye(3) * 0.01 ** 2)              # true loop
+    return pg, truth
+
+
+@pytest.mark.parametrize("kernel", ["cauchy", "gnc"])
+def test_false_loop_is_down_weighted(kernel):
+    pg, truth = _square_graph(kernel)
+    clean = pg.optimize()
+    pg2, _ = _square_graph(kernel)
+    pg2.add("loop", 1, 3, np.array([3.0, 0.0, 0.0]), np.eye(3) * 0.01 ** 2)   # false: 3 m off
+    r = pg2.optimize()
+    assert r.loop_weights[0] > 0.5 and r.loop_weights[1] < 0.01
+    err_clean = np.abs(clean.poses - truth)[:, :2].max()
+    err = np.abs(r.poses - truth)[:, :2].max()
+    assert err < 2 * err_clean + 0.01
+    # Without a kernel the false loop wrecks the solution (the test can fail).
+    pg3, _ = _square_graph("none")
+    pg3.add("loop", 1, 3, np.array([3.0, 0.0, 0.0]), np.eye(3) * 0.01 ** 2)
+    assert np.abs(pg3.optimize().poses - truth)[:, :2].max() > 0.5
+
+
+def test_isam2_matches_batch():
+    pg, truth = _square_graph("cauchy")
+    batch = pg.optimize().poses
+    pg2 = PoseGraph("cauchy")
+    s = Isam2Session(pg2)
+    for k in range(pg.n_nodes):
+        pg2.add_node(pg.values_to_array(pg.initial)[k])
+        for rec in pg.records:
+            if max(rec.i, rec.j) == k:
+                pg2.add(rec.kind, rec.i, rec.j, rec.measured, rec.covariance)
+        est = s.step(extra_updates=2 if k == pg.n_nodes - 1 else 0)
+    # ISAM2 relinearises only variables that moved more than its threshold (0.01): within ~1 cm.
+    assert np.allclose(est, batch, atol=1e-2)
