@@ -33,3 +33,9 @@ class SonarModelConfig(BaseModel):
     # A no-echo reading (NaN) marks its cone free up to this range; None = no-echo readings are not used
     # (a sonar's missing echo is often a specular reflection, not free space).
     no_echo_free_range_m: Optional[float] = Field(None, gt=0.0)
+    # R of eqs. 10 and 13 (the range over which the evidence fades to its cone-edge value); None = each
+    # sensor's own max range (the thesis: "the sonar's maximum sensing distance").
+    evidence_max_range_m: Optional[float] = Field(None, gt=0.0)
+    # Cell probabilities from the model are kept in [floor, 1 - floor], so that the cell at the sensor
+    # (P(free) = 1 in eq. 13) gets a finite log-odds increment.
+    probability_floor: float = Field(0.01, gt=0.0, lt=0.5)

@@ -1,15 +1,33 @@
 """Configuration of the thesis back-end (continuous localisation, THESIS.md 4.1.2)."""
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
 class ThesisConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    # A short-term map matures after this many valid readings (a count, not a time).
+    # A short-term map matures after this many valid readings (a count, not a time): readings with an
+    # echo that pass every filter of pipeline.readings (no-echo readings used as free space do not count).
     maturity_readings: int = Field(45, ge=1)
-    # Pose generator: +-search_xy_cells at 1 cell steps in x and y, +-search_yaw_deg at step_yaw_deg
+    # Pose generator: +-search_xy_cells at 1 cell steps in x and y, +-search_yaw_rad at step_yaw_rad
     # in heading: 3 x 3 x 7 = 63 candidates with the defaults.
     search_xy_cells: int = Field(1, ge=0)
     search_yaw_rad: float = Field(0.05235987755982988, ge=0.0)   # 3 deg
     step_yaw_rad: float = Field(0.017453292519943295, gt=0.0)    # 1 deg
+    # Score of a candidate over the cells known in both maps (eq. 18 is the sum of |P_LTM - P_STM|):
+    # "mean" divides by the number of shared cells, "sum" is eq. 18 as written. The plain sum rewards a
+    # candidate that shares fewer cells (fewer terms), e.g. one that pushes the STM off the known map.
+    score: Literal["mean", "sum", "agreement"] = "mean"
+    # Which shared cells are scored: "known" = every cell known in both maps (eq. 18 as written);
+    # "occupied" = those that at least one of the two maps holds as occupied (p > 0.5): free-free cells
+    # agree for any small offset and their fading evidence (eqs. 10, 13) biases the sum (measured: see
+    # the module docstring of thesis.py).
+    score_cells: Literal["known", "occupied", "ltm_occupied", "common"] = "occupied"
+    # A candidate that shares fewer known cells with the long-term map is invalid (>= 1: a candidate with
+    # no overlap never wins). If no candidate is valid the STM is fused without correction.
+    min_overlap_cells: int = Field(20, ge=1)
+    # Hysteresis: keep the zero offset unless the best candidate beats its score by this fraction
+    # (0 = the thesis: the best candidate always wins).
+    min_relative_improvement: float = Field(0.0, ge=0.0, lt=1.0)

@@ -1,0 +1,287 @@
+"""The ``thesis`` back-end: continuous localisation as the thesis describes it (chapter 4, after Schultz,
+Adams and Yamauchi), not as its listing does it.
+
+1. A short-term map (STM) is built from consecutive readings placed at the current corrected odometry
+   pose C (+) odom(t). It matures after ``maturity_readings`` valid readings (readings with an echo that
+   pass every filter of ``pipeline.readings``; a count, not a time, so STMs in open areas live longer).
+2. The first STM initialises the long-term map (LTM) as it is.
+3. Every later STM is registered against the LTM. The pose generator proposes offsets
+   (dx, dy, dyaw) on +-search_xy_cells cells x +-search_yaw_rad at 1 cell / step_yaw_rad (3 x 3 x 7 = 63).
+   A candidate re-projects the STM's readings with the offset applied: the heading offset rotates the
+   STM's robot poses about the STM's ANCHOR, its first robot pose (where its error is smallest, having
+   been corrected by the previous registration; a pure heading correction then keeps the trajectory
+   continuous at the STM's start), then the whole STM is translated by (dx, dy). Each candidate is scored
+   over the cells known in both maps by |P_LTM - P_STM| (eq. 18): summed (``score: sum``, eq. 18 as
+   written) or averaged over the shared cells (``score: mean``, the default: the plain sum is smallest
+   for the candidate sharing the fewest cells, which is no evidence of a fit); see "Scoring options". A candidate sharing fewer
+   than ``min_overlap_cells`` known cells is invalid, so no overlap never wins (the listing returned the
+   best score, 0, for it); if no candidate is valid, the STM is fused uncorrected (counted as no_overlap).
+   Ties go to the smallest offset (the zero offset first).
+4. The best candidate's offset D corrects the STM's own readings and all later odometry: C <- D (+) C.
+   The STM as placed by the best candidate is fused into the LTM, and a new empty STM starts.
+
+Scoring options (``ThesisConfig.score`` x ``score_cells``), all over cells known in both maps, and what
+was measured with them (hand-built 5 m x 4 m room, Pioneer ring, 45-reading STMs, against perfect
+odometry and against one with a 3 deg/m heading drift; RMSE of position vs truth: odometry 0.000 / 0.542 m):
+``known`` + ``mean`` 0.688 / 1.624 m, ``known`` + ``sum`` (eq. 18 verbatim) 1.045 / 2.062 m,
+``occupied`` + ``mean`` (default) 0.374 / 0.544 m, ``common`` + ``agreement`` 0.399 / 0.345 m. Against a
+perfect full map the zero offset won only 2-29 % of STMs under every option: with sonar cones of +-15 deg,
+a 1 cell / 1 deg offset is below what 45 readings resolve, so most registrations are noise (the thesis'
+own 4.1.3 "parameters have no analytic optimum"). Larger STMs (``maturity_readings`` 150-400) help.
+``score_cells``: ``known`` all shared cells; ``occupied`` those that either map holds occupied (free-free
+cells agree for any small offset and only add fading-evidence bias); ``ltm_occupied`` those the LTM holds
+occupied; ``common`` the cells shared under every shift (the compared set does not move with the shift).
+``score``: ``sum`` (eq. 18), ``mean`` (sum / shared cells), ``agreement`` (sum - 0.5 x shared cells:
+agreeing cells lower it, contradicting ones raise it). ``min_relative_improvement`` adds hysteresis.
+
+Translations of exactly one cell map the lattice onto itself, so the 9 translations of one rotation are
+the same rasterised STM shifted by whole cells: each STM is rasterised 7 times (once per heading offset),
+and all 63 candidates are scored at once from those 7 windows.
+
+The listing's defects avoided here: it scored only its first candidate (the zero offset) and its heading
+offsets were all zero; it returned the best score for maps sharing no known cell; its model transposed
+x and y and had another scale than the map.
+
+Output: the corrected pose at every odometry stamp (the correction of the STM whose first reading is at or
+before the stamp); the final map is rendered by ``pipeline.readings.render_grid`` from the corrected
+reading poses (the same poses the LTM was built from).
+"""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import numpy as np
+
+from sonarslam.gridmap import logodds_to_prob
+
+from ..readings import ReadingProjector, new_grid, render_grid
+from ..recording import Recording, compose
+from .base import BackendResult, ProgressFn, progress_or_null
+
+
+def yaw_offsets(search_yaw_rad: float, step_yaw_rad: float) -> np.ndarray:
+    """Heading offsets k * step for |k * step| <= search (a 1e-9 rad slack absorbs rounding)."""
+    n = int(np.floor(search_yaw_rad / step_yaw_rad + 1e-9))
+    return np.arange(-n, n + 1) * step_yaw_rad
+
+
+def xy_shifts(search_xy_cells: int) -> np.ndarray:
+    """(S, 2) int cell shifts (di, dj), di and dj in -n..n, di varying fastest."""
+    n = int(search_xy_cells)
+    dj, di = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
+    return np.stack([di.ravel(), dj.ravel()], axis=1)
+
+
+def pose_candidates(thesis_cfg, cell_size_m: float) -> np.ndarray:
+    """(K, 3) candidate offsets [dx m, dy m, dyaw rad], ordered yaw-major then shift (as scored).
+
+    Defaults: 7 headings x 9 shifts = 63 candidates.
+    """
+    yaws = yaw_offsets(thesis_cfg.search_yaw_rad, thesis_cfg.step_yaw_rad)
+    sh = xy_shifts(thesis_cfg.search_xy_cells) * float(cell_size_m)
+    out = np.empty((len(yaws), len(sh), 3))
+    out[:, :, 0:2] = sh[None]
+    out[:, :, 2] = yaws[:, None]
+    return out.reshape(-1, 3)
+
+
+def rotation_about(anchor_xy: np.ndarray, dyaw: np.ndarray) -> np.ndarray:
+    """(K, 3) SE(2) transforms rotating by dyaw about the world point ``anchor_xy``."""
+    dyaw = np.asarray(dyaw, dtype=float)
+    c, s = np.cos(dyaw), np.sin(dyaw)
+    ax, ay = float(anchor_xy[0]), float(anchor_xy[1])
+    return np.stack([ax - (c * ax - s * ay), ay - (s * ax + c * ay), dyaw], axis=-1)
+
+
+def score_candidates(stm_stack: np.ndarray, ltm_padded: np.ndarray, shifts: np.ndarray,
+                     cells: str = "known") -> tuple[np.ndarray, np.ndarray]:
+    """Score every (heading, shift) candidate: (sum |P_LTM - P_STM| over shared known cells, shared count).
+
+    stm_stack: (Ky, H, W) STM log-odds, one window per heading offset, element [0, 0] at global (i0, j0).
+    ltm_padded: (H + 2n, W + 2n) LTM log-odds from global (i0 - n, j0 - n), n = max |shift|.
+    shifts: (S, 2) (di, dj): the STM cell (i, j) is compared with the LTM cell (i + di, j + dj).
+    Returns two (Ky, S) arrays. A cell is known when its log-odds is non-zero. ``cells="occupied"``
+    keeps only the shared cells that at least one of the two maps holds as occupied (p > 0.5).
+    """
+    ky, h, w = stm_stack.shape
+    n = int(np.abs(shifts).max()) if len(shifts) else 0
+    if ltm_padded.shape != (h + 2 * n, w + 2 * n):
+        raise ValueError(f"ltm_padded has shape {ltm_padded.shape}, expected {(h + 2 * n, w + 2 * n)}")
+    L = np.stack([ltm_padded[n + dj:n + dj + h, n + di:n + di + w] for di, dj in shifts])   # (S, H, W)
+    known_l = L != 0.0
+    p_l = logodds_to_prob(L)
+    known_s = stm_stack != 0.0
+    p_s = logodds_to_prob(stm_stack)
+    if cells == "common":
+        # The same cells for every shift: known in the STM and in the LTM under all shifts, so the
+        # set of compared cells does not change with the translation (no selection bias).
+        both = np.broadcast_to((known_s & known_l.all(axis=0)[None])[:, None], (ky, len(shifts), h, w))
+        diff = np.abs(p_l[None] - p_s[:, None])
+        return np.where(both, diff, 0.0).sum(axis=(2, 3)), both.sum(axis=(2, 3))
+    both = known_s[:, None] & known_l[None]                                           # (Ky, S, H, W)
+    if cells == "occupied":
+        both &= (L > 0.0)[None] | (stm_stack > 0.0)[:, None]
+    elif cells == "ltm_occupied":
+        both &= (L > 0.0)[None]
+    elif cells != "known":
+        raise ValueError(f"cells must be 'known', 'occupied' or 'ltm_occupied', got {cells!r}")
+    diff = np.abs(p_l[None] - p_s[:, None])
+    score = np.where(both, diff, 0.0).sum(axis=(2, 3))
+    overlap = both.sum(axis=(2, 3))
+    return score, overlap
+
+
+def choose_candidate(score: np.ndarray, overlap: np.ndarray, yaws: np.ndarray, shifts: np.ndarray,
+                     mode: str = "mean", min_overlap_cells: int = 1, min_relative_improvement: float = 0.0
+                     ) -> Optional[tuple[int, int]]:
+    """(heading index, shift index) of the best valid candidate, or None if none shares enough cells.
+
+    Valid: overlap >= min_overlap_cells (>= 1, so a candidate with no overlap never wins). Best: the
+    smallest score ("sum") or score / overlap ("mean"); among equal scores (1e-12 relative) the smallest
+    offset (|di| + |dj| + |dyaw| / max|dyaw| ordering, zero offset first). If the zero offset is valid
+    and the best beats it by less than ``min_relative_improvement`` (a fraction of its metric), the zero
+    offset is kept (hysteresis against noise-driven corrections).
+    """
+    if min_overlap_cells < 1:
+        raise ValueError("min_overlap_cells must be >= 1: a candidate with no overlap must never win")
+    valid = overlap >= min_overlap_cells
+    if not valid.any():
+        return None
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if mode == "mean":
+            metric = score / overlap
+        elif mode == "sum":
+            metric = score.astype(float)
+        elif mode == "agreement":
+            metric = score - 0.5 * overlap
+        else:
+            raise ValueError(f"mode must be 'mean', 'sum' or 'agreement', got {mode!r}")
+    metric = np.where(valid, metric, np.inf)
+    best = metric.min()
+    tied = valid & (metric <= best + 1e-12 * max(1.0, abs(best)))
+    ymax = max(float(np.abs(yaws).max()), 1e-12) if len(yaws) else 1.0
+    size = (np.abs(yaws)[:, None] / ymax) + np.abs(shifts).sum(axis=1)[None, :]
+    size = np.where(tied, size, np.inf)
+    k = int(np.argmin(size))
+    if min_relative_improvement > 0.0:
+        zy = int(np.argmin(np.abs(yaws)))
+        zs = int(np.flatnonzero((shifts == 0).all(axis=1))[0])
+        if valid[zy, zs] and metric[zy, zs] - best <= min_relative_improvement * abs(metric[zy, zs]):
+            return zy, zs
+    return divmod(k, shifts.shape[0])
+
+
+def stm_groups(echo_used: np.ndarray, used: np.ndarray, maturity: int) -> list[np.ndarray]:
+    """Reading indices of each STM: consecutive used readings, closed when ``maturity`` echo readings
+    are in (the reading that completes the count belongs to the closing STM). The last may be immature."""
+    idx = np.flatnonzero(used)
+    if len(idx) == 0:
+        return []
+    e = echo_used[idx].astype(np.int64)
+    before = np.cumsum(e) - e                      # echo readings strictly before each one
+    gid = before // maturity
+    cuts = np.flatnonzero(np.diff(gid)) + 1
+    return np.split(idx, cuts)
+
+
+def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:
+    """Continuous localisation (see the module docstring); poses at every odometry stamp + final map."""
+    prog = progress_or_null(progress)
+    tcfg = config.thesis
+    c = float(config.grid.cell_size_m)
+    t_start = time.perf_counter()
+    proj = ReadingProjector(recording, config)
+    odom_r = recording.reading_poses()
+    echo_used = proj.used & proj.echo
+    groups = stm_groups(echo_used, proj.used, tcfg.maturity_readings)
+    yaws = yaw_offsets(tcfg.search_yaw_rad, tcfg.step_yaw_rad)
+    shifts = xy_shifts(tcfg.search_xy_cells)
+    n_sh = int(tcfg.search_xy_cells)
+    zero_y = int(np.argmin(np.abs(yaws)))
+    zero_s = int(np.flatnonzero((shifts == 0).all(axis=1))[0])
+
+    ltm = new_grid(config)
+    C = np.zeros(3)                               # correction: corrected = C (+) odom
+    corrected_r = odom_r.copy()
+    seg_t: list[float] = []                       # start time of each STM, and its correction
+    seg_C: list[np.ndarray] = []
+    n_corr = n_noov = n_empty = n_immature = 0
+    offsets = []
+    t_reg = 0.0
+    for g, ridx in enumerate(groups):
+        poses = compose(C[None], odom_r[ridx])
+        mature = int(echo_used[ridx].sum()) >= tcfg.maturity_readings
+        if ltm.empty or not ltm.known().any():
+            proj.integrate(ltm, ridx, poses)       # the first STM initialises the LTM
+        else:
+            t0 = time.perf_counter()
+            n = len(ridx)
+            D_y = rotation_about(poses[0, :2], yaws)                          # (Ky, 3)
+            stacked = compose(D_y[:, None, :], poses[None, :, :]).reshape(-1, 3)
+            k, i, j, dl = proj.cells(np.tile(ridx, len(yaws)), stacked)
+            D = np.zeros(3)
+            choice = None
+            if len(i) == 0:
+                n_empty += 1
+            else:
+                cand = k // n
+                i0, j0 = int(i.min()), int(j.min())
+                w, h = int(i.max()) - i0 + 1, int(j.max()) - j0 + 1
+                stm = np.bincount((cand * h + (j - j0)) * w + (i - i0), weights=dl,
+                                  minlength=len(yaws) * h * w).reshape(len(yaws), h, w)
+                if mature:
+                    ltm_pad = ltm.window(i0 - n_sh, j0 - n_sh, w + 2 * n_sh, h + 2 * n_sh)
+                    score, overlap = score_candidates(stm, ltm_pad, shifts, tcfg.score_cells)
+                    choice = choose_candidate(score, overlap, yaws, shifts, tcfg.score, tcfg.min_overlap_cells,
+                                              tcfg.min_relative_improvement)
+                    if choice is None:
+                        n_noov += 1
+                else:
+                    n_immature += 1
+                y, s = choice if choice is not None else (zero_y, zero_s)
+                di, dj = (int(v) for v in shifts[s])
+                D = compose(np.array([di * c, dj * c, 0.0]), D_y[y])
+                ltm.add_window(i0 + di, j0 + dj, stm[y])
+                if (y, s) != (zero_y, zero_s):
+                    n_corr += 1
+                if choice is not None:
+                    offsets.append((np.hypot(di * c, dj * c), abs(float(yaws[y]))))
+            C = compose(D, C)
+            t_reg += time.perf_counter() - t0
+        corrected_r[ridx] = compose(C[None], odom_r[ridx])
+        seg_t.append(float(recording.range_t[ridx[0]]))
+        seg_C.append(C.copy())
+        prog(g + 1, len(groups), "continuous localisation")
+
+    # Correction in force at any time: that of the last STM started at or before it.
+    def correction_at(t: np.ndarray) -> np.ndarray:
+        if not seg_t:
+            return np.zeros((len(t), 3))
+        k = np.searchsorted(np.asarray(seg_t), t, side="right") - 1
+        Cs = np.vstack([np.zeros((1, 3)), np.asarray(seg_C)])
+        return Cs[k + 1]
+
+    poses = compose(correction_at(recording.odom_t), recording.odom_pose)
+    unused = ~proj.used
+    if unused.any():
+        corrected_r[unused] = compose(correction_at(recording.range_t[unused]), odom_r[unused])
+    t_loc = time.perf_counter()
+    grid, counts = render_grid(recording, corrected_r, config)
+    t_end = time.perf_counter()
+    counts = dict(counts)
+    counts.update({"stm_count": len(groups), "corrections": n_corr, "stm_no_overlap": n_noov,
+                   "stm_empty": n_empty, "stm_immature": n_immature})
+    off = np.asarray(offsets) if offsets else np.zeros((0, 2))
+    extra = {
+        "stm_count": len(groups),
+        "corrections": n_corr,
+        "stm_no_overlap": n_noov,
+        "mean_abs_offset_m": float(off[:, 0].mean()) if len(off) else 0.0,
+        "mean_abs_offset_yaw_rad": float(off[:, 1].mean()) if len(off) else 0.0,
+        "final_correction": [float(v) for v in C],
+        "candidates": int(len(yaws) * len(shifts)),
+    }
+    return BackendResult(backend="thesis", t=recording.odom_t.copy(), poses=poses, grid=grid, counts=counts,
+                         timings_s={"localisation": t_loc - t_start, "registration": t_reg,
+                                    "render_map": t_end - t_loc}, extra=extra)
