@@ -1,1 +1,1 @@
-"""evaluation"""
+"""evaluation: the sonar simulator with ground truth (``evaluation.sim``) and the metrics (``evaluation.metrics``)."""
