@@ -1,0 +1,154 @@
+"""What a log holds, and what ``sonarslam map`` would take from it (``sonarslam inspect FILE``).
+
+``inspect_log(path, fmt=None, ring=None, options=None) -> dict`` has
+- ``format`` (the reader chosen) and ``path``;
+- ``contents``: for ROS logs the topics (type, count, rate), for text logs the record types and counts;
+- ``recording``: what the reader makes of it (odometry count, duration, readings per sensor, reading rate,
+  no-echo share, ring, rejected counts, units converted, the reader's notes), or ``error`` with the
+  reader's message when the log does not load as it is;
+``format_inspection(d) -> str`` renders it for a terminal.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+from .readers import detect_format, load_recording
+from .recording import RecordingError, Ring
+
+
+def _contents(path: Path, fmt: str) -> dict[str, Any]:
+    if fmt in ("rosbag", "mcap"):
+        from .formats.rosbag import BagSource, RosOptions, choose_topics
+        try:
+            with BagSource(path) as src:
+                dur = src.duration_s
+                topics = [{"topic": t.name, "type": t.msgtype, "count": t.count,
+                           "rate_hz": round(t.count / dur, 3) if dur > 0 else None} for t in src.topics()]
+                out: dict[str, Any] = {"kind": "ros topics", "topics": topics, "start_s": src.start_s,
+                                       "duration_s": dur}
+                try:
+                    plan = choose_topics(src, RosOptions())
+                    out["default_topics"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in plan.items()}
+                except RecordingError as e:
+                    out["default_topics_error"] = str(e)
+                return out
+        except RecordingError as e:
+            return {"kind": "ros topics", "error": str(e)}
+    if fmt in ("carmen", "player") or fmt.startswith(("udacity", "crazyflie", "hobby")) or fmt == "columns":
+        from .formats import read_text_lines
+        counts: Counter = Counter()
+        try:
+            lines = read_text_lines(path)
+        except RecordingError as e:
+            return {"kind": "text records", "error": str(e)}
+        for line in lines:
+            w = line.split()
+            if not w or w[0].startswith("#"):
+                continue
+            if fmt == "carmen":
+                counts[w[0]] += 1
+            elif fmt == "player" and len(w) >= 7:
+                counts[f"{w[3]}:{w[4]} {int(w[5])}:{int(w[6])}"] += 1
+            else:
+                counts["rows"] += 1
+        return {"kind": "text records", "records": dict(counts)}
+    if fmt == "matlab":
+        import scipy.io
+        try:
+            return {"kind": "matlab variables",
+                    "variables": {k: list(np.shape(v)) for k, v in scipy.io.loadmat(path).items()
+                                  if not k.startswith("__")}}
+        except Exception as e:  # noqa: BLE001
+            return {"kind": "matlab variables", "error": str(e)}
+    return {"kind": "unknown"}
+
+
+def inspect_log(path: str | Path, fmt: Optional[str] = None, ring: Optional[Ring] = None,
+                options: Optional[dict] = None) -> dict[str, Any]:
+    """Describe a log (see the module docstring). Never raises for a log that fails to load: the reader's
+    error is returned in ``recording.error``; an unknown format or a missing file still raises."""
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(f"{path}: file does not exist")
+    fmt = fmt or detect_format(path)
+    d: dict[str, Any] = {"path": str(path), "format": fmt, "contents": _contents(path, fmt)}
+    try:
+        rec = load_recording(path, ring=ring, fmt=fmt, options=options)
+    except RecordingError as e:
+        d["recording"] = {"error": str(e)}
+        return d
+    per = np.bincount(rec.range_sensor, minlength=len(rec.ring)) if rec.n_readings else np.zeros(len(rec.ring))
+    dur = rec.duration_s
+    no_echo = float(np.isnan(rec.range_m).mean()) if rec.n_readings else 0.0
+    echo = rec.range_m[np.isfinite(rec.range_m)]
+    d["recording"] = {
+        "odometry_poses": int(len(rec.odom_t)),
+        "odometry_rate_hz": round((len(rec.odom_t) - 1) / (rec.odom_t[-1] - rec.odom_t[0]), 3)
+        if len(rec.odom_t) > 1 and rec.odom_t[-1] > rec.odom_t[0] else None,
+        "start_s": float(min(rec.odom_t[0], rec.range_t[0] if rec.n_readings else rec.odom_t[0])),
+        "duration_s": round(dur, 3),
+        "odometry_path_m": round(float(np.sum(np.hypot(*np.diff(rec.odom_pose[:, :2], axis=0).T))), 3),
+        "readings": int(rec.n_readings),
+        "readings_per_sensor": [int(x) for x in per],
+        "reading_rate_hz": round(rec.n_readings / dur, 3) if dur > 0 else None,
+        "no_echo_fraction": round(no_echo, 4),
+        "range_m": ([round(float(np.min(echo)), 3), round(float(np.median(echo)), 3), round(float(np.max(echo)), 3)]
+                    if len(echo) else None),
+        "ring": {"name": rec.ring.name, "sensors": len(rec.ring),
+                 "yaw_deg": [round(float(np.degrees(s.yaw_rad)), 1) for s in rec.ring.sensors],
+                 "max_range_m": [round(s.max_range_m, 3) for s in rec.ring.sensors]},
+        "ground_truth_poses": int(len(rec.truth_t)) if rec.truth_t is not None else 0,
+        "rejected": dict(rec.rejected),
+        "metadata": {k: v for k, v in rec.metadata.items() if k != "world"},
+    }
+    return d
+
+
+def format_inspection(d: dict[str, Any]) -> str:
+    """A terminal rendering of ``inspect_log``'s dict."""
+    out = [f"{d['path']}  (format: {d['format']})"]
+    c = d.get("contents", {})
+    if "error" in c:
+        out.append(f"  contents: error: {c['error']}")
+    elif c.get("kind") == "ros topics":
+        out.append(f"  {len(c['topics'])} topics, {c['duration_s']:.1f} s")
+        for t in c["topics"]:
+            rate = f"{t['rate_hz']:.2f} Hz" if t["rate_hz"] is not None else "-"
+            out.append(f"    {t['topic']:40s} {t['type']:36s} {t['count']:8d}  {rate}")
+        if "default_topics" in c:
+            out.append(f"  map would use: {c['default_topics']}")
+        elif "default_topics_error" in c:
+            out.append(f"  default topics: {c['default_topics_error']}")
+    elif c.get("kind") == "text records":
+        out.append("  records: " + ", ".join(f"{k} {v}" for k, v in sorted(c["records"].items())))
+    elif c.get("kind") == "matlab variables":
+        out.append("  variables: " + ", ".join(f"{k} {v}" for k, v in c["variables"].items()))
+    r = d.get("recording", {})
+    if "error" in r:
+        out.append(f"  does not load as it is: {r['error']}")
+        return "\n".join(out)
+    rate = f", {r['odometry_rate_hz']} Hz" if r["odometry_rate_hz"] else ""
+    out.append(f"  odometry: {r['odometry_poses']} poses{rate}, path {r['odometry_path_m']} m, "
+               f"duration {r['duration_s']} s")
+    out.append(f"  readings: {r['readings']} ({r['reading_rate_hz']} /s), per sensor {r['readings_per_sensor']}, "
+               f"no echo {100 * r['no_echo_fraction']:.1f} %, range min/median/max {r['range_m']} m")
+    ring = r["ring"]
+    out.append(f"  ring: {ring['name']} ({ring['sensors']} sensors, yaw {ring['yaw_deg']} deg, "
+               f"max range {ring['max_range_m']} m)")
+    if r["ground_truth_poses"]:
+        out.append(f"  ground truth: {r['ground_truth_poses']} poses")
+    if r["rejected"]:
+        out.append(f"  refused by the reader: {r['rejected']}")
+    md = r["metadata"]
+    units = md.get("units_converted_from")
+    if units:
+        out.append(f"  units converted from: {units}")
+    for k, v in md.items():
+        if k in ("units_converted_from", "source"):
+            continue
+        out.append(f"  {k}: {v}")
+    return "\n".join(out)
