@@ -53,6 +53,21 @@ def _progress(description: str) -> Iterator:
         yield update
 
 
+def _reader_options(items: Optional[list[str]]) -> dict:
+    """``--reader-option key=value`` (repeatable) to a dict; values parsed as YAML scalars."""
+    import yaml
+    out: dict = {}
+    for it in items or []:
+        if "=" not in it:
+            raise CliError(f"--reader-option {it!r}: expected key=value")
+        k, v = it.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+READER_OPTION_HELP = "Reader option key=value (repeatable), e.g. time_source=line_order, laser_offset_m=0.04."
+
+
 def _load_config(config_path: Optional[Path], backend: Optional[str], online: bool = False):
     from sonarslam.pipeline.config import Config, apply_overrides, load_config
     cfg = load_config(config_path) if config_path else Config()
@@ -89,6 +104,7 @@ def map_cmd(log: Path = typer.Argument(..., help="Log to map (a Recording .mcap,
             ring: Optional[str] = typer.Option(None, help="Ring preset or YAML file: supplies or overrides the geometry."),
             config: Optional[Path] = typer.Option(None, "--config", "-c", help="Config YAML (see `config dump`)."),
             fmt: Optional[str] = typer.Option(None, "--format", help="Log format, if not clear from the name."),
+            reader_option: Optional[list[str]] = typer.Option(None, "--reader-option", help=READER_OPTION_HELP),
             online: bool = typer.Option(False, "--online", help="Graph back-end: incremental ISAM2 in time order.")):
     """Map a log: writes map.yaml/.pgm/.png, trajectory.tum, summary.json and config.yaml into OUTPUT."""
     with _errors():
@@ -96,13 +112,30 @@ def map_cmd(log: Path = typer.Argument(..., help="Log to map (a Recording .mcap,
         from sonarslam.pipeline.rings import load_ring
         from sonarslam.pipeline.run import map_recording, write_outputs
         cfg = _load_config(config, backend, online)
-        rec = load_recording(log, ring=load_ring(ring) if ring else None, fmt=fmt)
+        rec = load_recording(log, ring=load_ring(ring) if ring else None, fmt=fmt,
+                             options=_reader_options(reader_option))
         with _progress(f"map ({cfg.backend})") as progress:
             result = map_recording(rec, cfg, progress)
         summary = write_outputs(output, rec, result, cfg)
     rej = {k: v for k, v in summary["readings"].get("rejected", {}).items() if v}
     console.print(f"{cfg.backend}: {summary['readings'].get('used', 0)} readings used"
                   + (f", rejected {rej}" if rej else "") + f"; wrote {output}/")
+
+
+@app.command()
+def inspect(log: Path = typer.Argument(..., help="Any supported log."),
+            fmt: Optional[str] = typer.Option(None, "--format", help="Log format, if not clear from the file."),
+            ring: Optional[str] = typer.Option(None, help="Ring preset or YAML file: supplies or overrides the geometry."),
+            reader_option: Optional[list[str]] = typer.Option(None, "--reader-option", help=READER_OPTION_HELP),
+            as_json: bool = typer.Option(False, "--json", help="Print the description as JSON.")):
+    """Show what a log holds (topics or records, counts, duration, rate, ring, units) and what `map` would use."""
+    with _errors():
+        from sonarslam.pipeline.inspect_log import format_inspection, inspect_log
+        from sonarslam.pipeline.outputs import json_text
+        from sonarslam.pipeline.rings import load_ring
+        d = inspect_log(log, fmt=fmt, ring=load_ring(ring) if ring else None,
+                        options=_reader_options(reader_option))
+    typer.echo(json_text(d) if as_json else format_inspection(d), nl=not as_json)
 
 
 @app.command()

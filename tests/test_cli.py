@@ -21,7 +21,7 @@ def small_run(tmp_path_factory):
 
 
 def test_help_on_every_command():
-    for cmd in ([], ["simulate"], ["map"], ["evaluate"], ["demo"], ["config", "dump"]):
+    for cmd in ([], ["simulate"], ["map"], ["inspect"], ["evaluate"], ["demo"], ["config", "dump"]):
         r = runner.invoke(app, cmd + ["--help"])
         assert r.exit_code == 0 and "Usage" in r.output
 
@@ -70,15 +70,26 @@ def test_demo_small(tmp_path):
     (["map", "{d}/missing.mcap", "-o", "{d}/out"], "does not exist"),
     (["map", "{run}", "-o", "{d}/out", "--backend", "magic"], "backend"),
     (["map", "{run}", "-o", "{d}/out", "--config", "{d}/bad.yaml"], "cell_size_m"),
-    (["map", "{d}/notes.txt", "-o", "{d}/out"], "format"),
+    (["map", "{d}/notes.txt", "-o", "{d}/out"], "needs a description"),
+    (["map", "{d}/notes.bin", "-o", "{d}/out"], "--format"),
+    (["map", "{run}", "-o", "{d}/out", "--reader-option", "novalue"], "expected key=value"),
     (["map", "{d}/garbage.mcap", "-o", "{d}/out"], "not an MCAP file"),
 ])
 def test_bad_input_exits_2_and_writes_nothing(small_run, tmp_path, args, words):
     (tmp_path / "bad.yaml").write_text("grid: {cell_size_m: -0.1}\n")
     (tmp_path / "notes.txt").write_text("hello\n")
+    (tmp_path / "notes.bin").write_bytes(b"\x01\x02")
     (tmp_path / "garbage.mcap").write_bytes(b"\x00" * 100)
     argv = [a.format(d=tmp_path, run=small_run / "run.mcap") for a in args]
     r = runner.invoke(app, argv)
     assert r.exit_code == 2, r.output
     assert "error" in r.output and words in r.output
     assert not (tmp_path / "out").exists() and not (tmp_path / "x.mcap").exists()
+
+
+def test_inspect(small_run):
+    r = runner.invoke(app, ["inspect", str(small_run / "run.mcap")])
+    assert r.exit_code == 0, r.output
+    assert "/sonar/0" in r.output and "thesis-ez0-5" in r.output
+    r = runner.invoke(app, ["inspect", str(small_run / "run.mcap"), "--json"])
+    assert json.loads(r.output)["format"] == "mcap"
