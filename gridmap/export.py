@@ -1,8 +1,8 @@
 """Map export: ROS map_server YAML + trinary PGM, and a PNG image; and the map_server loader.
 
 The functions that build outputs are pure (they return bytes, text or arrays); ``pipeline`` writes the
-files. ``write_map_server`` and ``load_map_server`` are thin file wrappers (temp file + os.replace on
-write, so a failed export never leaves a half-written map).
+files atomically (``pipeline.outputs.write_map_server``). ``load_map_server`` is a thin reader for round
+trips and evaluation.
 
 map_server conventions (REFERENCE.md): binary PGM P5, free 254, occupied 0, unknown 205, the image's top
 row is the highest y; YAML ``image``, ``resolution`` [m/pixel], ``origin`` [x, y, yaw] of the lower-left
@@ -11,8 +11,6 @@ occ = 50/255 = 0.19608 > 0.196: unknown; with 0.25 it would reload as free), ``m
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Optional
 
@@ -194,30 +192,3 @@ def load_map_server(yaml_path: str | Path) -> tuple[np.ndarray, float, tuple[flo
     return tri, float(d["resolution"]), (float(o[0]), float(o[1]), float(o[2]))
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def write_map_server(grid: OccupancyGrid, yaml_path: str | Path, occupied_prob: float = 0.7,
-                     free_prob: float = 0.3, png_path: Optional[str | Path] = None) -> None:
-    """Write map.yaml + map.pgm (image named after the YAML stem) [+ a PNG], each via temp file + rename.
-
-    Everything is rendered in memory first, so a bad grid raises before any file is touched.
-    """
-    yp = Path(yaml_path)
-    pgm_name = yp.with_suffix(".pgm").name
-    pgm, text = to_map_server(grid, pgm_name, occupied_prob, free_prob)
-    png = png_bytes(png_image(grid)) if png_path is not None else None
-    _atomic_write(yp.parent / pgm_name, pgm)
-    if png is not None:
-        _atomic_write(Path(png_path), png)
-    _atomic_write(yp, text.encode("utf-8"))

@@ -177,6 +177,11 @@ def config_dump(config: Optional[Path] = typer.Option(None, "--config", "-c", he
         typer.echo(dump_config(_load_config(config, None)), nl=False)
 
 
+from sonarslam.evaluation.compare_cli import compare_command  # noqa: E402  (defined with the suite runner)
+
+app.command("compare")(compare_command)
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

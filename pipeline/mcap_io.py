@@ -18,9 +18,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, Iterable
@@ -31,6 +29,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from .outputs import atomic_open
 from .recording import Recording, RecordingError, Ring, Sensor, wrap_angle
 
 TOPIC_ODOM = "/odom"
@@ -141,61 +140,49 @@ def _msg_builders():
     return header, odometry, transform, range_msg
 
 
-def _atomic_target(path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    return os.fdopen(fd, "wb"), Path(tmp)
-
-
 def write_recording(rec: Recording, path: str | Path) -> None:
     """Write a Recording as MCAP (temp file + rename: a failure leaves no half file)."""
     path = Path(path)
     header, odometry, transform, range_msg = _msg_builders()
     T = typestore().types
-    f, tmp = _atomic_target(path)
-    try:
-        with f:
-            w = _RosMcapWriter(f)
-            t0_ns = _stamp_ns(min(rec.odom_t[0], rec.range_t[0] if rec.n_readings else rec.odom_t[0]))
-            w.channel(TOPIC_TF_STATIC, "tf2_msgs/msg/TFMessage", latched=True)
-            tfs = [transform(t0_ns, "base_link", f"sonar_{i}", s.x_m, s.y_m, s.yaw_rad)
-                   for i, s in enumerate(rec.ring.sensors)]
-            w.write(TOPIC_TF_STATIC, T["tf2_msgs/msg/TFMessage"](transforms=tfs), t0_ns)
-            w.channel(TOPIC_ODOM, "nav_msgs/msg/Odometry")
-            for i in range(len(rec.ring)):
-                w.channel(f"/sonar/{i}", "sensor_msgs/msg/Range")
-            if rec.truth_t is not None:
-                w.channel(TOPIC_TRUTH, "nav_msgs/msg/Odometry")
-            # Messages in time order, as a recorder writes them.
-            events: list[tuple[int, int, int]] = []  # (t_ns, kind, index); kind 0 odom, 1 range, 2 truth
-            events += [(_stamp_ns(t), 0, k) for k, t in enumerate(rec.odom_t)]
-            events += [(_stamp_ns(t), 1, k) for k, t in enumerate(rec.range_t)]
-            if rec.truth_t is not None:
-                events += [(_stamp_ns(t), 2, k) for k, t in enumerate(rec.truth_t)]
-            events.sort()
-            for t_ns, kind, k in events:
-                if kind == 0:
-                    x, y, yaw = rec.odom_pose[k]
-                    w.write(TOPIC_ODOM, odometry(t_ns, "odom", "base_link", x, y, yaw), t_ns)
-                elif kind == 1:
-                    i = int(rec.range_sensor[k])
-                    r = rec.range_m[k]
-                    w.write(f"/sonar/{i}", range_msg(t_ns, f"sonar_{i}", rec.ring.sensors[i],
-                                                     math.inf if np.isnan(r) else r), t_ns)
-                else:
-                    x, y, yaw = rec.truth_pose[k]
-                    w.write(TOPIC_TRUTH, odometry(t_ns, "map", "base_link", x, y, yaw), t_ns)
-            w.w.add_metadata(METADATA_NAME, {
-                "format_version": FORMAT_VERSION,
-                "ring_name": rec.ring.name,
-                "metadata_json": json.dumps(rec.metadata, sort_keys=True, default=_json_default),
-                "rejected_json": json.dumps(rec.rejected, sort_keys=True),
-            })
-            w.finish()
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "wb") as f:
+        w = _RosMcapWriter(f)
+        t0_ns = _stamp_ns(min(rec.odom_t[0], rec.range_t[0] if rec.n_readings else rec.odom_t[0]))
+        w.channel(TOPIC_TF_STATIC, "tf2_msgs/msg/TFMessage", latched=True)
+        tfs = [transform(t0_ns, "base_link", f"sonar_{i}", s.x_m, s.y_m, s.yaw_rad)
+               for i, s in enumerate(rec.ring.sensors)]
+        w.write(TOPIC_TF_STATIC, T["tf2_msgs/msg/TFMessage"](transforms=tfs), t0_ns)
+        w.channel(TOPIC_ODOM, "nav_msgs/msg/Odometry")
+        for i in range(len(rec.ring)):
+            w.channel(f"/sonar/{i}", "sensor_msgs/msg/Range")
+        if rec.truth_t is not None:
+            w.channel(TOPIC_TRUTH, "nav_msgs/msg/Odometry")
+        # Messages in time order, as a recorder writes them.
+        events: list[tuple[int, int, int]] = []  # (t_ns, kind, index); kind 0 odom, 1 range, 2 truth
+        events += [(_stamp_ns(t), 0, k) for k, t in enumerate(rec.odom_t)]
+        events += [(_stamp_ns(t), 1, k) for k, t in enumerate(rec.range_t)]
+        if rec.truth_t is not None:
+            events += [(_stamp_ns(t), 2, k) for k, t in enumerate(rec.truth_t)]
+        events.sort()
+        for t_ns, kind, k in events:
+            if kind == 0:
+                x, y, yaw = rec.odom_pose[k]
+                w.write(TOPIC_ODOM, odometry(t_ns, "odom", "base_link", x, y, yaw), t_ns)
+            elif kind == 1:
+                i = int(rec.range_sensor[k])
+                r = rec.range_m[k]
+                w.write(f"/sonar/{i}", range_msg(t_ns, f"sonar_{i}", rec.ring.sensors[i],
+                                                 math.inf if np.isnan(r) else r), t_ns)
+            else:
+                x, y, yaw = rec.truth_pose[k]
+                w.write(TOPIC_TRUTH, odometry(t_ns, "map", "base_link", x, y, yaw), t_ns)
+        w.w.add_metadata(METADATA_NAME, {
+            "format_version": FORMAT_VERSION,
+            "ring_name": rec.ring.name,
+            "metadata_json": json.dumps(rec.metadata, sort_keys=True, default=_json_default),
+            "rejected_json": json.dumps(rec.rejected, sort_keys=True),
+        })
+        w.finish()
 
 
 def _json_default(o):

@@ -7,12 +7,13 @@
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, Iterator
 
 import numpy as np
 
@@ -23,17 +24,35 @@ class OutputError(OSError):
     """An output could not be written or read back."""
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+def default_file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would give (0o666 less the umask); mkstemp makes 0o600."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
+    """Open a temp file beside ``path``; on success it replaces ``path``, on any error it is removed.
+
+    Readers of ``path`` see the old file or the whole new one, never a half-written one.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
+        with os.fdopen(fd, mode) as f:
+            yield f
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    with atomic_open(path, "wb") as f:
+        f.write(data)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -109,3 +128,17 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if len(bad):
         raise RecordingError(f"{path}: timestamps must increase (pose {bad[0] + 2} at {t[bad[0] + 1]})")
     return t, np.array(ps)
+
+
+def write_map_server(grid, yaml_path: str | Path, occupied_prob: float = 0.7, free_prob: float = 0.3,
+                     png_path: str | Path | None = None) -> None:
+    """Write map.yaml + its PGM (named after the YAML stem) [+ a PNG]; everything is rendered before the
+    first file is touched, each file is written atomically."""
+    from sonarslam.gridmap import export
+    yp = Path(yaml_path)
+    pgm, text = export.to_map_server(grid, yp.stem + ".pgm", occupied_prob, free_prob)
+    png = export.png_bytes(export.png_image(grid)) if png_path is not None else None
+    atomic_write_bytes(yp.parent / (yp.stem + ".pgm"), pgm)
+    if png is not None:
+        atomic_write_bytes(Path(png_path), png)
+    atomic_write_text(yp, text)

@@ -9,7 +9,8 @@ import pytest
 import yaml
 
 from sonarslam.gridmap import (MapFormatError, OccupancyGrid, load_map_server, parse_pgm, png_bytes, png_image,
-                               to_map_server, trinary_from_image, write_map_server)
+                               to_map_server, trinary_from_image)
+from sonarslam.pipeline.outputs import write_map_server
 
 DATA = Path(__file__).parent / "data"
 

@@ -67,3 +67,27 @@ def test_bad_config(tmp_path, text, words):
         load_config(p)
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(tmp_path / "missing.yaml")
+
+
+def test_atomic_outputs_have_normal_permissions(tmp_path):
+    import os
+    import stat
+
+    from sonarslam.pipeline.outputs import atomic_write_text
+    atomic_write_text(tmp_path / "a.txt", "x")
+    mode = stat.S_IMODE(os.stat(tmp_path / "a.txt").st_mode)
+    mask = os.umask(0)
+    os.umask(mask)
+    assert mode == 0o666 & ~mask        # not mkstemp's 0o600
+    assert [p.name for p in tmp_path.iterdir()] == ["a.txt"]   # no temp file left
+
+
+def test_atomic_open_failure_keeps_the_old_file(tmp_path):
+    from sonarslam.pipeline.outputs import atomic_open
+    p = tmp_path / "f.bin"
+    p.write_bytes(b"old")
+    with pytest.raises(RuntimeError):
+        with atomic_open(p) as f:
+            f.write(b"half")
+            raise RuntimeError("crash")
+    assert p.read_bytes() == b"old" and len(list(tmp_path.iterdir())) == 1

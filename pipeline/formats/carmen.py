@@ -35,8 +35,6 @@ line written just before each NEFF line carries an unset stamp; it is refused an
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, Optional
@@ -402,12 +400,5 @@ def write(rec: Recording, path: Path | str) -> None:
         else:
             rs = " ".join(f"{v:.4f}" for v in grid[k])
             lines.append(f"SONAR {2 * halves[0]:.6f} {n} {rs} {geom} {t:.6f} sonarslam {t:.6f}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write("\n".join(lines) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from ..outputs import atomic_write_text
+    atomic_write_text(path, "\n".join(lines) + "\n")
