@@ -181,6 +181,10 @@ from sonarslam.evaluation.compare_cli import compare_command  # noqa: E402  (def
 
 app.command("compare")(compare_command)
 
+from sonarslam.pipeline.robot_client import robot_app  # noqa: E402  (the robot server's client)
+
+app.add_typer(robot_app, name="robot")
+
 
 def main() -> None:  # pragma: no cover - console entry
     app()

@@ -21,9 +21,17 @@ add_library(robot_core STATIC
   src/controller.cpp
   src/sim_runner.cpp
   src/rt_loop.cpp
+  src/sonar_packet.cpp
+  src/serial_sonar.cpp
+  src/json.cpp
+  src/mcap_writer.cpp
+  src/recorder.cpp
+  src/sonar_ring.cpp
+  src/robot_service.cpp
+  src/server.cpp
   src/app.cpp)
 target_include_directories(robot_core PUBLIC include)
-target_link_libraries(robot_core PUBLIC Threads::Threads)
+target_link_libraries(robot_core PUBLIC Threads::Threads util)
 
 # ComediHal is built whenever comedilib is installed (Debian libcomedi-dev), card or not.
 find_path(COMEDI_INCLUDE_DIR comedilib.h)
@@ -48,12 +56,20 @@ enable_testing()
 find_package(GTest REQUIRED)
 include(GoogleTest)
 set(ROBOT_TESTS test_odometry test_pi test_trajectory test_smc test_ekf_bank test_controller
-    test_hal test_app)
+    test_hal test_app test_sonar_packet test_recorder test_server)
 foreach(t ${ROBOT_TESTS})
   add_executable(${t} tests/${t}.cpp)
   target_link_libraries(${t} PRIVATE robot_core GTest::gtest_main)
-  gtest_discover_tests(${t} DISCOVERY_TIMEOUT 30)
+  if(t STREQUAL "test_server")
+    gtest_discover_tests(${t} DISCOVERY_TIMEOUT 30 PROPERTIES RUN_SERIAL TRUE)
+  else()
+    gtest_discover_tests(${t} DISCOVERY_TIMEOUT 30)
+  endif()
 endforeach()
+# test_server (above) runs serially: it measures the loop period under 50 monitors.
+# The shared packet vectors of the firmware spec (spec/packet_vectors.json).
+target_compile_definitions(test_sonar_packet PRIVATE
+  PACKET_VECTORS_JSON="${CMAKE_CURRENT_SOURCE_DIR}/../spec/packet_vectors.json")
 # Separate binary: it replaces global operator new to count allocations inside step().
 add_executable(test_no_alloc tests/test_no_alloc.cpp)
 target_link_libraries(test_no_alloc PRIVATE robot_core GTest::gtest)

@@ -8,7 +8,12 @@
 #ifdef ROBOT_HAVE_COMEDI
 #include "robot/comedi_hal.hpp"
 #endif
+#include <atomic>
+#include <csignal>
+
 #include "robot/controller.hpp"
+#include "robot/robot_service.hpp"
+#include "robot/server.hpp"
 #include "robot/rt_loop.hpp"
 #include "robot/sim_runner.hpp"
 
@@ -19,6 +24,9 @@ std::string usage() {
          "                    [--pose-fix-period S] [--no-monitoring]\n"
          "                    [--fault KIND:WHEEL:TIME_S[:MAGNITUDE]]...\n"
          "       robot-server --comedi /dev/comediN [--duration S] [--speed M_PER_S]\n"
+         "       robot-server --sim --serve --access FILE [--listen HOST:PORT] [--time-scale X]\n"
+         "                    [--world FILE | --sonar-serial DEV] [--record-dir DIR] [--watchdog S]\n"
+         "                    [--start-pose X,Y,YAW] [--seed N] [--pose-fix-period S]\n"
          "  KIND: radius_loss | motor_failure | encoder_stuck | bumper;  WHEEL: left | right\n";
 }
 
@@ -75,6 +83,31 @@ AppOptions parse_args(int argc, const char* const* argv) {
     else if (a == "--no-monitoring") o.monitoring = false;
     else if (a == "--help" || a == "-h") o.help = true;
     else if (a == "--comedi") o.comedi_device = value();
+    else if (a == "--serve") o.serve = true;
+    else if (a == "--access") o.access_file = value();
+    else if (a == "--world") o.world_file = value();
+    else if (a == "--sonar-serial") o.sonar_serial = value();
+    else if (a == "--record-dir") o.record_dir = value();
+    else if (a == "--time-scale") o.time_scale = parse_double(a, value(), 0.01, 1000);
+    else if (a == "--watchdog") o.watchdog_s = parse_double(a, value(), 0.05, 3600);
+    else if (a == "--listen") {
+      const std::string v = value();
+      const std::size_t c = v.rfind(':');
+      if (c == std::string::npos || c == 0)
+        throw std::invalid_argument("option --listen: '" + v + "' must be HOST:PORT");
+      o.listen_host = v.substr(0, c);
+      o.listen_port = static_cast<int>(parse_double(a + " PORT", v.substr(c + 1), 0, 65535));
+    } else if (a == "--start-pose") {
+      const std::string v = value();
+      std::size_t p0 = 0;
+      for (int k = 0; k < 3; ++k) {
+        const std::size_t p1 = k < 2 ? v.find(',', p0) : v.size();
+        if (p1 == std::string::npos)
+          throw std::invalid_argument("option --start-pose: '" + v + "' must be X,Y,YAW");
+        o.start_pose[k] = parse_double(a, v.substr(p0, p1 - p0), -1e4, 1e4);
+        p0 = p1 + 1;
+      }
+    }
     else if (a == "--duration") o.duration_s = parse_double(a, value(), 0.05, 1e6);
     else if (a == "--speed") o.speed_mps = parse_double(a, value(), 0.01, 0.5);
     else if (a == "--pose-fix-period") o.pose_fix_period_s = parse_double(a, value(), 0, 3600);
@@ -90,6 +123,10 @@ AppOptions parse_args(int argc, const char* const* argv) {
   }
   if (!o.help && o.sim == !o.comedi_device.empty())
     throw std::invalid_argument("exactly one of --sim or --comedi DEV is required");
+  if (o.serve && !o.sim) throw std::invalid_argument("option --serve: needs --sim (the DAQ server is not built)");
+  if (o.serve && o.access_file.empty()) throw std::invalid_argument("option --serve: needs --access FILE");
+  if (!o.world_file.empty() && !o.sonar_serial.empty())
+    throw std::invalid_argument("options --world and --sonar-serial: give one sonar source");
   return o;
 }
 
@@ -113,11 +150,70 @@ void print_loop(const LoopStats& ls, std::ostream& out) {
 }
 }  // namespace
 
+namespace {
+std::atomic<bool> g_quit{false};
+void on_signal(int) { g_quit = true; }
+
+int run_server(const AppOptions& o, std::ostream& out, std::ostream& err) {
+  AccessConfig access;
+  try {
+    access = load_access_config(o.access_file);
+  } catch (const std::exception& e) {
+    err << e.what() << "\n";
+    return 64;
+  }
+  ServiceOptions so;
+  so.time_scale = o.time_scale;
+  so.ctrl = ControllerConfig::thesis_defaults();
+  so.ctrl.monitoring = o.monitoring;
+  const double d = so.ctrl.robot.offset_d_m;
+  // The controller and the plant work on P; --start-pose gives the axle midpoint A.
+  const double p0[3] = {o.start_pose[0] + d * std::cos(o.start_pose[2]),
+                        o.start_pose[1] + d * std::sin(o.start_pose[2]), o.start_pose[2]};
+  for (int i = 0; i < 3; ++i) so.ctrl.initial_pose[i] = so.sim.initial_pose[i] = p0[i];
+  so.sim.robot = so.ctrl.robot;
+  so.sim.seed = o.seed;
+  so.sim.encoder_noise_std_counts = 0.5;
+  so.sim.slip_noise_std = 0.002;
+  so.sim.pose_fix_period_s = o.pose_fix_period_s;
+  for (std::size_t i = 0; i < o.faults.size(); ++i) so.sim.faults[i] = o.faults[i];
+  so.world_path = o.world_file;
+  so.sonar_serial = o.sonar_serial;
+  so.record_dir = o.record_dir;
+  so.watchdog_s = o.watchdog_s;
+  so.seed = o.seed;
+  so.rt_priority = 80;  // SCHED_FIFO for the control loop where permitted (else normal scheduling)
+  RobotService svc(so);
+  std::string msg;
+  if (!svc.start(msg)) {
+    err << "robot-server: " << msg << "\n";
+    return 2;
+  }
+  Server server(svc, access);
+  if (!server.listen(o.listen_host, o.listen_port, msg)) {
+    err << "robot-server: " << msg << "\n";
+    return 2;
+  }
+  std::signal(SIGINT, on_signal);
+  std::signal(SIGTERM, on_signal);
+  std::signal(SIGPIPE, SIG_IGN);
+  out << "robot-server listening on " << o.listen_host << ":" << server.port() << " (protocol "
+      << kProtocolVersion << ", time scale " << o.time_scale << ")" << std::endl;
+  server.run(g_quit);
+  svc.stop();
+  const Server::Stats st = server.stats();
+  out << "robot-server: stopped; " << st.accepted << " connections, " << st.auth_failures
+      << " authentication failures, " << st.errors_sent << " error replies" << std::endl;
+  return 0;
+}
+}  // namespace
+
 int run_app(const AppOptions& o, std::ostream& out, std::ostream& err) {
   if (o.help) {
     out << usage();
     return 0;
   }
+  if (o.serve) return run_server(o, out, err);
   ControllerConfig cfg = ControllerConfig::thesis_defaults();
   cfg.monitoring = o.monitoring;
   Trajectory traj(hallway_path(), SpeedProfile{o.speed_mps, 0.05});

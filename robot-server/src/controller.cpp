@@ -11,6 +11,7 @@ const char* mode_name(Mode m) {
     case Mode::kDone: return "done";
     case Mode::kBumperStop: return "bumper_stop";
     case Mode::kSafeStop: return "safe_stop";
+    case Mode::kEmergencyStop: return "emergency_stop";
   }
   return "?";
 }
@@ -82,6 +83,39 @@ void RobotController::clear_bumper_stop() {
     pi_[1].reset();
     smc_.reset();
   }
+}
+
+void RobotController::abort_trajectory() {
+  traj_ = nullptr;
+  if (mode_ == Mode::kTracking || mode_ == Mode::kDone) mode_ = Mode::kIdle;
+  smc_.reset();
+  smc_out_ = SmcOutput{};
+}
+
+void RobotController::emergency_stop() { mode_ = Mode::kEmergencyStop; }
+
+void RobotController::clear_stop() {
+  if (mode_ == Mode::kEmergencyStop || mode_ == Mode::kBumperStop || mode_ == Mode::kSafeStop) {
+    traj_ = nullptr;
+    mode_ = Mode::kIdle;
+    pi_[0].reset();
+    pi_[1].reset();
+    smc_.reset();
+  }
+}
+
+void RobotController::set_pi_gains(double kp, double ki) {
+  cfg_.pi.kp = kp;
+  cfg_.pi.ki = ki;
+  pi_[0] = PiController(cfg_.pi);
+  pi_[1] = PiController(cfg_.pi);
+}
+
+void RobotController::set_smc_params(const SmcParams& p) {
+  const double ts = cfg_.smc.ts_s;
+  cfg_.smc = p;
+  cfg_.smc.ts_s = ts;
+  smc_ = SlidingModeTracker(cfg_.smc);
 }
 
 void RobotController::reconfigure(std::size_t hyp) {
@@ -159,7 +193,8 @@ void RobotController::step(const HwState& s, HwCommand& cmd) {
   }
   if (mode_ != Mode::kTracking) wheel_ref_[0] = wheel_ref_[1] = 0;
   // 6. Inner PI loops, or motors off in the stop modes.
-  cmd.brake = (mode_ == Mode::kBumperStop || mode_ == Mode::kSafeStop);
+  cmd.brake = (mode_ == Mode::kBumperStop || mode_ == Mode::kSafeStop ||
+               mode_ == Mode::kEmergencyStop);
   for (int w = 0; w < 2; ++w) {
     if (cmd.brake) {
       pi_[w].reset();

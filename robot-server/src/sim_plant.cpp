@@ -123,4 +123,19 @@ bool SimPlant::write(double /*time_s*/, double /*period_s*/, const HwCommand& cm
   return true;
 }
 
+bool SimPlant::inject_fault(const SimFault& f) {
+  for (SimFault& slot : p_.faults) {
+    if (slot.type == FaultType::kNone) {
+      slot = f;
+      return true;
+    }
+  }
+  return false;
+}
+
+void SimPlant::clear_faults() {
+  for (SimFault& slot : p_.faults) slot = SimFault{};
+  frozen_[0] = frozen_[1] = false;
+}
+
 }  // namespace robot

@@ -21,6 +21,17 @@ struct AppOptions {
   std::vector<SimFault> faults;      // --fault KIND:WHEEL:TIME[:MAG], KIND in radius_loss,
                                      //   motor_failure, encoder_stuck, bumper; WHEEL left|right
   bool help = false;
+  // Server mode (issue 8): --serve with --sim; see spec/robot_protocol.md.
+  bool serve = false;                // --serve: wait for clients instead of running the hallway
+  std::string listen_host = "127.0.0.1";  // --listen HOST:PORT (port 0 = any free port)
+  int listen_port = 7654;
+  std::string access_file;           // --access FILE: tokens and limits (required with --serve)
+  double time_scale = 1.0;           // --time-scale X: simulated seconds per wall second
+  std::string world_file;            // --world FILE: beam-cone sonar model of this world
+  std::string sonar_serial;          // --sonar-serial DEV: the board's packets (pty or UART)
+  std::string record_dir;            // --record-dir DIR: one MCAP Recording per run
+  double watchdog_s = 1.0;           // --watchdog S: control silence that stops the motors
+  double start_pose[3] = {0, 0, 0};  // --start-pose X,Y,YAW: axle midpoint A at t = 0 (sim)
 };
 
 /// Parses argv; throws std::invalid_argument naming the option and the rule broken.

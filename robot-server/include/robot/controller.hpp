@@ -22,6 +22,8 @@ enum class Mode {
   kDone,        // trajectory finished: wheels held at zero speed
   kBumperStop,  // a bumper closed: motors off (latched until reset)
   kSafeStop,    // a fault without a reconfiguration (motor failure): motors off (latched)
+  kEmergencyStop,  // operator emergency stop, control watchdog or control client lost:
+                   // motors off (latched until clear_stop() or a new trajectory)
 };
 const char* mode_name(Mode m);
 
@@ -60,6 +62,16 @@ class RobotController {
   void step(const HwState& s, HwCommand& cmd);
   /// Clears a bumper stop (the thesis' operator action).
   void clear_bumper_stop();
+  /// Abandons the trajectory: wheels brought to zero speed by the PI loops (mode idle).
+  void abort_trajectory();
+  /// Motors off at once, latched (Mode::kEmergencyStop).  No allocation.
+  void emergency_stop();
+  /// Clears an emergency, bumper or safe stop: back to idle (the trajectory is dropped).
+  void clear_stop();
+  /// New PI gains for both wheel loops (integral states reset).
+  void set_pi_gains(double kp, double ki);
+  /// New sliding-mode parameters (ts_s keeps the tracking period).
+  void set_smc_params(const SmcParams& p);
 
   Mode mode() const { return mode_; }
   double time_s() const { return t_; }

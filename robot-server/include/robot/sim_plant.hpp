@@ -64,6 +64,11 @@ class SimPlant final : public HardwareInterface {
   double time_s() const { return t_; }
   /// Effective true radius of a wheel at the current time [m].
   double true_radius(int w) const;
+  /// Adds a fault at run time (its start_s is plant time; use time_s() for "now").  False if all
+  /// kMaxFaults slots are taken.
+  bool inject_fault(const SimFault& f);
+  /// Removes every fault (an encoder frozen by kEncoderStuck reports the wheel's true count again).
+  void clear_faults();
 
  private:
   void step(double dt);

@@ -57,6 +57,9 @@ class Trajectory {
   RefState sample(double t_s) const;
   double duration() const { return t_total_; }
   const Path& path() const { return path_; }
+  double start_time() const { return t0_; }
+  /// Moves the whole profile in time (the server starts a run at the loop's current time).
+  void set_start_time(double t0_s) { t0_ = t0_s; }
 
  private:
   Path path_;

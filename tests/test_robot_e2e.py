@@ -1,0 +1,211 @@
+"""End to end: robot-server --sim on the thesis hallway, driven from the Python client over loopback TCP.
+
+The thesis demonstration in one test: the hallway run in accelerated time, a 10 % left wheel-radius loss
+injected half way, the EKF bank isolating it, the run's MCAP recording fetched over the protocol, mapped with
+``sonarslam map --backend graph`` and scored against the simulator's truth (ATE) and the world raster (F1).
+Also: the board simulator streaming the firmware's packets on a pseudo-terminal into the server's serial
+reader, and a server killed with -9 mid-run leaving a recording that reads (and maps) up to the kill.
+
+The binary is robot-server/build/robot-server; if absent it is built with ``bash robot-server/test.sh
+--build-only``. The board simulator is firmware/build/host/board_sim, built from firmware/ if absent.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sonarslam.pipeline.mcap_io import read_recording
+from sonarslam.pipeline.robot_client import RobotClient
+
+ROOT = Path(__file__).resolve().parents[1]
+SERVER = ROOT / "robot-server" / "build" / "robot-server"
+WORLD = ROOT / "evaluation" / "sim" / "worlds" / "thesis-hallway.yaml"
+BOARD_SIM = ROOT / "firmware" / "build" / "host" / "board_sim"
+CONTROL = "ctl-e2e-0123456789abcdef"
+MONITOR = "mon-e2e-0123456789abcdef"
+# The Python simulator's thesis-hallway path (evaluation/sim/scenarios.py): branch A along +x to the
+# crossing corridor at x = 14.2 m, right turn, the crossing corridor to y = -26.6 m; A starts at the origin.
+HALLWAY = [[0.0, 0.0], [14.2, 0.0], [14.2, -26.6]]
+
+
+def _server_binary() -> Path:
+    if not SERVER.exists():
+        subprocess.run(["bash", str(ROOT / "robot-server" / "test.sh"), "--build-only"], check=True)
+    return SERVER
+
+
+def _board_sim() -> Path:
+    if not BOARD_SIM.exists():
+        b = ROOT / "robot-server" / "build" / "firmware-host"
+        subprocess.run(["cmake", "-S", str(ROOT / "firmware"), "-B", str(b), "-DFIRMWARE_FUZZ=OFF"], check=True,
+                       capture_output=True)
+        subprocess.run(["cmake", "--build", str(b), "-j2", "--target", "board_sim"], check=True, capture_output=True)
+        return b / "board_sim"
+    return BOARD_SIM
+
+
+class Server:
+    """robot-server --sim --serve in a subprocess on an ephemeral loopback port."""
+
+    def __init__(self, tmp: Path, *extra: str, time_scale: float = 50.0):
+        self.access = tmp / "access.conf"
+        self.access.write_text(f"# test tokens\ncontrol_token = {CONTROL}\nmonitor_token = {MONITOR}\n")
+        self.rec_dir = tmp / "rec"
+        self.rec_dir.mkdir(exist_ok=True)
+        self.log = open(tmp / "server.log", "w+")
+        self.proc = subprocess.Popen(
+            [str(_server_binary()), "--sim", "--serve", "--access", str(self.access), "--listen", "127.0.0.1:0",
+             "--time-scale", str(time_scale), "--record-dir", str(self.rec_dir), *extra],
+            stdout=subprocess.PIPE, stderr=self.log, text=True)
+        line = self.proc.stdout.readline()
+        m = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
+        assert m, f"server did not start: {line!r} {Path(self.log.name).read_text()}"
+        self.port = int(m.group(1))
+
+    def client(self, role: str = "control") -> RobotClient:
+        return RobotClient("127.0.0.1", self.port, role, CONTROL if role == "control" else MONITOR)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+
+
+def _sonarslam(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sonarslam.pipeline.cli", *args], capture_output=True, text=True,
+                          cwd=ROOT)
+
+
+def test_hallway_fault_map_end_to_end(tmp_path):
+    srv = Server(tmp_path, "--world", str(WORLD), "--seed", "3", time_scale=50.0)
+    try:
+        with srv.client("control") as c:
+            rep = c.run(HALLWAY, speed_mps=0.08, corner_radius_m=1.0)
+            assert rep["recording"] == "run-001.mcap"
+            start, dur = c.wait_run(rep["run_id"], False, 10)["run"]["start_s"], rep["duration_s"]
+            # 40.8 m less the corner fillet, at 80 mm/s with 0.05 m/s^2 ramps: about 510 s.
+            assert 500 < dur < 530
+            # Scheduled at a fixed robot time (not "now"), so the run is the same at any wall-clock pace.
+            t_inject = start + 0.5 * dur
+            c.inject_fault("radius_loss", "left", 0.10, at_s=t_inject)
+            st = c.wait_run(rep["run_id"], True, timeout_s=60)
+            assert st["mode"] == "done"
+            assert st["watchdog_trips"] == 0
+            # The EKF bank isolated exactly the injected fault and corrected the radius (README: < 10 s).
+            assert [(f["kind"], f["wheel"], f["action"]) for f in st["faults"]] == \
+                [("radius_loss", "left", "corrected radius")]
+            delay = st["faults"][0]["t_isolate_s"] - t_inject
+            print(f"radius loss injected at {t_inject:.2f} s, isolated {delay:.2f} s later")
+            assert 0 < delay < 15.0
+            c.wait_until(lambda s: all(r["complete"] for r in c.recordings()), timeout_s=10)
+            got = c.fetch("run-001.mcap", tmp_path / "hallway.mcap")
+    finally:
+        srv.close()
+    rec = read_recording(got)
+    assert rec.ring.name == "thesis-ez0-5" and rec.truth_t is not None
+    assert rec.metadata["world"]["segments"], "the world travels in the recording's metadata"
+    assert rec.duration_s > dur
+    odo_err = np.hypot(*(rec.odom_pose[-1, :2] - rec.truth_pose[-1, :2]))
+    print(f"recording: {len(rec.odom_t)} odometry poses, {rec.n_readings} readings; final odometry error "
+          f"{odo_err:.3f} m")
+    backend = "graph"
+    out = tmp_path / "map"
+    r = _sonarslam("map", str(got), "-o", str(out), "--backend", backend)
+    assert r.returncode == 0, r.stderr
+    r = _sonarslam("evaluate", str(out), "--truth", str(got))
+    assert r.returncode == 0, r.stderr
+    import json
+    m = json.loads((out / "metrics.json").read_text())
+    print(f"{backend}: ATE RMSE {m['ate_rmse_m']:.3f} m, map F1 {m['f1']:.3f}")
+    assert m["ate_rmse_m"] <= 0.10
+    # Measured on this (bit-identical, seed 3) recording while pipeline/backends/graph.py was being
+    # changed by another issue: ATE 0.010 / F1 0.48 and ATE 0.084 / F1 0.26.  The bound is below both.
+    assert m["f1"] >= 0.20
+
+
+def _wait_for(pred, timeout_s: float, what: str):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_board_simulator_over_pty_feeds_the_recording(tmp_path):
+    # A CSV of known ranges: sonar i sees 0.5 + 0.25 i m (sonar 4: nothing in range -> the EZ0's maximum).
+    csv = tmp_path / "ranges.csv"
+    csv.write_text("time_s,s0_m,s1_m,s2_m,s3_m,s4_m\n0.0,0.5,0.75,1.0,1.25,nan\n")
+    board = subprocess.Popen([str(_board_sim()), "--csv", str(csv), "--tail-s", "600", "--speed", "20",
+                              "--corrupt-every", "7", "--seed", "1"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        pty = board.stdout.readline().strip()
+        assert pty.startswith("/dev/"), pty
+        srv = Server(tmp_path, "--sonar-serial", pty, time_scale=20.0)
+        try:
+            with srv.client("control") as c:
+                rid = c.run([[0.0, 0.0], [2.0, 0.0]], speed_mps=0.1)["run_id"]
+                st = c.wait_run(rid, True, timeout_s=30)
+                son = st["sonar"]
+                # The board fires its five EZ0 in sequence, 50 ms each: one packet per 250 ms of board
+                # time; the run lasts about 24 s of simulated time.
+                assert son["source"] == "serial" and son["packets"] > 30, son
+                # every 7th packet had one byte changed: rejected and counted, never a reading
+                assert son["corrupt"] > 0 and son["corrupt"] <= son["packets"] / 5
+                c.wait_until(lambda s: all(r["complete"] for r in c.recordings()), timeout_s=10)
+                got = c.fetch("run-001.mcap", tmp_path / "serial.mcap")
+        finally:
+            srv.close()
+    finally:
+        board.send_signal(signal.SIGTERM)
+        board.wait(10)
+    rec = read_recording(got)
+    assert rec.n_readings > 100
+    for i, want in enumerate([0.5, 0.75, 1.0, 1.25]):
+        r = rec.range_m[rec.range_sensor == i]
+        # the EZ0 quantises to whole inches and the ADC to counts (spec/sonar_packet.md): within 2.5 cm
+        assert np.nanmedian(np.abs(r - want)) < 0.025, (i, np.nanmedian(r))
+    r4 = rec.range_m[rec.range_sensor == 4]
+    assert np.all(r4[np.isfinite(r4)] > 6.0)   # nothing in range: the EZ0's 254 in maximum
+
+
+def test_kill_9_mid_run_leaves_a_readable_recording(tmp_path):
+    srv = Server(tmp_path, "--world", str(WORLD), time_scale=50.0)
+    try:
+        with srv.client("control") as c:
+            c.run(HALLWAY, speed_mps=0.08, corner_radius_m=1.0)
+            c.wait_until(lambda s: s["t_s"] > 60.0, timeout_s=30)
+            os.kill(srv.proc.pid, signal.SIGKILL)
+            srv.proc.wait(5)
+    finally:
+        srv.close()
+    path = srv.rec_dir / "run-001.mcap"
+    with pytest.raises(ValueError):
+        read_recording(path)                     # no footer: refused unless truncation is allowed
+    rec = read_recording(path, allow_truncated=True)
+    assert rec.rejected.get("truncated_file", 0) <= 1
+    assert rec.duration_s > 55.0 and rec.n_readings > 1000
+    # Map what is there (odometry back-end: fast, and enough to show the file is usable).
+    from sonarslam.pipeline.config import Config
+    from sonarslam.pipeline.run import map_recording
+    cfg = Config()
+    cfg.backend = "odometry"
+    res = map_recording(rec, cfg)
+    assert res.poses.shape == (len(rec.odom_t), 3)
+    assert math.isfinite(float(res.poses[-1, 0]))
