@@ -174,3 +174,29 @@ def test_registry():
     assert get_backend("thesis") is th.run
     with pytest.raises(UnknownBackendError, match="unknown backend 'slam9'.*odometry.*thesis"):
         get_backend("slam9")
+
+
+# --- the localisation model range --------------------------------------------------------------------
+def test_localisation_range_overrides_only_the_registration_model():
+    cfg = Config()
+    assert th.localisation_config(cfg) is cfg                  # None: the shared 2 m cut, no copy
+    cfg.thesis.localisation_max_range_m = 4.5
+    loc = th.localisation_config(cfg)
+    assert loc.sonar_model.model_max_range_m == 4.5
+    assert cfg.sonar_model.model_max_range_m == 2.0             # the caller's config is untouched
+    # A wall 3 m ahead of a still robot: beyond the 2 m cut nothing is localised against (one STM, no
+    # registration), and the final map is rendered with the shared 2 m cut either way (same map).
+    ring = ring_from_name("pioneer-front8")
+    t = np.arange(0, 4.0, 0.1)
+    s = len(ring)
+    sp = compose(np.zeros((len(t) * s, 3)), np.tile(ring.poses(), (len(t), 1)))
+    wall = np.array([[3.2, -5.0, 3.2, 5.0]])
+    rng = ray_cast(sp[:, :2], np.stack([np.cos(sp[:, 2]), np.sin(sp[:, 2])], axis=1), wall)
+    rng[rng > 5.0] = np.nan
+    rec = Recording(t, np.zeros((len(t), 3)), np.repeat(t, s), np.tile(np.arange(s), len(t)), rng, ring)
+    base = th.run(rec, Config())
+    assert base.extra["stm_count"] == 0                        # every echo is >= 2 m: no STM at all
+    cfg.thesis.maturity_readings = 20
+    far = th.run(rec, cfg)
+    assert far.extra["stm_count"] > 1                          # the 3 m echoes now build STMs
+    np.testing.assert_array_equal(far.grid.logodds, base.grid.logodds)

@@ -34,6 +34,35 @@ occupied; ``common`` the cells shared under every shift (the compared set does n
 ``score``: ``sum`` (eq. 18), ``mean`` (sum / shared cells), ``agreement`` (sum - 0.5 x shared cells:
 agreeing cells lower it, contradicting ones raise it). ``min_relative_improvement`` adds hysteresis.
 
+Registration bias (measured; the open problem of this back-end). On ``thesis-hallway`` (seed 0, 45-reading
+STMs), with the recording's odometry replaced by the TRUE poses and each STM fused at its true pose, the
+zero offset is almost never the best of the 9 translations at zero heading offset (scripts: the lead's
+/tmp/th/diag3.py, diag4.py; this helper's /tmp/th2/bias*.py, not in the repository):
+
+- the chosen shift points BACKWARDS ALONG THE MOTION: driving +x (branch A) mean di = -0.85, dj = -0.09;
+  driving -y (crossing corridor) mean di = -0.09, dj = +0.93 (score "mean" over "occupied"; the same
+  for "known", LTM |log-odds| > 2, LTM occupied > 2, thresholded classes; 0-3 % zero). The bias turns
+  with the direction of motion, so it is not an index or lattice slip (that would be fixed in the world
+  frame). Against an LTM built from other viewpoints only (readings more than 3 s away, past AND future)
+  it flips sign (mean di = +0.8): the STM matches the viewpoints it overlaps with, not the walls.
+- Cause: with the 2 m model cut (``sonar_model.model_max_range_m``) and the ``thesis-ez0-5`` ring in a
+  2.7 m corridor only the +-60 deg sonars see the side walls, obliquely, so the echo comes from the cone
+  edge while region 1 paints the whole +-15 deg arc: most occupied STM cells are robot-fixed "phantom"
+  arc, and the cells the LTM knows around them come from the STMs just behind. Neither
+  ``beam_half_angle_rad`` = 7 deg (the thesis' beta), a longer STM, nor established-cell / class scores
+  remove it (di -0.58 .. -1.00 at 2 m).
+- The bias shrinks with a longer model range for the registration (``localisation_max_range_m``): mean
+  di (driving +x) 3 m -0.65, 4.5 m -0.21, 6.45 m (sensor max) +0.14 with 30 % zero choices. But in
+  closed loop (duration_scale 0.3, odometry ATE 0.017 m) thesis ATE is 0.196 m at 6.45 m (180 s) and
+  1.00 m at 4.5 m (52 s), so it is not the default.
+
+Full thesis-hallway, seed 0, odometry ATE 0.136 m, thesis ATE (m) by setting: default 4.27;
+maturity 200 0.915, 400 0.454; maturity 45 + min_relative_improvement 0.1 4.82; maturity 200 + 0.05 1.01;
+400 + 0.05 0.631; heading only (search_xy_cells 0) 1.47, with maturity 200 0.877; beta 7 deg 4.07,
+with maturity 200 1.38. None beats odometry: issue 2's "thesis beats odometry on thesis-hallway" is NOT
+met by this back-end. Defaults on the other runs (odometry / thesis ATE m): hallway seed 1 0.147 / 8.05,
+seed 2 0.166 / 7.20; thesis-room 0.191 / 3.22; loop 0.872 / 6.89; open-hall 0.218 / 0.958.
+
 Translations of exactly one cell map the lattice onto itself, so the 9 translations of one rotation are
 the same rasterised STM shifted by whole cells: each STM is rasterised 7 times (once per heading offset),
 and all 63 candidates are scored at once from those 7 windows.
@@ -185,13 +214,23 @@ def stm_groups(echo_used: np.ndarray, used: np.ndarray, maturity: int) -> list[n
     return np.split(idx, cuts)
 
 
+def localisation_config(config):
+    """``config`` itself, or (if ``thesis.localisation_max_range_m`` is set) a copy whose sonar model
+    keeps readings up to that range: the model used for the STMs and the LTM (not for the final map)."""
+    if config.thesis.localisation_max_range_m is None:
+        return config
+    loc = config.model_copy(deep=True)
+    loc.sonar_model.model_max_range_m = config.thesis.localisation_max_range_m
+    return loc
+
+
 def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:
     """Continuous localisation (see the module docstring); poses at every odometry stamp + final map."""
     prog = progress_or_null(progress)
     tcfg = config.thesis
     c = float(config.grid.cell_size_m)
     t_start = time.perf_counter()
-    proj = ReadingProjector(recording, config)
+    proj = ReadingProjector(recording, localisation_config(config))
     odom_r = recording.reading_poses()
     echo_used = proj.used & proj.echo
     groups = stm_groups(echo_used, proj.used, tcfg.maturity_readings)

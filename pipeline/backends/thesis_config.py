@@ -1,7 +1,7 @@
 """Configuration of the thesis back-end (continuous localisation, THESIS.md 4.1.2)."""
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -31,3 +31,9 @@ class ThesisConfig(BaseModel):
     # Hysteresis: keep the zero offset unless the best candidate beats its score by this fraction
     # (0 = the thesis: the best candidate always wins).
     min_relative_improvement: float = Field(0.0, ge=0.0, lt=1.0)
+    # Model range cut of the short-term maps and of the LTM used for registration; None = the shared
+    # ``sonar_model.model_max_range_m`` (the thesis' 2 m cut, the default). The final map always uses the
+    # shared cut, so that it compares with the other back-ends' maps. A longer cut (the sensor's 6.45 m)
+    # removes most of the registration bias against perfect poses but costs ~10x the time and did not
+    # beat odometry in closed loop (measured: see "Registration bias" in thesis.py).
+    localisation_max_range_m: Optional[float] = Field(None, gt=0.0)
