@@ -140,9 +140,12 @@ def test_radish_gmapping_logs():
     # intel-corrected prints times with %g: 2427 of 13631 kept ODOM lines repeat a stamp with another pose.
     p = dataset_path("radish_gmapping_corrected", "intel-corrected.log.gz")
     with pytest.raises(FormatError, match=r"repeat the previous stamp .* read with time_source=line_order"):
-        load_recording(p)
+        load_recording(p, options={"time_source": "ipc"})
     rec = load_recording(p, options={"time_source": "line_order"})
     assert rec.n_readings == 910 * 8 and len(rec.odom_t) == 14541
+    # the default (auto) falls back to line order by itself and says so
+    auto = load_recording(p)
+    assert auto.n_readings == rec.n_readings and "fell back to line order (2427 of" in auto.metadata["time_note"]
     # aces-corrected has usable stamps; GMapping's unset-stamp ODOM lines (one per scan) are counted.
     rec = load_recording(dataset_path("radish_gmapping_corrected", "aces-corrected.log.gz"))
     assert rec.rejected == {"gmapping_odom_unset_stamp": 440}

@@ -49,9 +49,20 @@ from . import FormatError, check_times, drop_repeated_odometry, make_recording, 
 KNOWN = ("ODOM", "FLASER", "RLASER", "ROBOTLASER1", "SONAR", "TRUEPOS", "PARAM")
 OPTIONS = {"flaser_angles": "auto", "laser_offset_m": None, "laser_max_range_m": 80.0,
            "laser_min_range_m": 0.1, "sonar_max_range_m": 5.0, "laser": None,
-           "time_source": "ipc"}
+           "time_source": "auto"}
 # time_source="line_order": synthetic time, one line = 0.1 s (not physical; keeps the file's order).
+# time_source="auto" (default): the log's ipc stamps, unless more than 10 % of the odometry records repeat
+# the previous stamp with another pose (stamps printed too coarsely, as in six of the Radish GMapping
+# logs): then line order, with the reason in metadata["time_note"]. time_source="ipc" makes that an error.
 LINE_PERIOD_S = 0.1
+
+
+class CoarseStampsError(FormatError):
+    """The log's stamps are too coarse to order its records (see time_source)."""
+
+    def __init__(self, msg: str, count: int, total: int):
+        super().__init__(msg)
+        self.count, self.total = count, total
 
 
 def looks_like_carmen(path: Path) -> bool:
@@ -144,7 +155,7 @@ def parse(path: Path | str, time_source: str = "ipc") -> dict[str, Any]:
     ``time_source="line_order"`` stamps every line with its line number * LINE_PERIOD_S instead of its
     ipc_timestamp (for logs whose stamps are broken, see ``read``)."""
     if time_source not in ("ipc", "line_order"):
-        raise FormatError(f"CARMEN reader option time_source={time_source!r}: must be ipc or line_order")
+        raise FormatError(f"CARMEN reader option time_source={time_source!r}: must be auto, ipc or line_order")
     path = Path(path)
     fname = path.name
     out: dict[str, Any] = {"odom": [], "odom_where": [], "truth": [], "truth_where": [],
@@ -213,6 +224,15 @@ def read(path: Path | str, ring: Optional[Ring] = None, **options) -> Recording:
         raise FormatError(f"unknown CARMEN reader option(s) {sorted(unknown)}; known: {sorted(OPTIONS)}")
     o = dict(OPTIONS)
     o.update(options)
+    if o["time_source"] == "auto":
+        try:
+            return read(path, ring, **{**options, "time_source": "ipc"})
+        except CoarseStampsError as e:
+            rec = read(path, ring, **{**options, "time_source": "line_order"})
+            rec.metadata["time_note"] = (f"time_source=auto fell back to line order ({e.count} of {e.total} "
+                                         f"odometry records repeat the previous stamp with another pose); "
+                                         + rec.metadata.get("time_note", ""))
+            return rec
     p = parse(path, o["time_source"])
     rejected: dict[str, int] = defaultdict(int)
     meta: dict[str, Any] = {"format": "carmen", "carmen_messages": dict(p["counts"]),
@@ -249,9 +269,9 @@ def read(path: Path | str, ring: Optional[Ring] = None, **options) -> Recording:
     ot, op, kept = drop_repeated_odometry(oa[:, 0], oa[:, 1:4], rep)
     if rep.get("odom_repeated_stamp", 0) > 0.1 * len(oa):
         first = where[int(np.flatnonzero(~kept)[0])]
-        raise FormatError(f"{first}: {rep['odom_repeated_stamp']} of {len(oa)} odometry records repeat the "
-                          f"previous stamp with another pose (first here): the stamps are too coarse or broken; "
-                          f"read with time_source=line_order")
+        raise CoarseStampsError(f"{first}: {rep['odom_repeated_stamp']} of {len(oa)} odometry records repeat "
+                                f"the previous stamp with another pose (first here): the stamps are too coarse "
+                                f"or broken; read with time_source=line_order", rep["odom_repeated_stamp"], len(oa))
     for k, v in rep.items():
         rejected[k] += v
     check_times(path, "ODOM", ot, [w for w, k in zip(where, kept) if k])
