@@ -12,7 +12,7 @@ occ = 50/255 = 0.19608 > 0.196: unknown; with 0.25 it would reload as free), ``m
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+
 
 import numpy as np
 import yaml

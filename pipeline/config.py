@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sonarslam.gridmap.config import GridConfig, SonarModelConfig
 
 from .backends.graph_config import GraphConfig
+from .yaml_file import load_yaml_file
 from .backends.thesis_config import ThesisConfig
 
 
@@ -56,12 +57,7 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any], source: str = "overr
 
 def load_config(path: str | Path) -> Config:
     p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"config file {p} does not exist")
-    try:
-        d = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise ConfigError(f"config file {p} is not valid YAML: {e}") from None
+    d = load_yaml_file(p, "config file", ConfigError)
     if d is not None and not isinstance(d, dict):
         raise ConfigError(f"config file {p}: the top level must be a mapping, got {type(d).__name__}")
     return config_from_dict(d, str(p))

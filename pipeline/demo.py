@@ -10,7 +10,7 @@ from .backends.base import ProgressFn, progress_or_null
 from .config import Config, apply_overrides
 from .evaluate import evaluate_arrays
 from .mcap_io import read_recording, write_recording
-from .outputs import atomic_write_text, json_text, write_json
+from .outputs import atomic_write_text, write_json
 from .run import map_recording, write_outputs
 
 
@@ -42,7 +42,7 @@ def run_demo(out_dir: str | Path, scenario: str = "thesis-hallway", seed: int = 
                      "f1": m.get("f1"), "time_s": elapsed, "readings": rec.n_readings})
     prog(len(names) + 1, len(names) + 1, "done")
     write_json(out / "results.json", {"scenario": scenario, "seed": seed, "rows": rows})
-    lines = [f"| backend | ATE RMSE [m] | RPE 1 m [m] | map F1 | time [s] |", "|---|---|---|---|---|"]
+    lines = ["| backend | ATE RMSE [m] | RPE 1 m [m] | map F1 | time [s] |", "|---|---|---|---|---|"]
     for r in rows:
         f1 = "-" if r["f1"] is None else f"{r['f1']:.3f}"
         lines.append(f"| {r['backend']} | {r['ate_rmse_m']:.3f} | {r['rpe_1m_trans_m']:.3f} | {f1} | {r['time_s']:.1f} |")

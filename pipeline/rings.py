@@ -31,8 +31,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import yaml
 
+from .yaml_file import load_yaml_file
 from .recording import RADIATION_INFRARED, RADIATION_ULTRASOUND, RecordingError, Ring, Sensor
 
 
@@ -126,11 +126,5 @@ def load_ring(name_or_path: str) -> Ring:
         return ring_from_name(name_or_path)
     p = Path(name_or_path)
     if p.suffix.lower() in (".yaml", ".yml") or p.exists():
-        if not p.exists():
-            raise RingError(f"ring file {p} does not exist")
-        try:
-            d = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as e:
-            raise RingError(f"ring file {p} is not valid YAML: {e}") from None
-        return ring_from_dict(d, str(p))
+        return ring_from_dict(load_yaml_file(p, "ring file", RingError), str(p))
     return ring_from_name(name_or_path)

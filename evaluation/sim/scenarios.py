@@ -28,7 +28,6 @@ into offices, pillars stand out of the walls, so scan matching has structure to 
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 

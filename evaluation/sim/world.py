@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 
 class WorldError(ValueError):
@@ -109,15 +108,9 @@ class World:
     @classmethod
     def load(cls, path: str | Path) -> "World":
         """Read a world YAML file (see the module docstring)."""
+        from sonarslam.pipeline.yaml_file import load_yaml_file
         p = Path(path)
-        if not p.exists():
-            raise WorldError(f"world file {p} does not exist")
-        try:
-            d = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as e:
-            raise WorldError(f"world file {p} is not valid YAML: {e}") from None
-        except UnicodeDecodeError as e:
-            raise WorldError(f"world file {p} is not UTF-8 text: {e}") from None
+        d = load_yaml_file(p, "world file", WorldError)
         return cls.from_dict(d, str(p))
 
     def to_dict(self) -> dict[str, Any]:
