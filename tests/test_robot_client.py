@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from sonarslam.pipeline.mcap_io import read_recording, write_recording
 from sonarslam.pipeline.robot_client import (RobotClient, RobotProtocolError, encode_frame, load_trajectory,
                                              parse_host, record_live, robot_app)
-from test_robot_e2e import CONTROL, MONITOR, WORLD, Server
+from test_robot_e2e import MONITOR, WORLD, Server
 
 
 @pytest.fixture
