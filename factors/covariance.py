@@ -91,8 +91,8 @@ def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: fl
                            support + 1e-9)
 
 
-def mean_score(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_support_fraction: float
-               ) -> tuple[np.ndarray, np.ndarray]:
+def mean_score(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_support_fraction: float,
+               all_points: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Mean log-likelihood over the *supported* source points (those with a target point within
     4 sigma) and the supported weight fraction; -inf where the fraction is below ``min_support_fraction``.
 
@@ -103,6 +103,12 @@ def mean_score(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_su
     within 4 sigma but score lower), which is the anisotropy the factor should carry.
     """
     sup = values > field.support_logl
+    if all_points:
+        # The plain weighted mean log-likelihood of every source point (an unsupported point scores the
+        # floor): the standard likelihood-field score, right when both sides are cropped to their common
+        # known area (the graph back-end does); the support fraction is still returned.
+        total = max(float(np.sum(w)), 1e-12)
+        return (values @ w) / total, (sup.astype(float) @ w) / total
     cnt = sup.astype(float) @ w
     num = np.where(sup, values, 0.0) @ w
     total = max(float(np.sum(w)), 1e-12)
@@ -152,7 +158,7 @@ def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, p
             pts[:, :, 0] += dx
             pts[:, :, 1] += dxy[:, None]
             v = field.lookup_bilinear(pts.reshape(-1, 2)).reshape(len(dxy), -1)
-            scores[k, a, :] = mean_score(v, w, field, params.min_support_fraction)[0]
+            scores[k, a, :] = mean_score(v, w, field, params.min_support_fraction, params.score_all_points)[0]
     # The mean times the total weight is on the scale of a summed log-likelihood: the temperature keeps
     # its meaning (1 = independent points).
     s = params.score_temperature * float(np.sum(w)) * (scores - scores.max())

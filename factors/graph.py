@@ -1,9 +1,10 @@
 """A 2-D pose graph in GTSAM: anchors as Pose2 nodes, odometry / registration / loop factors.
 
 Every factor is a ``BetweenFactorPose2`` with a full 3x3 covariance (GTSAM's Pose2 tangent order x, y,
-yaw, perturbation on the right: see ``registration.to_between_covariance``). Loop closures carry a
-robust kernel, Cauchy by default (REFERENCE.md: Huber alone does not reject gross false loops), or
-none when the optimiser is GNC (graduated non-convexity on the loop factors, the others known inliers).
+yaw, perturbation on the right: see ``registration.to_between_covariance``). Loop closures and line
+factors (``factors.lines``: walls taken to be the same wall) carry a robust kernel, Cauchy by default
+(REFERENCE.md: Huber alone does not reject gross false loops), or none when the optimiser is GNC
+(graduated non-convexity on those factors, the others known inliers).
 A prior holds the first node (GTSAM needs a gauge; without it the system is singular).
 
 Two ways to optimise:
@@ -18,7 +19,7 @@ from typing import Literal, Optional
 import gtsam
 import numpy as np
 
-KINDS = ("prior", "odometry", "sequential", "loop")
+KINDS = ("prior", "odometry", "sequential", "line", "loop")
 
 
 @dataclass
@@ -103,7 +104,7 @@ class PoseGraph:
             if not 0 <= n < self.n_nodes:
                 raise ValueError(f"factor {kind} refers to node {n}, but the graph has {self.n_nodes} nodes")
         rec = FactorRecord(kind, int(i), int(j), np.asarray(measured, dtype=float).copy(),
-                           np.asarray(covariance, dtype=float).copy(), robust=(kind == "loop"))
+                           np.asarray(covariance, dtype=float).copy(), robust=(kind in ("loop", "line")))
         rec.index = int(self.graph.size())
         self.graph.add(self.make_factor(rec))
         self.records.append(rec)
@@ -112,38 +113,46 @@ class PoseGraph:
     def counts(self) -> dict[str, int]:
         return {k: sum(r.kind == k for r in self.records) for k in KINDS}
 
+    def factor_weight(self, rec: FactorRecord, poses: np.ndarray) -> float:
+        """Cauchy weight 1 / (1 + r^2 / c^2) of factor ``rec`` at ``poses`` (r: whitened residual)."""
+        pi, pj = _pose2(poses[rec.i]), _pose2(poses[rec.j])
+        err = gtsam.Pose2.Logmap(_pose2(rec.measured).between(pi.between(pj)))
+        r2 = float(err @ np.linalg.solve(rec.covariance, err))
+        return 1.0 / (1.0 + r2 / (self.loop_kernel_scale ** 2))
+
     def loop_weights(self, poses: np.ndarray) -> np.ndarray:
         """Robust weight of each loop factor at ``poses``: Cauchy w = 1 / (1 + (r/c)^2) on the whitened
         residual r (so 0.5 at r = c); for GNC / no kernel, the same expression with c = the kernel scale
         (what a Cauchy kernel would have made of the residual)."""
-        out = []
-        c = self.loop_kernel_scale
-        for rec in self.records:
-            if rec.kind != "loop":
-                continue
-            pi, pj = _pose2(poses[rec.i]), _pose2(poses[rec.j])
-            err = gtsam.Pose2.Logmap(_pose2(rec.measured).between(pi.between(pj)))
-            r2 = float(err @ np.linalg.solve(rec.covariance, err))
-            out.append(1.0 / (1.0 + r2 / (c * c)))
-        return np.array(out)
+        return np.array([self.factor_weight(rec, poses) for rec in self.records if rec.kind == "loop"])
 
     def values_to_array(self, values: gtsam.Values) -> np.ndarray:
         return np.array([_arr(values.atPose2(self.key(k))) for k in range(self.n_nodes)])
 
-    def optimize(self, max_iterations: int = 100, relative_error_tol: float = 1e-6) -> OptimizeResult:
-        """Batch Levenberg-Marquardt (GNC-LM when the loop kernel is ``gnc``) from the initial values."""
+    def optimize(self, max_iterations: int = 100, relative_error_tol: float = 1e-6,
+                 initial: Optional[np.ndarray] = None) -> OptimizeResult:
+        """Batch Levenberg-Marquardt (GNC-LM when the loop kernel is ``gnc``) from the initial values
+        given to ``add_node`` or, if given, from ``initial`` (n_nodes, 3)."""
         if self.n_nodes == 0:
             raise ValueError("cannot optimise an empty graph")
-        initial_error = float(self.graph.error(self.initial))
+        start = self.initial
+        if initial is not None:
+            initial = np.asarray(initial, dtype=float)
+            if initial.shape != (self.n_nodes, 3) or not np.all(np.isfinite(initial)):
+                raise ValueError(f"initial must be finite ({self.n_nodes}, 3), got shape {initial.shape}")
+            start = gtsam.Values()
+            for k in range(self.n_nodes):
+                start.insert(self.key(k), _pose2(initial[k]))
+        initial_error = float(self.graph.error(start))
         if self.loop_kernel == "gnc":
             lm = gtsam.LevenbergMarquardtParams()
             lm.setMaxIterations(max_iterations)
             lm.setRelativeErrorTol(relative_error_tol)
             params = gtsam.GncLMParams(lm)
             params.setLossType(gtsam.GncLossType.TLS)
-            known = [r.index for r in self.records if r.kind != "loop"]
+            known = [r.index for r in self.records if not r.robust]     # loops and lines are weighed
             params.setKnownInliers(known)
-            opt = gtsam.GncLMOptimizer(self.graph, self.initial, params)
+            opt = gtsam.GncLMOptimizer(self.graph, start, params)
             values = opt.optimize()
             iterations = -1         # GNC runs several LM solves; it does not report a total
             gnc_weights = np.asarray(opt.getWeights())
@@ -153,7 +162,7 @@ class PoseGraph:
             params = gtsam.LevenbergMarquardtParams()
             params.setMaxIterations(max_iterations)
             params.setRelativeErrorTol(relative_error_tol)
-            opt = gtsam.LevenbergMarquardtOptimizer(self.graph, self.initial, params)
+            opt = gtsam.LevenbergMarquardtOptimizer(self.graph, start, params)
             values = opt.optimize()
             iterations = int(opt.iterations())
             info = {}

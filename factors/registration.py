@@ -55,6 +55,9 @@ class MatchParams:
     # A candidate pose is scored only if this fraction of the source weight has a target point within
     # 4 field sigmas (see covariance.mean_score).
     min_support_fraction: float = 0.5
+    # True: score = mean log-likelihood of all source points (min_support_fraction unused); False: mean
+    # over the supported points only (covariance.mean_score).
+    score_all_points: bool = True
     # Half-width of the local lattice on which the score surface is sampled for the covariance.
     covariance_half_width_cells: int = 6
     covariance_half_width_yaw_steps: int = 6
@@ -63,6 +66,15 @@ class MatchParams:
     unconstrained_ratio: float = 0.6
     unconstrained_sigma_m: float = 1.0
     unconstrained_sigma_rad: float = 0.5
+    # Gaussian prior about the guess on the search (prior_penalty in registration_correlative); None = a
+    # flat prior (the score alone). Sigmas of the order of the window: it breaks ties along flat
+    # directions towards the guess and barely moves a well-constrained optimum.
+    prior_sigma_xy_m: float | None = None
+    prior_sigma_yaw_rad: float = 0.1
+    # Windows wider than coarse_cells cells are searched coarse to fine: first on a lattice of
+    # coarse_cells cells and coarse_yaw_step_rad over a max-pooled field, then finely about the best.
+    coarse_cells: int = 4
+    coarse_yaw_step_rad: float = 0.0349066          # 2 deg
     # ICP front-ends: correspondences farther than this are ignored.
     icp_max_correspondence_m: float = 0.15
     icp_max_iterations: int = 50

@@ -15,7 +15,7 @@ Search (after Olson 2009, "Real-time correlative scan matching"):
 from __future__ import annotations
 
 import numpy as np
-from scipy import optimize
+from scipy import ndimage, optimize
 
 from .covariance import LikelihoodField, build_likelihood_field, inlier_fraction, mean_score, surface_covariance
 from .registration import (REASON_LOW_INLIER_FRACTION, REASON_TOO_FEW_SOURCE_POINTS,
@@ -39,31 +39,58 @@ def _block_max(f: np.ndarray, b: int, fill: float) -> np.ndarray:
     return out
 
 
+def prior_penalty(params: MatchParams, w: np.ndarray, prior: np.ndarray | None, dx, dy, dyaw):
+    """The prior on the pose (Gaussian about ``prior`` with sigmas ``prior_sigma_xy_m`` /
+    ``prior_sigma_yaw_rad``) in units of the mean log-likelihood score: the surface is read as the
+    posterior exp(temperature * sum(w) * mean) (Olson 2009), so the prior's negative log divided by
+    temperature * sum(w). ``dx, dy, dyaw`` are offsets from ``prior`` (broadcastable). Without it a
+    direction along which the score is flat (a featureless corridor) has its maximum anywhere in the
+    window, and argmax picks the window's edge."""
+    if prior is None or params.prior_sigma_xy_m is None:
+        return 0.0
+    n = params.score_temperature * max(float(np.sum(w)), 1e-12)
+    pen = 0.5 * (np.square(dx) + np.square(dy)) / params.prior_sigma_xy_m ** 2
+    pen = pen + 0.5 * np.square(dyaw) / params.prior_sigma_yaw_rad ** 2
+    return pen / n
+
+
 def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, guess: np.ndarray,
-                    params: MatchParams) -> tuple[np.ndarray, float, int]:
-    """Best pose on the (cell, yaw step) lattice within the window, scored exhaustively."""
+                    params: MatchParams, window_xy_m: float | None = None, window_yaw_rad: float | None = None,
+                    yaw_step_rad: float | None = None, shift_cells: int = 1,
+                    logl: np.ndarray | None = None, prior: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, float, int]:
+    """Best pose on the (``shift_cells`` cells, yaw step) lattice within the window, scored exhaustively
+    on ``logl`` (default: the field's own log-likelihood table; the coarse stage passes a max-pooled one).
+    """
     c = params.cell_size_m
-    nw = int(np.ceil(params.window_xy_m / c - 1e-9))            # translations -nw..nw cells
-    nyaw = int(np.ceil(params.window_yaw_rad / params.yaw_step_rad - 1e-9))
-    yaws = guess[2] + np.arange(-nyaw, nyaw + 1) * params.yaw_step_rad
-    shifts = np.arange(-nw, nw + 1)
+    wxy = params.window_xy_m if window_xy_m is None else window_xy_m
+    wyaw = params.window_yaw_rad if window_yaw_rad is None else window_yaw_rad
+    ystep = params.yaw_step_rad if yaw_step_rad is None else yaw_step_rad
+    table = field.logl if logl is None else logl
+    nw = int(np.ceil(wxy / (c * shift_cells) - 1e-9)) * shift_cells      # translations -nw..nw cells
+    nyaw = int(np.ceil(wyaw / ystep - 1e-9))
+    yaws = guess[2] + np.arange(-nyaw, nyaw + 1) * ystep
+    shifts = np.arange(-nw, nw + 1, shift_cells)
     idx = [field.indices(transform_points(np.array([guess[0], guess[1], yaw]), src)) for yaw in yaws]
     ix_all = np.concatenate([i[0] for i in idx])
     iy_all = np.concatenate([i[1] for i in idx])
-    ny, nx = field.logl.shape
+    ny, nx = table.shape
     # Pad with the floor so that every base index plus every shift stays inside.
     reach = nw + 1
     plx = max(0, reach - int(ix_all.min()))
     phx = max(0, int(ix_all.max()) + reach - nx + 1)
     ply = max(0, reach - int(iy_all.min()))
     phy = max(0, int(iy_all.max()) + reach - ny + 1)
-    f = np.pad(field.logl, ((ply, phy), (plx, phx)), mode="constant", constant_values=field.floor_logl)
+    f = np.pad(table, ((ply, phy), (plx, phx)), mode="constant", constant_values=field.floor_logl)
     best = (-np.inf, 0, 0, 0)
     for k in range(len(yaws)):
         ix = idx[k][0] + plx
         iy = idx[k][1] + ply
         v = f[iy[None, None, :] + shifts[:, None, None], ix[None, None, :] + shifts[None, :, None]]
-        s, _ = mean_score(v, w, field, params.min_support_fraction)          # (sy, sx)
+        s, _ = mean_score(v, w, field, params.min_support_fraction, params.score_all_points)   # (sy, sx)
+        if prior is not None:
+            s = s - prior_penalty(params, w, prior, guess[0] + shifts[None, :] * c - prior[0],
+                                  guess[1] + shifts[:, None] * c - prior[1], yaws[k] - prior[2])
         jy, jx = np.unravel_index(int(np.argmax(s)), s.shape)
         if not np.isfinite(s[jy, jx]):
             continue                   # no candidate of this yaw has enough supported points
@@ -78,8 +105,23 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
     return pose, best[0], evals
 
 
+def _coarse_to_fine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, guess: np.ndarray,
+                    params: MatchParams) -> tuple[np.ndarray, float, int]:
+    """Wide windows: the whole window on a lattice of ``coarse_cells`` cells and ``coarse_yaw_step_rad``
+    against the field max-pooled over ``coarse_cells`` (so a pose within half a coarse step of the
+    optimum scores at least as well as the optimum's fine score), then the fine lattice over one coarse
+    step about the best coarse pose."""
+    b = params.coarse_cells
+    pooled = ndimage.maximum_filter(field.logl, size=b, mode="constant", cval=field.floor_logl)
+    coarse, _, e1 = _lattice_search(field, src, w, guess, params, yaw_step_rad=params.coarse_yaw_step_rad,
+                                    shift_cells=b, logl=pooled, prior=guess)
+    fine, score, e2 = _lattice_search(field, src, w, coarse, params, window_xy_m=b * params.cell_size_m,
+                                      window_yaw_rad=params.coarse_yaw_step_rad, prior=guess)
+    return fine, score, e1 + e2
+
+
 def _refine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.ndarray,
-            params: MatchParams) -> np.ndarray:
+            params: MatchParams, prior: np.ndarray | None = None) -> np.ndarray:
     """Sub-cell refinement on the exact log-likelihood (distances to the target points themselves),
     kept within one lattice step of the lattice optimum."""
     c = params.cell_size_m
@@ -87,8 +129,12 @@ def _refine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.nda
 
     def neg(z: np.ndarray) -> float:
         p = pose + z * scale
-        m = mean_score(field.exact(transform_points(p, src)), w, field, params.min_support_fraction)[0]
-        return -float(m) if np.isfinite(m) else 1e6
+        m = mean_score(field.exact(transform_points(p, src)), w, field, params.min_support_fraction,
+                       params.score_all_points)[0]
+        if not np.isfinite(m):
+            return 1e6
+        return -float(m) + float(prior_penalty(params, w, prior, p[0] - prior[0], p[1] - prior[1], p[2] - prior[2])
+                                 if prior is not None else 0.0)
 
     res = optimize.minimize(neg, np.zeros(3), method="Nelder-Mead",
                             options={"xatol": 0.02, "fatol": 1e-6, "maxiter": 200,
@@ -118,8 +164,11 @@ def match_correlative(source: np.ndarray, target: np.ndarray, guess: np.ndarray,
         return _fail(REASON_TOO_FEW_TARGET_POINTS, guess, len(src), len(tgt))
     if field is None:
         field = build_likelihood_field(tgt, params, params.window_xy_m)
-    lattice, lattice_score, evals = _lattice_search(field, src, w, guess, params)
-    pose = _refine(field, src, w, lattice, params)
+    if params.coarse_cells > 1 and params.window_xy_m > params.coarse_cells * params.cell_size_m:
+        lattice, lattice_score, evals = _coarse_to_fine(field, src, w, guess, params)
+    else:
+        lattice, lattice_score, evals = _lattice_search(field, src, w, guess, params, prior=guess)
+    pose = _refine(field, src, w, lattice, params, prior=guess)
     frac = inlier_fraction(field, src, w, pose)
     score = float(mean_score(field.exact(transform_points(pose, src)), w, field, 0.0)[0])
     if frac < params.min_inlier_fraction:

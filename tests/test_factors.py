@@ -163,3 +163,73 @@ def test_isam2_matches_batch():
         est = s.step(extra_updates=2 if k == pg.n_nodes - 1 else 0)
     # ISAM2 relinearises only variables that moved more than its threshold (0.01): within ~1 cm.
     assert np.allclose(est, batch, atol=1e-2)
+
+
+# --- coarse-to-fine search and the search prior ---------------------------------------------------------
+def test_coarse_to_fine_recovers_a_large_offset():
+    # The drift of a lap: 1.2 m and 8 deg off the guess, in a +-2 m / +-0.25 rad window (coarse stage on
+    # 4-cell steps and 2 deg over a max-pooled field, then the fine lattice, then refinement).
+    rng = np.random.default_rng(0)
+    target = walls(ROOM, 0.035)
+    true = np.array([1.2, -0.7, np.radians(8.0)])
+    sample = walls(ROOM, 0.035)
+    source = transform_points(inverse(true), sample[rng.random(len(sample)) < 0.5])
+    p = MatchParams(window_xy_m=2.0, window_yaw_rad=0.25, prior_sigma_xy_m=1.0, prior_sigma_yaw_rad=0.15)
+    r = match_correlative(source, target, np.zeros(3), p)
+    assert r.ok
+    assert np.allclose(r.pose[:2], true[:2], atol=0.01) and abs(r.pose[2] - true[2]) < np.radians(0.3)
+
+
+def test_search_prior_keeps_a_flat_direction_at_the_guess():
+    # A featureless corridor along x: every x shift scores the same. Without a prior the lattice argmax
+    # is the first maximum (the window's -x edge); with one the match stays at the guess along x.
+    cor = walls([(0, 0, 6, 0), (0, 1.2, 6, 1.2)], 0.035)
+    src = cor[(cor[:, 0] > 2) & (cor[:, 0] < 3.5)] + [0.0, 0.03]         # 3 cm off across
+    flat = match_correlative(src, cor, np.zeros(3), MatchParams(window_xy_m=0.2, coarse_cells=1))
+    held = match_correlative(src, cor, np.zeros(3), MatchParams(window_xy_m=0.2, coarse_cells=1,
+                                                                 prior_sigma_xy_m=0.1))
+    assert abs(flat.pose[0]) > 0.15                       # the artefact the prior is there for
+    assert abs(held.pose[0]) < 0.02
+    assert abs(held.pose[1] + 0.03) < 0.005               # across is still measured
+
+
+# --- lines -------------------------------------------------------------------------------------------------
+def test_extract_lines_finds_walls_and_rejects_a_sonar_arc():
+    from sonarslam.factors.lines import extract_lines
+    rng = np.random.default_rng(2)
+    wall_a = np.c_[np.linspace(0, 3, 90), np.full(90, 1.35)] + rng.normal(0, 0.01, (90, 2))
+    wall_b = np.c_[np.linspace(0.5, 3, 75), np.full(75, -1.35)] + rng.normal(0, 0.01, (75, 2))
+    # A curved run of points (a parabola of 3 cm sagitta over 1.5 m, about what the arcs of a reading
+    # at 1-2 m leave): within the 4 cm inlier band of a line, so only the straightness test rejects it.
+    u = np.linspace(-1, 1, 60)
+    arc = np.c_[6.75 + 0.75 * u, -5 + 0.03 * (1 - u ** 2)]
+    lines = extract_lines(np.vstack([wall_a, wall_b, arc]), seed=0, min_length_m=1.0, min_points=25)
+    assert len(lines) == 2
+    ys = sorted(float(l.centroid[1]) for l in lines)
+    assert abs(ys[0] + 1.35) < 0.01 and abs(ys[1] - 1.35) < 0.01
+    assert all(abs(np.sin(l.angle)) < np.sin(np.radians(0.5)) for l in lines)
+    # the same run is a line if the straightness test is relaxed (so the test above can fail)
+    assert len(extract_lines(np.vstack([wall_a, wall_b, arc]), seed=0, min_length_m=1.0, min_points=25,
+                             max_sagitta_m=0.05)) == 3
+
+
+def test_match_lines_measures_yaw_and_across_from_collinear_walls_that_do_not_overlap():
+    from sonarslam.factors.lines import Line, match_lines
+    # Frame a: corridor walls y = +-1.35 seen over x in [-2.5, 1.4]; frame b is 2.5 m further on and
+    # sees x in [0.4, 3.9] of frame a, i.e. [-2.1, 1.4] of its own frame, with the walls overlapping only
+    # over 1 m. True a_T_b: (2.5, 0.04, 0.01 rad); the guess has yaw 0 and y 0.
+    def wall(y, t0, t1):
+        return Line(np.array([0.5 * (t0 + t1), y]), np.array([1.0, 0.0]), -(t1 - t0) / 2, (t1 - t0) / 2, 100, 0.02)
+    lines_a = [wall(1.35, -2.5, 1.4), wall(-1.35, -2.5, 1.4)]
+    true = np.array([2.5, 0.04, 0.01])
+    lines_b = [l.transformed(inverse(true)) for l in [wall(1.35, 0.4, 3.9), wall(-1.35, 0.4, 3.9)]]
+    lines_b = [Line(l.centroid, l.direction * np.sign(l.direction[0]), l.t_min, l.t_max, l.n, l.rms_m)
+               for l in lines_b]
+    m = match_lines(lines_a, lines_b, np.array([2.5, 0.0, 0.0]), max_gap_m=3.0)
+    assert m.ok and m.pairs == 2
+    assert abs(m.pose[2] - true[2]) < 1e-9                # yaw: exact on noise-free lines
+    assert abs(m.pose[1] - true[1]) < 1e-3                # across the walls
+    assert m.covariance[0, 0] > 100 * m.covariance[1, 1]  # along the walls: nothing measured
+    # lines too far apart across (a different wall) are not paired
+    far = [Line(l.centroid + [0, 0.5], l.direction, l.t_min, l.t_max, l.n, l.rms_m) for l in lines_b]
+    assert not match_lines(lines_a, far, np.array([2.5, 0.0, 0.0])).ok

@@ -33,7 +33,8 @@ def test_runs_on_every_scenario(scenario):
     for key in ("loop_closures_accepted", "loop_closures_rejected", "optimizer_iterations", "final_error",
                 "registration_rejected"):
         assert key in ex
-    assert res.counts["rendered"] == res.counts["used"]
+    # the final map fuses one reading per sensor per render_reading_spacing of motion; the rest are counted
+    assert res.counts["rendered"] + res.counts["masked_out"] == res.counts["used"]
     assert not res.grid.empty
 
 
@@ -82,3 +83,85 @@ def test_correct_poses_exact_at_anchors_and_identity_without_correction():
     opt2[2] = [2.0, 0.0, 0.3]
     out2 = graph.correct_poses(np.array([3.0]), np.array([[3.0, 0, 0]]), t_anchor, anchor_odom, opt2)
     assert np.allclose(out2[0], compose(opt2[2], np.array([1.0, 0, 0])))
+
+
+def ate(rec, res):
+    from sonarslam.evaluation.metrics import ate_rmse
+    return ate_rmse(res.t, res.poses, rec.truth_t, rec.truth_pose)
+
+
+def test_injected_false_loop_is_rejected_on_a_simulated_run():
+    # 120 s of the hallway (9.6 m of corridor); the false loop claims that the submaps at 10 % and 90 %
+    # of the run are at the same place (they are ~7 m apart) with a confident 3 cm / 0.01 rad factor.
+    from sonarslam.pipeline.backends.graph_config import InjectedLoop
+    rec = simulate("thesis-hallway", seed=0, duration_s=120.0)
+    clean = graph.run(rec, small_config())
+    cfg = small_config(debug_injected_loops=[InjectedLoop(from_fraction=0.1, to_fraction=0.9)])
+    bad = graph.run(rec, cfg)
+    assert bad.extra["loop_closures_injected"] == 1 and bad.extra["factors"]["loop"] >= 1
+    assert bad.extra["injected_loop_weights"][0] < 0.01   # the Cauchy kernel switched it off
+    assert bad.extra["loop_closures_downweighted"] >= 1
+    assert ate(rec, bad) <= 2.0 * ate(rec, clean)
+
+
+def test_spaced_readings_keeps_one_per_sensor_per_spacing():
+    # 2 sensors, readings alternate; path 0, 0.01, ..., 0.09 m at readings 0..9 (no rotation).
+    # Spacing 0.04 m: bins floor(d / 0.04): sensor 0 (d = 0, .02, .04, .06, .08) -> bins 0,0,1,1,2 ->
+    # keeps readings 0, 4, 8; sensor 1 (d = .01, .03, .05, .07, .09) -> bins 0,0,1,1,2 -> keeps 1, 5, 9.
+    class R:
+        range_sensor = np.array([0, 1] * 5)
+    d = np.arange(10) * 0.01
+    keep = graph.spaced_readings(R, np.ones(10, bool), d, np.zeros(10), 0.04, 0.0)
+    assert np.flatnonzero(keep).tolist() == [0, 1, 4, 5, 8, 9]
+    # Reading 4 unused: sensor 0's used readings 0, 2, 6, 8 have bins 0, 0, 1, 2 -> keeps 0, 6, 8.
+    used = np.ones(10, bool)
+    used[4] = False
+    assert np.flatnonzero(graph.spaced_readings(R, used, d, np.zeros(10), 0.04, 0.0)).tolist() == [0, 1, 5, 6, 8, 9]
+
+
+def test_local_map_sums_log_odds_in_the_reference_frame():
+    # Two one-cell submaps (c = 0.1 m) with +2 at their anchor cell's centre (0.05, 0.05): anchors at
+    # (0, 0) and (0.1, 0) in the reference frame -> cells (0, 0) and (1, 0) hold 2 each; a third submap
+    # at (0, 0) adds -3 to cell (0, 0) -> -1 there.
+    def sm(val):
+        return graph.Submap(0, 0, 1, 0.0, np.zeros(3), 0.0, 0.0, np.array([[val]], np.float32), (0, 0),
+                            np.zeros((0, 2)), 1, 0.0, 0.0)
+    lm = graph.local_map([sm(2.0), sm(2.0), sm(-3.0)], np.array([[0, 0, 0], [0.1, 0, 0], [0, 0, 0.0]]), 0.1)
+    pts = np.array([[0.05, 0.05], [0.15, 0.05]])
+    i, j = np.floor(pts / 0.1).astype(int).T - np.array(lm.offset)[:, None]
+    assert np.allclose(lm.logodds[j, i], [-1.0, 2.0])
+    assert np.allclose(lm.points(1.5), [[0.15, 0.05]])
+    assert lm.known_at(np.array([[0.05, 0.05], [5.0, 5.0]])).tolist() == [True, False]
+
+
+def test_loop_window_grows_with_the_path_since_the_last_tie():
+    # loop_drift_xy_per_m 0.04, loop_drift_yaw_per_m 0.006, clipped to [0.3, 2.0] m and [0.06, 0.25] rad
+    cfg = small_config()
+    base = graph.match_params(cfg.graph, 0.035, sequential=False)
+    p = graph.loop_search_params(cfg.graph, base, 20.0)     # 0.8 m, 0.12 rad
+    assert np.isclose(p.window_xy_m, 0.8) and np.isclose(p.window_yaw_rad, 0.12)
+    assert np.isclose(p.prior_sigma_xy_m, 0.4)
+    assert np.isclose(graph.loop_search_params(cfg.graph, base, 1.0).window_xy_m, 0.3)
+    assert np.isclose(graph.loop_search_params(cfg.graph, base, 1000.0).window_yaw_rad, 0.25)
+
+
+def test_loop_closes_on_the_second_lap():
+    # The loop scenario up to 60 % (one lap and a fifth): the second lap's first submaps match the first
+    # lap's, the Cauchy-weighted loops hold, and the trajectory error is a fraction of the odometry's.
+    from sonarslam.pipeline.backends import BACKENDS
+    rec = simulate("loop", seed=0, duration_scale=0.6)
+    res = graph.run(rec, small_config())
+    odo = BACKENDS["odometry"](rec, small_config())
+    assert res.extra["loop_closures_accepted"] >= 1
+    assert ate(rec, res) < 0.3 * ate(rec, odo)
+
+
+def test_pose_graph_for_the_g2o_export(hallway):
+    res = graph.run(hallway, small_config())
+    poses, edges = res.pose_graph
+    assert np.allclose(poses, np.array(res.extra["anchor_poses"]))
+    f = res.extra["factors"]
+    assert len(edges) == sum(v for k, v in f.items() if k != "prior")
+    for i, j, d, info in edges:
+        assert 0 <= i < j < len(poses) and info.shape == (3, 3)
+        assert np.all(np.linalg.eigvalsh(info) > 0)

@@ -1,27 +1,38 @@
-"""The ``graph`` back-end: short-term sonar submaps as registration factors in a GTSAM pose graph.
+"""The ``graph`` back-end: short-term sonar submaps as factors in a GTSAM pose graph.
 
 Steps (``run``):
 
-1. ``build_submaps``: cut the readings into submaps, in time order. A submap closes when it holds
-   ``submap_maturity_readings`` used readings (the thesis back-end's count rule) or when the odometry
-   has travelled ``submap_max_distance_m`` or turned ``submap_max_rotation_rad`` since its first
-   reading. Its anchor is the odometry pose at its first reading; its readings are placed by odometry
-   relative to the anchor and fused (the thesis' inverse sonar model, through ``pipeline.readings``)
-   into a small log-odds grid in the anchor frame, whose cells at or above ``submap_occupied_logodds``
-   are the submap's points.
+1. ``build_submaps``: cut the readings into submaps, in time order. Submaps use readings up to
+   ``submap_max_range_m`` (longer than the final map's model cut, so that a wall is seen from several
+   places), one per sensor per ``submap_reading_spacing_m`` / ``_rad`` of motion; readings beyond
+   ``submap_occupied_max_range_m`` give free space only. A submap closes when the odometry has
+   travelled ``submap_max_distance_m`` or turned ``submap_max_rotation_rad`` since its first reading,
+   or at ``submap_maturity_readings`` readings (the thesis' count rule). Its anchor is the odometry
+   pose at its first reading; its readings are placed by odometry relative to the anchor and their
+   inverse-sensor-model log-odds summed (no clamp; free evidence weighted by ``submap_free_weight``)
+   in a grid in the anchor frame. Cells at or above ``submap_occupied_logodds`` are the submap's
+   points; straight walls are fitted to the cells above ``line_occupied_logodds`` (``factors.lines``).
 2. ``build_graph``: one Pose2 node per anchor; a prior on the first; an odometry factor between
-   consecutive anchors; a *sequential* registration factor from matching each submap against the union
-   of its previous ``sequential_submaps`` submaps; *loop* factors (robust kernel) from matching it
-   against older submaps near its current estimate. A registration that fails gives no factor and its
-   reason is counted. Online mode (``online: true``) runs ISAM2 after every submap, so loop candidates
-   are searched around the optimised estimate, as a robot would.
-3. Optimise: Levenberg-Marquardt (or GNC) over the whole graph; in online mode the last ISAM2 estimate.
+   consecutive anchors; *line* factors (Cauchy kernel) between a submap and each of its previous
+   ``line_neighbours`` whose walls are collinear with its own (yaw and the offset across the walls);
+   *loop* factors (Cauchy kernel) from matching the submap against a local map of the old submaps (at
+   least ``loop_min_separation_m`` of path ago) near its current estimate, in a window that grows with
+   the path since the estimate was last tied down, after which the graph is re-optimised so that later
+   loop searches start from the corrected estimate. Optional *sequential* factors (scan-to-map against
+   the submaps of the previous ``local_map_distance_m``; off by default: on the built-in rings they
+   measured worse than odometry, see graph_config). A match that fails gives no factor and its reason
+   is counted. Online mode (``online: true``) runs ISAM2 after every submap instead.
+3. Optimise: Levenberg-Marquardt (or GNC) over the whole graph from the front-end estimate; in online
+   mode the last ISAM2 estimate.
 4. ``correct_poses``: every odometry pose (and every reading's pose) corrected by its two surrounding
    anchors: the anchor's optimised pose composed with the odometry since that anchor, blended between
-   the earlier and later anchor by time; the final grid by ``pipeline.readings.render_grid``.
+   the earlier and later anchor by time; the final grid by ``pipeline.readings.render_grid`` (one
+   reading per sensor per ``render_reading_spacing_m`` / ``_rad`` of motion; the rest counted as
+   ``masked_out``).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -30,19 +41,27 @@ from typing import Optional
 import gtsam
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from sonarslam.factors.graph import Isam2Session, PoseGraph
+from sonarslam.factors.lines import extract_lines, match_lines
 from sonarslam.factors.odometry import OdometryNoise, path_increments
 from sonarslam.factors.registration import MatchParams, RegistrationResult, to_between_covariance, transform_points
 from sonarslam.factors.registration_correlative import match_correlative
 from sonarslam.factors.registration_icp import match_icp, match_kiss
+from sonarslam.gridmap import OccupancyGrid
+from sonarslam.gridmap.sonar_model import model_cells
 
-from ..readings import ReadingProjector, new_grid, render_grid
-from ..recording import Recording, between, compose, interpolate_poses, wrap_angle
+from ..readings import ReadingProjector, classify_readings, render_grid
+from ..recording import Recording, between, compose, wrap_angle
 from .base import BackendResult, ProgressFn, progress_or_null
 
 
+# Known-area masks are dilated by this many cells, so that the cells just behind a wall (never observed,
+# region 3) count as known: a point pushed through a wall must be penalised, not ignored.
 KNOWN_DILATION_CELLS = 2
+# Submap grids sum log-odds without a practical clamp (see the module docstring).
+SUBMAP_LOGODDS_CLAMP = 1e6
 
 
 @dataclass
@@ -54,12 +73,86 @@ class Submap:
     stop: int
     t_anchor: float
     anchor_odom: np.ndarray       # (3,) odometry pose at the first reading
+    path_m: float                 # odometry path length from the start of the run to the anchor
+    end_path_m: float             # ... to the submap's last reading
+    logodds: np.ndarray           # (ny, nx) float32 summed log-odds in the anchor frame's lattice
+    offset: tuple[int, int]       # anchor-frame lattice index (i0, j0) of logodds[0, 0]
     points: np.ndarray            # (P, 2) occupied cell centres in the anchor frame [m]
-    known: np.ndarray             # (ny, nx) bool: cells the submap has evidence on, dilated by 2 cells
-    known_origin: np.ndarray      # (2,) [m] lower-left corner of known[0, 0] in the anchor frame
-    n_used: int                   # used readings
+    n_used: int                   # readings fused
     distance_m: float             # odometry path length since the previous anchor
     rotation_rad: float           # summed |heading change| since the previous anchor
+    lines: list = dataclasses.field(default_factory=list)   # factors.lines.Line walls in the anchor frame
+
+
+@dataclass
+class LocalMap:
+    """Summed log-odds of some submaps on the lattice of one reference frame."""
+
+    logodds: np.ndarray           # (ny, nx)
+    offset: tuple[int, int]       # lattice index (i0, j0) of logodds[0, 0]
+    cell_size_m: float
+    known: np.ndarray             # (ny, nx) bool, nonzero log-odds dilated by KNOWN_DILATION_CELLS
+
+    def points(self, threshold: float) -> np.ndarray:
+        """(P, 2) centres of the cells at or above ``threshold``."""
+        jj, ii = np.nonzero(self.logodds >= threshold)
+        c = self.cell_size_m
+        return np.c_[(ii + self.offset[0] + 0.5) * c, (jj + self.offset[1] + 0.5) * c]
+
+    def known_at(self, pts: np.ndarray) -> np.ndarray:
+        """(N,) bool: which of ``pts`` (N, 2, reference frame) fall on known cells."""
+        return self.mask_at(self.known, pts)
+
+    def free_at(self, pts: np.ndarray, threshold: float, margin_cells: int) -> np.ndarray:
+        """(N,) bool: which of ``pts`` fall deep in free space: on cells at or below ``-threshold``
+        whose neighbours within ``margin_cells`` are all so too (so a wall point of the other side that
+        is a cell or two off at the guess is not taken for a phantom)."""
+        free = self.logodds <= -threshold
+        if margin_cells > 0:
+            free = ndimage.binary_erosion(free, iterations=margin_cells, border_value=0)
+        return self.mask_at(free, pts)
+
+    def mask_at(self, mask: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        u = np.floor(pts / self.cell_size_m).astype(np.int64) - np.asarray(self.offset)
+        ny, nx = mask.shape
+        ok = (u[:, 0] >= 0) & (u[:, 0] < nx) & (u[:, 1] >= 0) & (u[:, 1] < ny)
+        out = np.zeros(len(pts), dtype=bool)
+        out[ok] = mask[u[ok, 1], u[ok, 0]]
+        return out
+
+
+def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> LocalMap:
+    """The summed log-odds of ``submaps`` with anchors at ``poses`` (S, 3) in the reference frame.
+
+    Every nonzero cell centre of a submap is moved into the reference frame and added to the reference
+    cell it falls in (nearest-cell resampling: under rotation a few reference cells get two source
+    cells and a few none, a one-cell effect that the likelihood field's sigma covers).
+    """
+    c = cell_size_m
+    xs, ls = [], []
+    for sm, pose in zip(submaps, poses):
+        jj, ii = np.nonzero(sm.logodds)
+        if len(ii) == 0:
+            continue
+        ctr = np.c_[(ii + sm.offset[0] + 0.5) * c, (jj + sm.offset[1] + 0.5) * c]
+        xs.append(transform_points(pose, ctr))
+        ls.append(sm.logodds[jj, ii].astype(float))
+    if not xs:
+        return LocalMap(np.zeros((1, 1)), (0, 0), c, np.zeros((1, 1), dtype=bool))
+    u = np.floor(np.concatenate(xs) / c).astype(np.int64)
+    lo = u.min(axis=0) - KNOWN_DILATION_CELLS
+    hi = u.max(axis=0) + KNOWN_DILATION_CELLS
+    nx, ny = (hi - lo + 1)
+    flat = (u[:, 1] - lo[1]) * nx + (u[:, 0] - lo[0])
+    acc = np.bincount(flat, weights=np.concatenate(ls), minlength=nx * ny).reshape(ny, nx)
+    seen = np.bincount(flat, minlength=nx * ny).reshape(ny, nx) > 0
+    known = ndimage.binary_dilation(seen, iterations=KNOWN_DILATION_CELLS)
+    return LocalMap(acc, (int(lo[0]), int(lo[1])), c, known)
+
+
+def own_map(sm: Submap, cell_size_m: float) -> LocalMap:
+    """The submap alone, in its anchor frame."""
+    return local_map([sm], np.zeros((1, 3)), cell_size_m)
 
 
 def match_params(cfg, cell_size_m: float, sequential: bool) -> MatchParams:
@@ -72,7 +165,10 @@ def match_params(cfg, cell_size_m: float, sequential: bool) -> MatchParams:
         score_temperature=cfg.score_temperature, inlier_distance_m=cfg.inlier_distance_m,
         min_source_points=cfg.min_source_points, min_target_points=cfg.min_target_points,
         min_inlier_fraction=cfg.min_inlier_fraction if sequential else cfg.loop_min_inlier_fraction,
-        icp_max_correspondence_m=cfg.icp_max_correspondence_m)
+        icp_max_correspondence_m=cfg.icp_max_correspondence_m,
+        # loops: window and prior are set per candidate by loop_search_params
+        prior_sigma_xy_m=cfg.sequential_prior_sigma_xy_m if sequential else None,
+        prior_sigma_yaw_rad=cfg.sequential_prior_sigma_yaw_rad)
 
 
 def register(cfg, source: np.ndarray, target: np.ndarray, guess: np.ndarray,
@@ -87,6 +183,31 @@ def register(cfg, source: np.ndarray, target: np.ndarray, guess: np.ndarray,
     raise ValueError(f"graph.registration: unknown front-end {cfg.registration!r}")
 
 
+def submap_config(config):
+    """A copy of ``config`` whose sonar model keeps readings up to ``graph.submap_max_range_m``."""
+    sub = config.model_copy(deep=True)
+    sub.sonar_model.model_max_range_m = config.graph.submap_max_range_m
+    return sub
+
+
+def spaced_readings(recording: Recording, used: np.ndarray, dist_r: np.ndarray, rot_r: np.ndarray,
+                    spacing_m: float, spacing_rad: float) -> np.ndarray:
+    """(M,) bool: the used readings kept for submaps, per sensor the first one in every bin of
+    ``spacing_m`` of path and ``spacing_rad`` of summed rotation (both 0: every used reading)."""
+    keep = used.copy()
+    if spacing_m <= 0 and spacing_rad <= 0:
+        return keep
+    for s in np.unique(recording.range_sensor):
+        idx = np.flatnonzero(used & (recording.range_sensor == s))
+        if len(idx) == 0:
+            continue
+        kd = np.floor(dist_r[idx] / spacing_m).astype(np.int64) if spacing_m > 0 else np.zeros(len(idx), np.int64)
+        kr = np.floor(rot_r[idx] / spacing_rad).astype(np.int64) if spacing_rad > 0 else np.zeros(len(idx), np.int64)
+        new = np.r_[True, (np.diff(kd) != 0) | (np.diff(kr) != 0)]
+        keep[idx[~new]] = False
+    return keep
+
+
 def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] = None) -> list[Submap]:
     """Cut ``recording`` into submaps (see the module docstring). Readings are all assigned to a submap;
     a recording without readings gives no submap."""
@@ -94,13 +215,19 @@ def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] =
     m = recording.n_readings
     if m == 0:
         return []
-    proj = ReadingProjector(recording, config)
-    used = proj.used
+    proj = ReadingProjector(recording, submap_config(config))
     odom_r = recording.reading_poses()
     cum_d, cum_r = path_increments(recording.odom_pose)
     dist_r = np.interp(recording.range_t, recording.odom_t, cum_d)
     rot_r = np.interp(recording.range_t, recording.odom_t, cum_r)
-    cum_used = np.r_[0, np.cumsum(used)]          # used readings in [0, k)
+    keep = spaced_readings(recording, proj.used, dist_r, rot_r, cfg.submap_reading_spacing_m,
+                           cfg.submap_reading_spacing_rad)
+    cum_used = np.r_[0, np.cumsum(keep)]          # kept readings in [0, k)
+    far = None
+    if cfg.submap_occupied_max_range_m is not None:
+        # echoes only: a used no-echo reading (sonar_model.no_echo_free_range_m set) keeps its own reach
+        r_ = recording.range_m
+        far = np.isfinite(r_) & (np.nan_to_num(r_, nan=0.0) >= cfg.submap_occupied_max_range_m)
     c = float(config.grid.cell_size_m)
     submaps: list[Submap] = []
     s = 0
@@ -113,80 +240,134 @@ def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] =
         e_dist = int(np.searchsorted(dist_r, dist_r[s] + cfg.submap_max_distance_m, side="left"))
         e_rot = int(np.searchsorted(rot_r, rot_r[s] + cfg.submap_max_rotation_rad, side="left"))
         e = max(s + 1, min(e_count, e_dist, e_rot, m))
-        idx = np.arange(s, e)
+        idx = s + np.flatnonzero(keep[s:e])
         anchor = odom_r[s]
-        rel = between(anchor, odom_r[idx])
-        grid = new_grid(config)
-        proj.integrate(grid, idx, rel)
-        # Free-space evidence (only) of the readings just before and after carves the arcs that move
-        # with the robot: the region-1 arc of a side sonar's last readings curls into the corridor at
-        # the front of the submap and nothing inside the submap sees past it; left in, those cells
-        # follow the robot and pull every match towards zero motion.
-        n_carve = int(round(cfg.submap_carve_fraction * (e - s)))
-        if n_carve > 0:
-            cidx = np.r_[np.arange(max(0, s - n_carve), s), np.arange(e, min(m, e + n_carve))]
-            if len(cidx):
-                _, ci, cj, cdl = proj.cells(cidx, between(anchor, odom_r[cidx]))
-                neg = cdl < 0
-                if np.any(neg):
-                    # only where the submap's own readings left evidence: carving, not extending
-                    vals = grid.values_at(ci[neg], cj[neg])
-                    inside = vals != 0
-                    grid.add(ci[neg][inside], cj[neg][inside], cdl[neg][inside])
+        grid = OccupancyGrid(c, -SUBMAP_LOGODDS_CLAMP, SUBMAP_LOGODDS_CLAMP)
+        if len(idx):
+            # (proj.cells, with the far readings' ranges shortened: ``idx`` holds used readings only)
+            sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
+            rng = recording.range_m[idx]
+            if far is not None:
+                # Far readings give free space only: their arc is wider than a corridor (2 beta r) and
+                # lies where the nearest surface in the cone happens to be, not on a wall. Their free
+                # cone is used up to submap_occupied_max_range_m only (the cost of a cone grows with
+                # its range squared; the free space near the robot is what carves the arcs' wings).
+                rng = np.where(far[idx], cfg.submap_occupied_max_range_m, rng)
+            k_, ci, cj, cdl = model_cells(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params)
+            if far is not None:
+                keep_c = (cdl < 0) | ~far[idx[k_]]
+                ci, cj, cdl = ci[keep_c], cj[keep_c], cdl[keep_c]
+            if cfg.submap_free_weight != 1.0:
+                # Free evidence down-weighted: a wall at grazing incidence returns no echo (specular), so
+                # the cones of readings that pass it mark it free; its own perpendicular readings must
+                # still win.
+                cdl = np.where(cdl < 0, cfg.submap_free_weight * cdl, cdl)
+            grid.add(ci, cj, cdl)
         if grid.empty:
+            lo = np.zeros((1, 1), dtype=np.float32)
+            off = (0, 0)
             pts = np.zeros((0, 2))
-            known = np.zeros((1, 1), dtype=bool)
-            korigin = np.zeros(2)
         else:
-            jj, ii = np.nonzero(grid.logodds >= cfg.submap_occupied_logodds)
-            i0, j0 = grid.offset
-            pts = np.c_[(ii + i0 + 0.5) * c, (jj + j0 + 0.5) * c]
-            # Dilated by KNOWN_DILATION_CELLS so that the cells just behind a wall (never observed,
-            # region 3) count as known: a point pushed through a wall must be penalised, not ignored.
-            known = ndimage.binary_dilation(np.pad(grid.known(), KNOWN_DILATION_CELLS),
-                                            iterations=KNOWN_DILATION_CELLS)
-            korigin = np.array([(i0 - KNOWN_DILATION_CELLS) * c, (j0 - KNOWN_DILATION_CELLS) * c])
-        submaps.append(Submap(len(submaps), s, e, float(recording.range_t[s]), anchor.copy(), pts, known, korigin,
-                              int(cum_used[e] - cum_used[s]), float(dist_r[s] - prev_d),
-                              float(rot_r[s] - prev_r)))
+            lo = grid.logodds.astype(np.float32)
+            off = grid.offset
+            jj, ii = np.nonzero(lo >= cfg.submap_occupied_logodds)
+            pts = np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c]
+        lines = []
+        # No walls from a submap that turned: a sonar sweeping round smears its arcs into curves that
+        # pass for short walls, and odometry's own yaw is at its worst there.
+        if cfg.line_factors and not grid.empty and rot_r[e - 1] - rot_r[s] <= cfg.line_max_rotation_rad:
+            jj, ii = np.nonzero(lo >= cfg.line_occupied_logodds)
+            lines = extract_lines(np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c], seed=len(submaps),
+                                  inlier_m=cfg.line_inlier_m, min_points=cfg.line_min_points,
+                                  min_length_m=cfg.line_min_length_m, max_sagitta_m=cfg.line_max_sagitta_m)
+        submaps.append(Submap(len(submaps), s, e, float(recording.range_t[s]), anchor.copy(),
+                              float(dist_r[s]), float(dist_r[e - 1]), lo, (int(off[0]), int(off[1])), pts,
+                              int(len(idx)), float(dist_r[s] - prev_d), float(rot_r[s] - prev_r), lines))
         prev_d, prev_r = dist_r[s], rot_r[s]
         s = e
         report(s, m, "submaps")
     return submaps
 
 
-def in_known(sm: Submap, pts: np.ndarray, cell_size_m: float) -> np.ndarray:
-    """(N,) bool: which of ``pts`` (N, 2, in ``sm``'s anchor frame) fall on cells ``sm`` knows."""
-    u = np.floor((pts - sm.known_origin) / cell_size_m).astype(np.int64)
-    ny, nx = sm.known.shape
-    ok = (u[:, 0] >= 0) & (u[:, 0] < nx) & (u[:, 1] >= 0) & (u[:, 1] < ny)
-    out = np.zeros(len(pts), dtype=bool)
-    out[ok] = sm.known[u[ok, 1], u[ok, 0]]
-    return out
+def crop_to_common(source: Submap, target: LocalMap, guess: np.ndarray, threshold: float, cell_size_m: float,
+                   free_threshold: Optional[float] = None, free_margin_cells: int = 3
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The source points and the target's occupied points that lie where both sides have evidence, at
+    ``guess`` (the source anchor in the target frame).
 
-
-def common_points(source: Submap, targets: list[Submap], target_poses: np.ndarray, guess: np.ndarray,
-                  cell_size_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The source and target points that lie where both sides have evidence, at the guess.
-
-    ``target_poses`` (T, 3): each target submap's anchor in the target frame; ``guess``: the source
-    anchor in the target frame. Cropping *both* sides to the common known area makes a featureless
-    corridor score the same at every shift along it (what a shift moves onto the other side's points at
-    one end it moves off at the other): without it, the sum of log-likelihoods grows with the overlap
-    and drags every match backwards, towards the area the older submaps know better.
+    Cropping *both* sides to the common known area makes a featureless corridor score the same at
+    every shift along it (what a shift moves onto the other side's points at one end it moves off at the
+    other): without it the score grows with the overlap and drags a match towards where the target
+    knows more.
     """
-    src_t = transform_points(guess, source.points)
-    keep_s = np.zeros(len(src_t), dtype=bool)
-    tgt, keep_t = [], []
-    inv_guess = between(guess, np.zeros(3))
-    for sm, pose in zip(targets, target_poses):
-        keep_s |= in_known(sm, transform_points(between(pose, np.zeros(3)), src_t), cell_size_m)
-        pts = transform_points(pose, sm.points)
-        tgt.append(pts)
-        keep_t.append(in_known(source, transform_points(inv_guess, pts), cell_size_m))
-    tgt_all = np.concatenate(tgt) if tgt else np.zeros((0, 2))
-    keep_t = np.concatenate(keep_t) if keep_t else np.zeros(0, dtype=bool)
-    return source.points[keep_s], tgt_all[keep_t]
+    src_map = own_map(source, cell_size_m)
+    src_ref = transform_points(guess, source.points)
+    keep_s = target.known_at(src_ref)
+    tgt = target.points(threshold)
+    tgt_src = transform_points(between(guess, np.zeros(3)), tgt)
+    keep_t = src_map.known_at(tgt_src)
+    if free_threshold is not None:
+        # Mutual carving: an occupied cell of one side deep inside the other side's free space is an
+        # arc artefact (a far reading's arc spans the corridor; the other side drove through it).
+        keep_s &= ~target.free_at(src_ref, free_threshold, free_margin_cells)
+        keep_t &= ~src_map.free_at(tgt_src, free_threshold, free_margin_cells)
+    return source.points[keep_s], tgt[keep_t]
+
+
+def match_submap(cfg, sm: Submap, targets: list[Submap], target_poses: np.ndarray, guess: np.ndarray,
+                 params: MatchParams, cell_size_m: float, crop: bool = True) -> RegistrationResult:
+    """Register submap ``sm`` against the local map of ``targets`` (anchors at ``target_poses`` in the
+    reference frame) from ``guess`` (sm's anchor in the reference frame). ``crop``: crop both sides to
+    their common known area at the guess (``crop_to_common``); only meaningful when the guess is
+    within a few cells, so loop matches (guess off by the drift of a lap) are not cropped."""
+    lm = local_map(targets, target_poses, cell_size_m)
+    if crop:
+        src, tgt = crop_to_common(sm, lm, guess, cfg.submap_occupied_logodds, cell_size_m,
+                                  cfg.carve_free_logodds, cfg.carve_margin_cells)
+    else:
+        src, tgt = sm.points, lm.points(cfg.submap_occupied_logodds)
+        if len(src) and len(tgt):
+            # The acceptance test is made on the overlap at the result (below), not on all points: a
+            # revisit from another side sees things the old submaps never saw.
+            r = register(cfg, src, tgt, guess, dataclasses.replace(params, min_inlier_fraction=0.0))
+            if not r.ok:
+                return r
+            at = transform_points(r.pose, src)
+            over = lm.known_at(at)
+            d, _ = cKDTree(tgt).query(at[over], k=1, distance_upper_bound=params.inlier_distance_m + 1e-9)
+            n_over = int(over.sum())
+            frac = float(np.mean(d <= params.inlier_distance_m)) if n_over else 0.0
+            r.inlier_fraction = frac
+            r.info["overlap_points"] = n_over
+            if n_over < params.min_source_points:
+                r.ok, r.reason = False, "low_overlap"
+            elif frac < params.min_inlier_fraction:
+                r.ok, r.reason = False, "low_inlier_fraction"
+            return r
+    if len(src) < cfg.min_overlap_fraction * max(len(sm.points), 1):
+        return RegistrationResult(False, guess.copy(), np.full((3, 3), np.nan), reason="low_overlap",
+                                  n_source=len(src), n_target=len(tgt))
+    return register(cfg, src, tgt, guess, params)
+
+
+def odometry_disagreement(z_odo: np.ndarray, cov_odo: np.ndarray, z_reg: np.ndarray, cov_reg: np.ndarray
+                          ) -> float:
+    """Squared Mahalanobis distance between two measurements of one relative pose (chi-square, 3 dof)."""
+    e = gtsam.Pose2.Logmap(gtsam.Pose2(*z_odo).between(gtsam.Pose2(*z_reg)))
+    return float(e @ np.linalg.solve(cov_odo + cov_reg, e))
+
+
+def loop_search_params(cfg, params: MatchParams, drift_path_m: float) -> MatchParams:
+    """The loop search window for a candidate whose estimate has drifted over ``drift_path_m`` of path
+    since it was last tied down (the older submap, or the last loop the optimiser kept, whichever is
+    later): ``loop_drift_xy_per_m`` / ``loop_drift_yaw_per_m`` times that path, within [tracking window,
+    loop window]; the search prior's sigmas are half the window. A window no larger than the drift
+    keeps the search fast and away from aliases (a corridor ring has many look-alike places)."""
+    wxy = float(np.clip(cfg.loop_drift_xy_per_m * drift_path_m, cfg.loop_tracking_window_xy_m, cfg.loop_window_xy_m))
+    wyaw = float(np.clip(cfg.loop_drift_yaw_per_m * drift_path_m, cfg.loop_tracking_window_yaw_rad,
+                         cfg.loop_window_yaw_rad))
+    return dataclasses.replace(params, window_xy_m=wxy, window_yaw_rad=wyaw, prior_sigma_xy_m=0.5 * wxy,
+                               prior_sigma_yaw_rad=0.5 * wyaw)
 
 
 def _fuse(z_odo: np.ndarray, cov_odo: np.ndarray, z_reg: np.ndarray, cov_reg: np.ndarray) -> np.ndarray:
@@ -207,7 +388,24 @@ class GraphBuild:
     reasons: Counter                  # registration failures by kind and reason
     loops_tried: int
     loops_added: int
+    loops_injected: int
     isam: Optional[Isam2Session]
+    timings: dict
+    injected: list                    # the FactorRecords of graph.debug_injected_loops
+
+
+def injected_loops(cfg, n: int) -> dict[int, list[tuple[int, np.ndarray, np.ndarray]]]:
+    """``graph.debug_injected_loops`` as {later node: [(earlier node, measured pose, covariance)]}."""
+    out: dict[int, list] = {}
+    for q in cfg.debug_injected_loops:
+        a = int(round(q.from_fraction * (n - 1)))
+        b = int(round(q.to_fraction * (n - 1)))
+        if a == b:
+            continue
+        i, j = min(a, b), max(a, b)
+        cov = np.diag([q.sigma_xy_m ** 2, q.sigma_xy_m ** 2, q.sigma_yaw_rad ** 2])
+        out.setdefault(j, []).append((i, np.array(q.pose, dtype=float), cov))
+    return out
 
 
 def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = None) -> GraphBuild:
@@ -218,11 +416,17 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
                           cfg.odometry_yaw_var_rad2_per_m, cfg.odometry_yaw_var_rad2_per_rad)
     seq_params = match_params(cfg, c, sequential=True)
     loop_params = match_params(cfg, c, sequential=False)
+    last_good_loop_path = -np.inf        # path length at the last loop the optimiser kept
     pg = PoseGraph(cfg.loop_kernel, cfg.loop_kernel_scale)
     isam = Isam2Session(pg) if cfg.online else None
     est = np.zeros((len(submaps), 3))
+    path = np.array([s.path_m for s in submaps])
+    end_path = np.array([s.end_path_m for s in submaps])
+    inject = injected_loops(cfg, len(submaps))
     reasons: Counter = Counter()
-    loops_tried = loops_added = 0
+    loops_tried = loops_added = loops_injected = 0
+    injected_records: list = []
+    timings = {"sequential": 0.0, "loop": 0.0, "reoptimize": 0.0}
     report = progress_or_null(progress)
     for k, sm in enumerate(submaps):
         if k == 0:
@@ -238,52 +442,84 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
         pg.add_node(compose(est[k - 1], z_odo))
         pg.add("odometry", k - 1, k, z_odo, cov_odo)
         z_step = z_odo
-        # --- sequential: against the union of the previous submaps, in the frame of anchor k-1 -----
-        if cfg.sequential_submaps > 0:
-            lo = max(0, k - cfg.sequential_submaps)
-            src, tgt = common_points(sm, submaps[lo:k], between(est[k - 1], est[lo:k]), z_odo, c)
-            if len(src) < cfg.min_overlap_fraction * max(len(sm.points), 1):
-                # Consecutive sonar submaps tile a wall (each wall spot is seen once, by one sensor):
-                # without a real overlap a match can only fit artefacts, so no factor.
-                r = RegistrationResult(False, z_odo, np.full((3, 3), np.nan), reason="low_overlap")
-            else:
-                r = register(cfg, src, tgt, z_odo, seq_params)
+        # --- sequential: scan-to-map against the previous local_map_distance_m of path -------------
+        t0 = time.perf_counter()
+        if cfg.sequential:
+            js = [j for j in range(k) if end_path[j] >= path[k] - cfg.local_map_distance_m] or [k - 1]
+            r = match_submap(cfg, sm, [submaps[j] for j in js], between(est[k - 1], est[js]), z_odo,
+                             seq_params, c, crop=cfg.sequential_crop)
             if r.ok:
                 cov = to_between_covariance(r.pose, r.covariance_target)
+                if cfg.sequential_gate_chi2 is not None and \
+                        odometry_disagreement(z_odo, cov_odo, r.pose, cov) > cfg.sequential_gate_chi2:
+                    r.ok, r.reason = False, "disagrees_with_odometry"
+            if r.ok:
                 pg.add("sequential", k - 1, k, r.pose, cov)
                 z_step = _fuse(z_odo, cov_odo, r.pose, cov)
             else:
                 reasons[f"sequential_{r.reason}"] += 1
+        # --- line: collinear walls of this submap and the previous one (factors.lines) -------------
+        if cfg.line_factors:
+            for dk in range(1, min(cfg.line_neighbours, k) + 1):
+                i = k - dk
+                # odometry-predicted a_T_b from the estimate of i and the odometry since k-1
+                z_pred = compose(between(est[i], est[k - 1]), z_step)
+                cov_pred = noise.covariance(sm.path_m - submaps[i].path_m,
+                                            sum(submaps[q].rotation_rad for q in range(i + 1, k + 1)))
+                lm_ = match_lines(submaps[i].lines, sm.lines, z_pred, cfg.line_max_angle_rad,
+                                  cfg.line_max_offset_m, cfg.line_max_gap_m, sigma_scale=cfg.line_sigma_scale)
+                if not lm_.ok:
+                    reasons[f"line_{lm_.reason}"] += 1
+                    continue
+                cov = to_between_covariance(lm_.pose, lm_.covariance)
+                if cfg.sequential_gate_chi2 is not None and \
+                        odometry_disagreement(z_pred, cov_pred, lm_.pose, cov) > cfg.sequential_gate_chi2:
+                    reasons["line_disagrees_with_odometry"] += 1
+                    continue
+                pg.add("line", i, k, lm_.pose, cov)
+                if dk == 1:
+                    z_step = _fuse(z_step, cov_odo, lm_.pose, cov)
         est[k] = compose(est[k - 1], z_step)
-        # --- loop closures: older submaps near the current estimate --------------------------------
-        if cfg.loop_closures and cfg.loop_max_per_submap > 0 and k >= cfg.loop_min_separation_submaps:
-            older = np.arange(0, k - cfg.loop_min_separation_submaps + 1)
-            d = np.hypot(est[older, 0] - est[k, 0], est[older, 1] - est[k, 1])
-            cand = older[d <= cfg.loop_search_radius_m]
-            cand = cand[np.argsort(d[d <= cfg.loop_search_radius_m], kind="stable")]
-            added = 0
-            for j in cand[: 3 * cfg.loop_max_per_submap]:
-                if added >= cfg.loop_max_per_submap:
-                    break
-                n = cfg.loop_target_neighbours
-                js = range(max(0, j - n), min(k - cfg.loop_min_separation_submaps, j + n) + 1)
-                guess = between(est[j], est[k])
-                src, tgt = common_points(sm, [submaps[q] for q in js], between(est[j], est[list(js)]), guess, c)
-                loops_tried += 1
-                if len(src) < cfg.min_overlap_fraction * max(len(sm.points), 1):
-                    r = RegistrationResult(False, guess, np.full((3, 3), np.nan), reason="low_overlap")
-                else:
-                    r = register(cfg, src, tgt, guess, loop_params)
-                if r.ok:
-                    pg.add("loop", int(j), k, r.pose, to_between_covariance(r.pose, r.covariance_target))
-                    added += 1
-                    loops_added += 1
-                else:
-                    reasons[f"loop_{r.reason}"] += 1
+        timings["sequential"] += time.perf_counter() - t0
+        # --- loop closures: a local map of old submaps near the current estimate --------------------
+        t0 = time.perf_counter()
+        new_loop = False
+        real_loop = None
+        if cfg.loop_closures and cfg.loop_max_per_submap > 0:
+            older = np.flatnonzero(end_path[:k] <= path[k] - cfg.loop_min_separation_m)
+            if len(older):
+                d = np.hypot(est[older, 0] - est[k, 0], est[older, 1] - est[k, 1])
+                near = older[d <= cfg.loop_search_radius_m]
+                if len(near):
+                    j = int(near[np.argmin(d[d <= cfg.loop_search_radius_m])])
+                    loops_tried += 1
+                    r = match_submap(cfg, sm, [submaps[q] for q in near], between(est[j], est[near]),
+                                     between(est[j], est[k]),
+                                     loop_search_params(cfg, loop_params, path[k] - max(path[j], last_good_loop_path)),
+                                     c, crop=False)
+                    if r.ok:
+                        real_loop = pg.add("loop", j, k, r.pose, to_between_covariance(r.pose, r.covariance_target))
+                        loops_added += 1
+                        new_loop = True
+                    else:
+                        reasons[f"loop_{r.reason}"] += 1
+        for i, z, cov in inject.get(k, []):
+            injected_records.append(pg.add("loop", i, k, z, cov))
+            loops_injected += 1
+            new_loop = True
+        timings["loop"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
         if isam is not None:
             est[: k + 1] = isam.step()
+        elif new_loop:
+            # Re-optimise so that the local maps of the submaps to come sit on the corrected estimate.
+            est[: k + 1] = pg.optimize(cfg.max_iterations, cfg.relative_error_tol, initial=est[: k + 1]).poses
+        if real_loop is not None and pg.factor_weight(real_loop, est) >= cfg.loop_accept_weight:
+            last_good_loop_path = path[k]
+        real_loop = None
+        timings["reoptimize"] += time.perf_counter() - t0
         report(k + 1, len(submaps), "graph")
-    return GraphBuild(pg, est, reasons, loops_tried, loops_added, isam)
+    return GraphBuild(pg, est, reasons, loops_tried, loops_added, loops_injected, isam, timings, injected_records)
 
 
 def correct_poses(t_query: np.ndarray, odom_query: np.ndarray, t_anchor: np.ndarray, anchor_odom: np.ndarray,
@@ -326,6 +562,7 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     t1 = time.perf_counter()
     gb = build_graph(submaps, config, progress)
     timings["graph"] = time.perf_counter() - t1
+    timings.update({f"graph_{k}": v for k, v in gb.timings.items()})
     t2 = time.perf_counter()
     pg = gb.graph
     if gb.isam is not None:
@@ -335,7 +572,7 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
         initial_error = float(pg.graph.error(pg.initial))
         loop_w = pg.loop_weights(anchors)
     else:
-        res = pg.optimize(cfg.max_iterations, cfg.relative_error_tol)
+        res = pg.optimize(cfg.max_iterations, cfg.relative_error_tol, initial=gb.estimate)
         anchors, iterations = res.poses, res.iterations
         final_error, initial_error, loop_w = res.final_error, res.initial_error, res.loop_weights
     timings["optimize"] = time.perf_counter() - t2
@@ -346,17 +583,31 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     poses_r = correct_poses(recording.range_t, recording.reading_poses(), t_anchor, anchor_odom, anchors)
     timings["correct"] = time.perf_counter() - t3
     t4 = time.perf_counter()
-    grid, counts = render_grid(recording, poses_r, config, progress=progress)
+    mask = None
+    if cfg.render_reading_spacing_m > 0 or cfg.render_reading_spacing_rad > 0:
+        # One reading per sensor per spacing of motion: a slow robot's consecutive readings repeat each
+        # other, and the render's cost should grow with the path, not the sample rate. The readings left
+        # out are counted by render_grid as masked_out.
+        used, _ = classify_readings(recording, config.sonar_model)
+        cum_d, cum_r = path_increments(recording.odom_pose)
+        mask = spaced_readings(recording, used, np.interp(recording.range_t, recording.odom_t, cum_d),
+                               np.interp(recording.range_t, recording.odom_t, cum_r),
+                               cfg.render_reading_spacing_m, cfg.render_reading_spacing_rad)
+    grid, counts = render_grid(recording, poses_r, config, mask=mask, progress=progress)
     timings["render_map"] = time.perf_counter() - t4
     accepted = int(np.sum(loop_w >= cfg.loop_accept_weight))
+    n_loops = gb.loops_added + gb.loops_injected
     extra.update({
         "nodes": int(pg.n_nodes),
         "factors": pg.counts(),
         "loop_closures_tried": int(gb.loops_tried),
+        "loop_closures_injected": int(gb.loops_injected),
         "loop_closures_accepted": accepted,
         # rejected = matches that failed a test (no factor) + factors the robust kernel switched off
-        "loop_closures_rejected": int(gb.loops_tried - gb.loops_added + (gb.loops_added - accepted)),
-        "loop_closures_downweighted": int(gb.loops_added - accepted),
+        "loop_closures_rejected": int(gb.loops_tried - gb.loops_added + (n_loops - accepted)),
+        "loop_closures_downweighted": int(n_loops - accepted),
+        "loop_weights": [float(w) for w in loop_w],
+        "injected_loop_weights": [float(pg.factor_weight(r, anchors)) for r in gb.injected],
         "optimizer_iterations": int(iterations),
         "initial_error": initial_error,
         "final_error": final_error,
@@ -365,4 +616,9 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
         "anchor_t": t_anchor.tolist(),
         "anchor_poses": anchors.tolist(),
     })
-    return BackendResult("graph", recording.odom_t.copy(), poses, grid, counts, timings, extra)
+    # The optimised graph for the g2o export: every between factor (loops the kernel switched off too,
+    # so a reader can re-optimise with its own kernel), information = covariance^-1.
+    edges = [(r.i, r.j, tuple(float(v) for v in r.measured), np.linalg.inv(r.covariance))
+             for r in pg.records if r.kind != "prior"]
+    return BackendResult("graph", recording.odom_t.copy(), poses, grid, counts, timings, extra,
+                         pose_graph=(anchors.copy(), edges))

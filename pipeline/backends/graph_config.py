@@ -1,43 +1,84 @@
 """Configuration of the graph back-end (short-term sonar submaps in a GTSAM pose graph).
 
-Defaults and why:
-- Submaps close at ``submap_maturity_readings`` valid readings (the thesis back-end's count rule, larger:
-  a registration factor needs structure, an STM of 45 readings has a handful of occupied cells) or at
-  ``submap_max_distance_m`` / ``submap_max_rotation_rad`` travelled, whichever comes first: odometry
-  drift inside a submap stays small (1 m at the simulator's 1 % slip is millimetres of translation; the
-  1 % wheelbase error is 0.5 deg in a 0.8 rad turn), and a robot parked in place does not pile readings
-  into one submap for ever (the count rule alone would).
+Defaults and why (numbers measured with ``benchmarks/bench_graph.py`` and experiments on the four
+built-in scenarios, seeds 0, 1 and 2):
+- Submaps use readings up to ``submap_max_range_m`` (4.5 m), not the final map's 2 m model cut
+  (``sonar_model.model_max_range_m``): the 30 deg sonar of ``thesis-ez0-5`` sees a 2.7 m corridor's
+  wall 1.9-2.7 m away, so the longer range gives each submap 3-4 m of every side wall. Readings at or
+  beyond ``submap_occupied_max_range_m`` (3 m) give free space only: a far reading's arc (2 beta r
+  wide, 2.3 m at 4.5 m) spans a corridor and lies wherever the nearest surface in the cone happens to
+  be; matched as a wall it pulled every registration.
+- Free-space evidence is weighted by ``submap_free_weight`` (0.25): a wall at grazing incidence
+  returns no echo (specular), so the wide cones of readings that pass it carve it away at full weight
+  (measured: the side walls of the ``loop`` corridor vanished from their submaps).
+- A sensor's reading enters a submap only once the robot has moved ``submap_reading_spacing_m``
+  (5 cm) or turned ``submap_reading_spacing_rad`` since that sensor's last one: at 80 mm/s and 20 Hz
+  consecutive readings are 4 mm apart and say the same thing, and the cost grows with the path, not
+  the rate (the 20-minute log costs what the 9-minute one does). 10 cm left too few wall cells for
+  the line fits. The final map likewise fuses one reading per sensor per 2 cm / 0.02 rad
+  (``render_reading_spacing_*``; measured, seed 0: map F1 0.479 vs 0.474 with every reading on
+  ``loop``, 0.152 vs 0.152 on ``thesis-hallway``; the render of the 20-minute log about 4x faster).
+- Submaps close at ``submap_max_distance_m`` (2.5 m) or ``submap_max_rotation_rad`` of travel, or at
+  ``submap_maturity_readings`` readings (the thesis' count rule; it only matters for a robot that stands
+  still). Within 2.5 m the simulator's 1 % slip and wheelbase errors move a point by millimetres.
 - Odometry noise: variance linear in distance and in rotation (random walk). sigma_xy = 2 cm after 1 m
   (``odometry_xy_var_m2_per_m`` 4e-4), sigma_yaw 0.01 rad after 1 m and 0.02 rad after 1 rad of turning:
-  about twice the simulator's slip and wheelbase errors (so a registration outweighs odometry where it
-  is constrained and odometry holds where it is not) and the magnitude of a well-calibrated indoor
-  differential drive.
-- Registration: the search window must contain the odometry error between a submap and its local map
-  (sequential: +-0.2 m, +-0.1 rad) or between two visits (loops: +-0.6 m, +-0.2 rad after a lap of
-  ~50 m at the error rates above). The likelihood field's sigma (5 cm) is about the sonar's range noise
-  plus the width of a region-1 arc (1 cell on each side of 35 mm).
-- Loop closures: a Cauchy kernel with c = 1 (whitened), so a loop 3 sigma off has weight 0.1 and a
-  gross false loop next to nothing; GNC (TLS) as an alternative in batch mode.
+  about twice the simulator's slip and wheelbase errors.
+- Sequential scan-to-map registration (``sequential``) is off: with forward-looking sonars a stretch of
+  wall is seen from one place only, consecutive submaps share a band of about 1 m of wall seen by
+  different sonars (different arc biases), and the matches measured 5-30 cm and 1-5 deg off the truth
+  where the odometry between the same anchors was within 1 cm and 0.5 deg; on the ``thesis-room`` runs
+  they made the ATE worse than odometry.
+- Line factors: walls of 1 m or more (25 cells, 4 cm band, sagitta <= 1.5 cm so that an arc is not
+  taken for a wall) of a submap paired with collinear walls (within 0.05 rad and 15 cm across, at most
+  3 m apart along) of each of the previous 3 submaps. Two submaps that see the same straight wall from
+  3-4 m each fix their relative yaw to a fraction of a degree without sharing a single wall point,
+  and the errors of a chain of such factors do not add up (each submap's wall error enters two factors
+  with opposite signs). Measured on ``thesis-hallway``: ATE 0.136 -> 0.075 m (seed 0).
+- Loop closures: each submap against a local map of the old submaps within ``loop_search_radius_m``
+  (4 m) of its estimate, not cropped (the guess is off by the drift: 1.7 m and 11 deg after a lap of
+  the ``loop`` scenario), accepted if 60 % of the source points that land on the old map's known area
+  land within 7 cm of its walls. Window: ``loop_drift_*_per_m`` (4 %, 0.006 rad/m: the drift measured
+  on the scenarios' odometry, with margin) times the path since the estimate was last tied down, within
+  [0.3 m, 2 m] and [0.06, 0.25] rad; a Gaussian search prior of half the window keeps flat directions
+  at the guess. Cauchy kernel with c = 1 (whitened): a loop 3 sigma off has weight 0.1 and a gross
+  false loop next to nothing; GNC (TLS) as an alternative in batch mode.
+- ``debug_injected_loops``: loop factors added by hand (tests and the benchmark of the robust kernel:
+  a false loop must not wreck the trajectory). Empty in normal use.
 """
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field
+
+
+class InjectedLoop(BaseModel):
+    """A loop factor between the submaps nearest to two fractions of the run (0 = first, 1 = last),
+    measuring ``pose`` (later anchor in the earlier anchor's frame) with the given sigmas."""
+
+    model_config = ConfigDict(extra="forbid")
+    from_fraction: float = Field(ge=0.0, le=1.0)
+    to_fraction: float = Field(ge=0.0, le=1.0)
+    pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sigma_xy_m: float = Field(0.03, gt=0.0)
+    sigma_yaw_rad: float = Field(0.01, gt=0.0)
 
 
 class GraphConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     # --- submaps ---------------------------------------------------------------------------------
-    submap_maturity_readings: int = Field(400, ge=1)
-    submap_max_distance_m: float = Field(1.0, gt=0.0)
-    submap_max_rotation_rad: float = Field(0.8, gt=0.0)
-    # Cells of a submap's own log-odds grid at or above this log-odds are its occupied points
-    # (ln(0.8/0.2) = 1.39: more than one reading's region-1 evidence in most of the cone).
-    submap_occupied_logodds: float = Field(1.4, gt=0.0)
-    # Free-space evidence of this fraction of a submap's reading count before and after it is added to
-    # its grid (only to cells the submap itself observed), to carve arcs that move with the robot.
-    submap_carve_fraction: float = Field(0.5, ge=0.0, le=2.0)
+    submap_max_range_m: Optional[float] = Field(4.5, gt=0.0)     # None = each sensor's max range
+    # Readings at or beyond this range give their free cone only, no occupied arc (None = all arcs).
+    submap_occupied_max_range_m: Optional[float] = Field(3.0, gt=0.0)
+    # Free-space log-odds are multiplied by this in submap grids (see graph.build_submaps).
+    submap_free_weight: float = Field(0.25, ge=0.0, le=1.0)
+    submap_reading_spacing_m: float = Field(0.05, ge=0.0)
+    submap_reading_spacing_rad: float = Field(0.05, ge=0.0)
+    submap_maturity_readings: int = Field(3000, ge=1)
+    submap_max_distance_m: float = Field(2.5, gt=0.0)
+    submap_max_rotation_rad: float = Field(1.6, gt=0.0)
+    submap_occupied_logodds: float = Field(3.0, gt=0.0)
     # --- odometry factors (see the module docstring) -----------------------------------------------
     odometry_floor_xy_m: float = Field(0.005, gt=0.0)
     odometry_xy_var_m2_per_m: float = Field(4e-4, ge=0.0)
@@ -50,10 +91,19 @@ class GraphConfig(BaseModel):
     # --- registration ------------------------------------------------------------------------------
     registration: Literal["correlative", "icp", "kiss"] = "correlative"
     icp_method: Literal["point_to_point", "gicp"] = "point_to_point"
-    # Sequential: each submap against the union of its previous k submaps (0 = no sequential factors).
-    sequential_submaps: int = Field(3, ge=0)
+    sequential: bool = False
+    # Crop source and local map to their common known area at the guess (graph.crop_to_common).
+    sequential_crop: bool = True
+    local_map_distance_m: float = Field(5.0, gt=0.0)
+    # A sequential match whose squared Mahalanobis distance from the odometry (both covariances) is
+    # above this is dropped (11.34: chi-square 99 %, 3 dof); None = no gate.
+    sequential_gate_chi2: Optional[float] = Field(11.34, gt=0.0)
     sequential_window_xy_m: float = Field(0.2, ge=0.0)
     sequential_window_yaw_rad: float = Field(0.1, ge=0.0)
+    # Prior about the guess on the search (MatchParams.prior_sigma_*): where the score is flat the
+    # match stays at the guess instead of the window's edge.
+    sequential_prior_sigma_xy_m: Optional[float] = Field(0.1, gt=0.0)
+    sequential_prior_sigma_yaw_rad: float = Field(0.05, gt=0.0)
     yaw_step_rad: float = Field(0.0087266, gt=0.0)           # 0.5 deg
     field_sigma_m: float = Field(0.05, gt=0.0)
     field_floor: float = Field(0.05, gt=0.0, lt=1.0)
@@ -63,24 +113,50 @@ class GraphConfig(BaseModel):
     min_target_points: int = Field(25, ge=1)
     min_inlier_fraction: float = Field(0.45, ge=0.0, le=1.0)
     # A match is tried only if this fraction of the source's points lies where the target has evidence
-    # too (at the guess): consecutive sonar submaps tile a wall rather than overlap it.
-    min_overlap_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    # too (at the guess).
+    min_overlap_fraction: float = Field(0.3, ge=0.0, le=1.0)
     icp_max_correspondence_m: float = Field(0.15, gt=0.0)
+    # Mutual carving before a match: occupied cells of one side on cells of the other at or below
+    # -carve_free_logodds, carve_margin_cells deep, are dropped (None = no carving).
+    carve_free_logodds: Optional[float] = Field(3.0, gt=0.0)
+    carve_margin_cells: int = Field(3, ge=0)
+    # --- line factors (factors.lines): collinear walls of consecutive submaps --------------------------
+    line_factors: bool = True
+    line_neighbours: int = Field(3, ge=1)      # each submap's lines against those of the previous n
+    line_sigma_scale: float = Field(1.0, gt=0.0)
+    line_occupied_logodds: float = Field(1.5, gt=0.0)
+    line_inlier_m: float = Field(0.04, gt=0.0)
+    line_min_points: int = Field(25, ge=2)
+    line_min_length_m: float = Field(1.0, gt=0.0)
+    line_max_rotation_rad: float = Field(0.3, ge=0.0)    # submaps that turned more give no lines
+    line_max_sagitta_m: float = Field(0.015, gt=0.0)
+    line_max_angle_rad: float = Field(0.05, gt=0.0)
+    line_max_offset_m: float = Field(0.15, gt=0.0)
+    line_max_gap_m: float = Field(3.0, ge=0.0)
     # --- loop closures -----------------------------------------------------------------------------
     loop_closures: bool = True
-    loop_search_radius_m: float = Field(2.0, ge=0.0)
-    # Candidates must be at least this many submaps older than the current one (not sequential).
-    loop_min_separation_submaps: int = Field(10, ge=1)
-    loop_window_xy_m: float = Field(0.6, ge=0.0)
-    loop_window_yaw_rad: float = Field(0.2, ge=0.0)
+    loop_search_radius_m: float = Field(4.0, ge=0.0)
+    loop_min_separation_m: float = Field(8.0, ge=0.0)
+    loop_window_xy_m: float = Field(2.0, ge=0.0)
+    loop_window_yaw_rad: float = Field(0.25, ge=0.0)
+    # The loop window grows with the path since the estimate was last tied down (graph.loop_search_params):
+    # drift_per_m times that path, between the tracking window and loop_window_*; the search prior's
+    # sigmas are half the window.
+    loop_drift_xy_per_m: float = Field(0.04, ge=0.0)
+    loop_drift_yaw_per_m: float = Field(0.006, ge=0.0)
+    loop_tracking_window_xy_m: float = Field(0.3, ge=0.0)
+    loop_tracking_window_yaw_rad: float = Field(0.06, ge=0.0)
     loop_min_inlier_fraction: float = Field(0.6, ge=0.0, le=1.0)
-    # Target of a loop match: the candidate submap and this many neighbours on each side.
-    loop_target_neighbours: int = Field(1, ge=0)
     loop_max_per_submap: int = Field(1, ge=0)
     loop_kernel: Literal["cauchy", "gnc"] = "cauchy"
     loop_kernel_scale: float = Field(1.0, gt=0.0)              # whitened units
     # A loop whose robust weight at the solution is below this is counted as rejected by the kernel.
     loop_accept_weight: float = Field(0.5, gt=0.0, lt=1.0)
+    debug_injected_loops: list[InjectedLoop] = Field(default_factory=list)
+    # --- final map -----------------------------------------------------------------------------------
+    # The final map fuses one reading per sensor per this much motion (0 and 0: every reading).
+    render_reading_spacing_m: float = Field(0.02, ge=0.0)
+    render_reading_spacing_rad: float = Field(0.02, ge=0.0)
     # --- optimisation ------------------------------------------------------------------------------
     online: bool = False                    # ISAM2, one update per submap, in time order
     max_iterations: int = Field(100, ge=1)
