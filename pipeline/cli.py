@@ -160,8 +160,9 @@ def demo(output: Path = typer.Option(Path("demo-out"), "-o", "--output", help="F
         with _progress("demo") as progress:
             rows = run_demo(output, scenario=scenario, seed=seed, progress=progress, **kwargs)
     table = Table(title=f"sonarslam demo: {scenario}, seed {seed}")
+    from rich.markup import escape
     for col in ("backend", "ATE RMSE [m]", "RPE 1 m [m]", "map F1", "time [s]"):
-        table.add_column(col, justify="right" if col != "backend" else "left")
+        table.add_column(escape(col), justify="right" if col != "backend" else "left")
     for r in rows:
         table.add_row(r["backend"], f"{r['ate_rmse_m']:.3f}", f"{r['rpe_1m_trans_m']:.3f}",
                       "-" if r.get("f1") is None else f"{r['f1']:.3f}", f"{r['time_s']:.1f}")
