@@ -26,7 +26,7 @@ def test_help_on_every_command():
         assert r.exit_code == 0 and "Usage" in r.output
 
 
-@pytest.mark.parametrize("backend", ["odometry", "thesis"])
+@pytest.mark.parametrize("backend", ["odometry", "thesis", "graph"])
 def test_map_and_evaluate(small_run, backend):
     out = small_run / f"out-{backend}"
     r = runner.invoke(app, ["map", str(small_run / "run.mcap"), "--backend", backend, "-o", str(out)])
@@ -45,6 +45,12 @@ def test_map_and_evaluate(small_run, backend):
     # the trajectory has a pose at every odometry stamp, with >= 6 decimals
     first = [ln for ln in (out / "trajectory.tum").read_text().splitlines() if not ln.startswith("#")][0]
     assert len(first.split()[0].split(".")[1]) >= 6
+    if backend == "graph":   # the optimised pose graph, as GTSAM's own reader reads it
+        import gtsam
+        graph, initial = gtsam.readG2o(str(out / "graph.g2o"), False)
+        assert initial.size() == s["backend_details"]["nodes"] and graph.size() >= initial.size() - 1
+    else:
+        assert not (out / "graph.g2o").exists()
 
 
 def test_config_dump_round_trip(tmp_path):
