@@ -111,12 +111,15 @@ def map_cmd(log: Path = typer.Argument(..., help="Log to map (a Recording .mcap,
         from sonarslam.pipeline.readers import load_recording
         from sonarslam.pipeline.rings import load_ring
         from sonarslam.pipeline.run import map_recording, write_outputs
+        import time
         cfg = _load_config(config, backend, online)
+        t0 = time.perf_counter()
         rec = load_recording(log, ring=load_ring(ring) if ring else None, fmt=fmt,
                              options=_reader_options(reader_option))
+        load_s = time.perf_counter() - t0
         with _progress(f"map ({cfg.backend})") as progress:
             result = map_recording(rec, cfg, progress)
-        summary = write_outputs(output, rec, result, cfg)
+        summary = write_outputs(output, rec, result, cfg, load_time_s=load_s)
     rej = {k: v for k, v in summary["readings"].get("rejected", {}).items() if v}
     console.print(f"{cfg.backend}: {summary['readings'].get('used', 0)} readings used"
                   + (f", rejected {rej}" if rej else "") + f"; wrote {output}/")

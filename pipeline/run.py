@@ -65,7 +65,8 @@ def summary_of(rec: Recording, result: BackendResult, config: Config) -> dict[st
     }
 
 
-def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, config: Config) -> dict[str, Any]:
+def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, config: Config,
+                  load_time_s: Optional[float] = None) -> dict[str, Any]:
     """Write OUT/map.yaml, map.pgm, map.png, trajectory.tum, result.mcap, [graph.g2o], summary.json, config.yaml."""
     out = Path(out_dir)
     t0 = time.perf_counter()
@@ -74,12 +75,16 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
     png = export.png_bytes(export.png_image(result.grid))
     tum = tum_text(result.t, result.poses)
     result.timings_s["export"] = time.perf_counter() - t0
-    summary = summary_of(rec, result, config)
+    if load_time_s is not None:
+        result.timings_s["load"] = load_time_s
     out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     write_results_mcap(out / "result.mcap", rec, result.t, result.poses, result.grid,
                        config.grid.occupied_prob, config.grid.free_prob)
+    result.timings_s["write_result_mcap"] = time.perf_counter() - t0
     if result.pose_graph is not None:
         atomic_write_text(out / "graph.g2o", g2o_text(*result.pose_graph))
+    summary = summary_of(rec, result, config)
     atomic_write_bytes(out / "map.pgm", pgm)
     atomic_write_text(out / "map.yaml", yaml_text)
     atomic_write_bytes(out / "map.png", png)
