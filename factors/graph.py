@@ -55,11 +55,16 @@ class PoseGraph:
     """Nodes are integers 0..K-1 (GTSAM keys via ``gtsam.symbol('x', k)``)."""
 
     def __init__(self, loop_kernel: Literal["cauchy", "gnc", "none"] = "cauchy",
-                 loop_kernel_scale: float = 1.0) -> None:
+                 loop_kernel_scale: float = 1.0, robust_kinds: tuple[str, ...] = ("loop", "line")) -> None:
+        """``robust_kinds``: the factor kinds that carry the robust kernel (weighed by GNC)."""
         if loop_kernel not in ("cauchy", "gnc", "none"):
             raise ValueError(f"loop_kernel must be cauchy, gnc or none, got {loop_kernel!r}")
         if not loop_kernel_scale > 0:
             raise ValueError(f"loop_kernel_scale must be > 0 (whitened units), got {loop_kernel_scale}")
+        bad = [k for k in robust_kinds if k not in KINDS or k == "prior"]
+        if bad:
+            raise ValueError(f"robust_kinds must be factor kinds other than prior {KINDS[1:]}, got {bad}")
+        self.robust_kinds = tuple(robust_kinds)
         self.loop_kernel = loop_kernel
         self.loop_kernel_scale = float(loop_kernel_scale)
         self.graph = gtsam.NonlinearFactorGraph()
@@ -97,14 +102,14 @@ class PoseGraph:
                                         self._noise(rec.covariance, rec.robust))
 
     def add(self, kind: str, i: int, j: int, measured: np.ndarray, covariance: np.ndarray) -> FactorRecord:
-        """Add a factor; ``kind`` in KINDS. Loop factors get the robust kernel."""
+        """Add a factor; ``kind`` in KINDS. Factors of ``robust_kinds`` get the robust kernel."""
         if kind not in KINDS:
             raise ValueError(f"factor kind must be one of {KINDS}, got {kind!r}")
         for n in (i, j):
             if not 0 <= n < self.n_nodes:
                 raise ValueError(f"factor {kind} refers to node {n}, but the graph has {self.n_nodes} nodes")
         rec = FactorRecord(kind, int(i), int(j), np.asarray(measured, dtype=float).copy(),
-                           np.asarray(covariance, dtype=float).copy(), robust=(kind in ("loop", "line")))
+                           np.asarray(covariance, dtype=float).copy(), robust=(kind in self.robust_kinds))
         rec.index = int(self.graph.size())
         self.graph.add(self.make_factor(rec))
         self.records.append(rec)

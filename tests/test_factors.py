@@ -150,6 +150,27 @@ def test_false_loop_is_down_weighted(kernel):
     assert np.abs(pg3.optimize().poses - truth)[:, :2].max() > 0.5
 
 
+def test_robust_kinds_put_the_kernel_on_sequential_factors():
+    # A false sequential factor 3 m off between nodes 1 and 3 of the square: with "sequential" among the
+    # robust kinds its Cauchy weight at the solution is tiny and the square stays within 2x the clean error
+    # (+1 cm); by default (loops and lines only) it is a plain Gaussian and drags the square > 0.5 m.
+    pg, truth = _square_graph("cauchy")
+    err_clean = np.abs(pg.optimize().poses - truth)[:, :2].max()
+    for robust_kinds, wrecked in ((("loop", "line", "sequential"), False), (("loop", "line"), True)):
+        pg2 = PoseGraph("cauchy", robust_kinds=robust_kinds)
+        for k, p in enumerate(pg.values_to_array(pg.initial)):
+            pg2.add_node(p)
+        for rec in pg.records:
+            pg2.add(rec.kind, rec.i, rec.j, rec.measured, rec.covariance)
+        bad = pg2.add("sequential", 1, 3, np.array([3.0, 0.0, 0.0]), np.eye(3) * 0.01 ** 2)
+        assert bad.robust is not wrecked
+        r = pg2.optimize()
+        err = np.abs(r.poses - truth)[:, :2].max()
+        assert (err > 0.5) if wrecked else (err < 2 * err_clean + 0.01 and pg2.factor_weight(bad, r.poses) < 0.01)
+    with pytest.raises(ValueError, match="robust_kinds"):
+        PoseGraph("cauchy", robust_kinds=("prior",))
+
+
 def test_isam2_matches_batch():
     pg, truth = _square_graph("cauchy")
     batch = pg.optimize().poses

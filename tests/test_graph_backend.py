@@ -165,3 +165,13 @@ def test_pose_graph_for_the_g2o_export(hallway):
     for i, j, d, info in edges:
         assert 0 <= i < j < len(poses) and info.shape == (3, 3)
         assert np.all(np.linalg.eigvalsh(info) > 0)
+
+
+def test_inflated_adds_independent_noise_in_quadrature():
+    # cov = diag(1e-4, 4e-4, 1e-6) (+ an off-diagonal 1e-5); extra 0.03 m, 0.02 rad adds
+    # diag(9e-4, 9e-4, 4e-4): the diagonal becomes (1e-3, 1.3e-3, 4.01e-4), the off-diagonal stays.
+    cov = np.array([[1e-4, 1e-5, 0.0], [1e-5, 4e-4, 0.0], [0.0, 0.0, 1e-6]])
+    out = graph.inflated(cov, 0.03, 0.02)
+    assert np.allclose(out, [[1e-3, 1e-5, 0.0], [1e-5, 1.3e-3, 0.0], [0.0, 0.0, 4.01e-4]], rtol=0, atol=1e-12)
+    assert graph.inflated(cov, 0.0, 0.0) is cov           # the default: the measured covariance as is
+    assert np.allclose(cov[0, 0], 1e-4)                   # input not modified

@@ -9,19 +9,45 @@ description: >
   beam, 5 m cap; the laser's mounting offset from the bag's TF), scored with the relation error; and
   the real sonar / ToF logs of the datasets folder, mapped without ground truth.
 backends: [odometry, thesis, graph]
+# Graph settings for a virtual ring on the Freiburg laser logs (the `graph` section is read by the graph
+# back-end only). Measured 2026-12-13 on intel / aces / fr079, mean translational relation error [m]:
+# defaults 7.16 / 0.234 / 6.34; these settings 5.38 / 0.512 / 5.72; the same without the sequential
+# matches 6.83 / 0.079 / 6.09 (sequential scan-to-map matches help intel and fr079 and hurt aces).
+# - odometry noise: fitted to the 1771 relations of intel.relations spanning < 3 m of path (odometry
+#   against relation, variance linear in path and rotation): 2.5e-3 m^2/m, 4e-4 rad^2/m, 7e-3 rad^2/rad,
+#   6x and 18x the defaults (which fit the simulator's odometry);
+# - sequential matches on, window +-0.4 m / 0.2 rad: the readings are exact laser ranges, unlike the
+#   simulated sonars' (see graph_config: off by default there);
+# - loop window grows at 0.1 m and 0.02 rad per metre of path to 3 m / 0.5 rad: intel's odometry drifts
+#   metres between revisits.
+# (defined on intel below as the YAML anchor virtual_ring_graph, reused by aces and fr079)
 logs:
   - name: intel
     path: freiburg/intel/intel.orig.bag
     ring: pioneer-front8
     relations: freiburg/intel/intel.relations
+    config: &virtual_ring_graph
+      graph:
+        sequential: true
+        sequential_window_xy_m: 0.4
+        sequential_window_yaw_rad: 0.2
+        odometry_xy_var_m2_per_m: 2.5e-3
+        odometry_yaw_var_rad2_per_m: 4.0e-4
+        odometry_yaw_var_rad2_per_rad: 7.0e-3
+        loop_window_xy_m: 3.0
+        loop_window_yaw_rad: 0.5
+        loop_drift_xy_per_m: 0.1
+        loop_drift_yaw_per_m: 0.02
   - name: aces
     path: freiburg/aces/aces.orig.bag
     ring: pioneer-front8
     relations: freiburg/aces/aces.relations
+    config: *virtual_ring_graph
   - name: fr079
     path: freiburg/fr079/fr079.orig.bag
     ring: pioneer-front8
     relations: freiburg/fr079/fr079.relations
+    config: *virtual_ring_graph
   - name: udacity-pioneer8
     description: real 8-sonar ring, ~93 s (Udacity RoboND lab data); no ground truth
     path: sonar_udacity_pioneer8/measurement.txt

@@ -370,6 +370,13 @@ def loop_search_params(cfg, params: MatchParams, drift_path_m: float) -> MatchPa
                                prior_sigma_yaw_rad=0.5 * wyaw)
 
 
+def inflated(cov: np.ndarray, extra_xy_m: float, extra_yaw_rad: float) -> np.ndarray:
+    """``cov`` (3, 3) plus diag(extra_xy^2, extra_xy^2, extra_yaw^2): independent extra noise in quadrature."""
+    if extra_xy_m == 0 and extra_yaw_rad == 0:
+        return cov
+    return cov + np.diag([extra_xy_m ** 2, extra_xy_m ** 2, extra_yaw_rad ** 2])
+
+
 def _fuse(z_odo: np.ndarray, cov_odo: np.ndarray, z_reg: np.ndarray, cov_reg: np.ndarray) -> np.ndarray:
     """Information-weighted blend of two measurements of one relative pose (both covariances in the
     right-perturbation tangent space): the front-end's running estimate between optimisations."""
@@ -417,7 +424,8 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
     seq_params = match_params(cfg, c, sequential=True)
     loop_params = match_params(cfg, c, sequential=False)
     last_good_loop_path = -np.inf        # path length at the last loop the optimiser kept
-    pg = PoseGraph(cfg.loop_kernel, cfg.loop_kernel_scale)
+    pg = PoseGraph(cfg.loop_kernel, cfg.loop_kernel_scale,
+                   ("loop", "line", "sequential") if cfg.sequential_robust else ("loop", "line"))
     isam = Isam2Session(pg) if cfg.online else None
     est = np.zeros((len(submaps), 3))
     path = np.array([s.path_m for s in submaps])
@@ -449,7 +457,8 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
             r = match_submap(cfg, sm, [submaps[j] for j in js], between(est[k - 1], est[js]), z_odo,
                              seq_params, c, crop=cfg.sequential_crop)
             if r.ok:
-                cov = to_between_covariance(r.pose, r.covariance_target)
+                cov = to_between_covariance(r.pose, inflated(r.covariance_target, cfg.sequential_extra_sigma_xy_m,
+                                                             cfg.sequential_extra_sigma_yaw_rad))
                 if cfg.sequential_gate_chi2 is not None and \
                         odometry_disagreement(z_odo, cov_odo, r.pose, cov) > cfg.sequential_gate_chi2:
                     r.ok, r.reason = False, "disagrees_with_odometry"
@@ -498,7 +507,8 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
                                      loop_search_params(cfg, loop_params, path[k] - max(path[j], last_good_loop_path)),
                                      c, crop=False)
                     if r.ok:
-                        real_loop = pg.add("loop", j, k, r.pose, to_between_covariance(r.pose, r.covariance_target))
+                        cov = inflated(r.covariance_target, cfg.loop_extra_sigma_xy_m, cfg.loop_extra_sigma_yaw_rad)
+                        real_loop = pg.add("loop", j, k, r.pose, to_between_covariance(r.pose, cov))
                         loops_added += 1
                         new_loop = True
                     else:

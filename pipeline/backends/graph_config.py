@@ -43,6 +43,14 @@ built-in scenarios, seeds 0, 1 and 2):
   [0.3 m, 2 m] and [0.06, 0.25] rad; a Gaussian search prior of half the window keeps flat directions
   at the guess. Cauchy kernel with c = 1 (whitened): a loop 3 sigma off has weight 0.1 and a gross
   false loop next to nothing; GNC (TLS) as an alternative in batch mode.
+- ``loop_extra_sigma_*`` / ``sequential_extra_sigma_*`` (0 = off): independent noise added in quadrature
+  to a match's score-surface covariance. Tried on intel through the virtual ring (0.1 m / 0.03 rad on
+  loops, 0.03 m / 0.01 rad on sequential matches): relation error 5.52 m vs 5.38 m without; kept as
+  knobs, off by default.
+- ``sequential_robust`` (off): the sequential factors carry the loops' Cauchy kernel too. Measured with the
+  ``real`` suite's virtual-ring settings: relation error intel 6.48 m (5.38 without), aces 0.345 m
+  (0.512), fr079 5.79 m (5.72): it helps where a false sequential match does harm, costs where the
+  matches are right but disagree with an overconfident neighbour.
 - ``debug_injected_loops``: loop factors added by hand (tests and the benchmark of the robust kernel:
   a false loop must not wreck the trajectory). Empty in normal use.
 """
@@ -98,6 +106,8 @@ class GraphConfig(BaseModel):
     # A sequential match whose squared Mahalanobis distance from the odometry (both covariances) is
     # above this is dropped (11.34: chi-square 99 %, 3 dof); None = no gate.
     sequential_gate_chi2: Optional[float] = Field(11.34, gt=0.0)
+    # Sequential factors with the loops' robust kernel (a false scan-to-map match is weighed down, not obeyed).
+    sequential_robust: bool = False
     sequential_window_xy_m: float = Field(0.2, ge=0.0)
     sequential_window_yaw_rad: float = Field(0.1, ge=0.0)
     # Prior about the guess on the search (MatchParams.prior_sigma_*): where the score is flat the
@@ -148,6 +158,12 @@ class GraphConfig(BaseModel):
     loop_tracking_window_yaw_rad: float = Field(0.06, ge=0.0)
     loop_min_inlier_fraction: float = Field(0.6, ge=0.0, le=1.0)
     loop_max_per_submap: int = Field(1, ge=0)
+    # Added in quadrature to every loop / sequential factor's covariance (x, y in the target frame, yaw):
+    # the score surface's covariance assumes the points independent and the map exact; 0 = as measured.
+    loop_extra_sigma_xy_m: float = Field(0.0, ge=0.0)
+    loop_extra_sigma_yaw_rad: float = Field(0.0, ge=0.0)
+    sequential_extra_sigma_xy_m: float = Field(0.0, ge=0.0)
+    sequential_extra_sigma_yaw_rad: float = Field(0.0, ge=0.0)
     loop_kernel: Literal["cauchy", "gnc"] = "cauchy"
     loop_kernel_scale: float = Field(1.0, gt=0.0)              # whitened units
     # A loop whose robust weight at the solution is below this is counted as rejected by the kernel.
