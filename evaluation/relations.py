@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sonarslam.pipeline.formats import is_number
+
 from sonarslam.pipeline.recording import between, interpolate_poses, wrap_angle
 
 
@@ -61,7 +63,7 @@ def parse_relations(text: str, source: str = "relations") -> Relations:
         try:
             v = [float(x) for x in f]
         except ValueError:
-            bad = next(x for x in f if not _is_float(x))
+            bad = next(x for x in f if not is_number(x))
             raise RelationsError(f"line {n} of {source}: {bad!r} is not a number") from None
         names = ("t1", "t2", "dx", "dy", "dz", "droll", "dpitch", "dyaw")
         for name, x in zip(names, v):
@@ -76,13 +78,6 @@ def parse_relations(text: str, source: str = "relations") -> Relations:
     a = np.array(rows, dtype=float)
     return Relations(a[:, 0], a[:, 1], a[:, [2, 3, 7]], source, a[:, [4, 5, 6]])
 
-
-def _is_float(x: str) -> bool:
-    try:
-        float(x)
-        return True
-    except ValueError:
-        return False
 
 
 def load_relations(path: str | Path) -> Relations:

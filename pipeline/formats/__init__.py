@@ -116,3 +116,12 @@ def read_text_lines(path: Path) -> list[str]:
             return f.read().splitlines()
     except (EOFError, gzip.BadGzipFile, zlib.error) as e:
         raise FormatError(f"{Path(path).name}: compressed stream is truncated or corrupt ({e})") from None
+
+
+def is_number(x: str) -> bool:
+    """True if ``float(x)`` parses (the readers check counts and numbers before they convert)."""
+    try:
+        float(x)
+        return True
+    except ValueError:
+        return False

@@ -44,7 +44,8 @@ import numpy as np
 from ..recording import Recording, Ring, Sensor, between, wrap_angle
 from ..rings import ring_from_name
 from ..virtual_ring import laser_to_readings
-from . import FormatError, check_times, drop_repeated_odometry, make_recording, read_text_lines
+from . import (FormatError, check_times, drop_repeated_odometry, is_number, make_recording,
+               read_text_lines)
 
 KNOWN = ("ODOM", "FLASER", "RLASER", "ROBOTLASER1", "SONAR", "TRUEPOS", "PARAM")
 OPTIONS = {"flaser_angles": "auto", "laser_offset_m": None, "laser_max_range_m": 80.0,
@@ -102,7 +103,7 @@ class _Line:
 
     def numbers(self, start: int, count: int, what: str) -> np.ndarray:
         got = self.w[start:start + count]
-        bad = next((i for i, x in enumerate(got) if not _is_float(x)), None)
+        bad = next((i for i, x in enumerate(got) if not is_number(x)), None)
         if len(got) < count or bad is not None:
             # Too few numbers when the line ends, or when the first non-number is the trailer's host name
             # (``... ipc_timestamp host logger_timestamp``): a count problem, reported as such.
@@ -140,13 +141,6 @@ class _Line:
             raise FormatError(f"{self.where()}: {self.name} ipc_timestamp {self.w[i]} is not finite")
         return t
 
-
-def _is_float(x: str) -> bool:
-    try:
-        float(x)
-        return True
-    except ValueError:
-        return False
 
 
 def parse(path: Path | str, time_source: str = "ipc") -> dict[str, Any]:

@@ -41,7 +41,8 @@ import yaml
 
 from ..recording import Recording, Ring, wrap_angle
 from ..rings import load_ring, ring_from_dict
-from . import FormatError, check_times, drop_repeated_odometry, make_recording, read_text_lines
+from . import (FormatError, check_times, drop_repeated_odometry, is_number, make_recording,
+               read_text_lines)
 
 LENGTH = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 TIME = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
@@ -153,7 +154,7 @@ class _Table:
             try:
                 rows.append([float(x) for x in f])
             except ValueError:
-                bad = next(i for i, x in enumerate(f) if not _isnum(x))
+                bad = next(i for i, x in enumerate(f) if not is_number(x))
                 raise FormatError(f"line {lineno} of {path.name}: field {bad} "
                                   f"{'(' + self.names[bad] + ') ' if self.names else ''}= {f[bad]!r} is not a number"
                                   ) from None
@@ -175,13 +176,6 @@ class _Table:
     def where(self, k: int) -> str:
         return f"line {self.lines[k]} of {self.path.name}"
 
-
-def _isnum(x: str) -> bool:
-    try:
-        float(x)
-        return True
-    except ValueError:
-        return False
 
 
 def _scale(spec: dict, table: dict, what: str, default: Optional[str] = None) -> float:
@@ -348,7 +342,7 @@ def sniff_preset(path: Path) -> Optional[str]:
             and (path.parent / "measurement.txt").exists():
         return "udacity-pioneer8"
     f = first.split(",")
-    if all(_isnum(x) for x in f):
+    if all(is_number(x) for x in f):
         if len(f) == 9:
             return "hobby-bigwheelbot"
         if len(f) == 5:

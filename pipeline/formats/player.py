@@ -28,7 +28,8 @@ from typing import Any, Optional
 import numpy as np
 
 from ..recording import Recording, Ring, Sensor, wrap_angle
-from . import FormatError, check_times, drop_repeated_odometry, make_recording, read_text_lines
+from . import (FormatError, check_times, drop_repeated_odometry, is_number, make_recording,
+               read_text_lines)
 
 HEADER_RE = re.compile(r"^\d+(\.\d+)?\s+\d+\s+\d+\s+[a-z][a-z0-9_]*\s+\d+\s+\d+\s+\d+")
 
@@ -53,16 +54,9 @@ def _nums(where: str, words: list[str], what: str) -> np.ndarray:
     try:
         return np.array([float(x) for x in words])
     except ValueError:
-        bad = next(x for x in words if not _isnum(x))
+        bad = next(x for x in words if not is_number(x))
         raise FormatError(f"{where}: {what}: {bad!r} is not a number") from None
 
-
-def _isnum(x: str) -> bool:
-    try:
-        float(x)
-        return True
-    except ValueError:
-        return False
 
 
 def read(path: Path | str, ring: Optional[Ring] = None, device: Optional[str] = None,
