@@ -83,6 +83,11 @@ def _read_columns(path, ring, **options):
     return columns.read(path, ring, **options)
 
 
+def _read_board_capture(path, ring, **options):
+    from .formats import board_capture
+    return board_capture.read(path, ring, **options)
+
+
 def _preset_reader(name: str):
     def read(path, ring, **options):
         from .formats import columns
@@ -101,6 +106,8 @@ register(ReaderSpec("player", (".plog",), _read_player,
                     "Player/Stage writelog: position2d, sonar (+ geometry), ranger (+ geometry)"))
 register(ReaderSpec("matlab", (".mat",), _read_matlab,
                     "the thesis' Matlab workspace (saved_readings mm, saved_pose mm + deg)"))
+register(ReaderSpec("board-capture", (".sonarcap",), _read_board_capture,
+                    "raw capture of the sonar board's serial stream (spec/sonar_packet.md) + an odometry CSV"))
 register(ReaderSpec("columns", (".columns.yaml", ".csv", ".txt"), _read_columns,
                     "column-mapped CSV / whitespace text with a YAML description (or a built-in preset)"))
 for _name, _desc in (("udacity-pioneer8", "sonar_udacity_pioneer8 text files (ms, mm, 0.1 deg)"),
