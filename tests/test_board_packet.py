@@ -202,3 +202,87 @@ def test_board_sim_corruption_is_detected_not_misread(tmp_path):
     vals = r.ranges_m()
     assert np.isnan(vals[:2]).all()                       # filter fill
     np.testing.assert_allclose(vals[2:], 0.9906, atol=0.0055)   # 39 in = 990.6 mm; never a corrupt value
+
+
+# ---------------------------------------------------------------- board in the loop: --feed
+def _run_feed(tmp_path, feed_lines: list[str], timeout_s: float = 30.0) -> tuple[bytes, str, int]:
+    """board_sim --feed on a FIFO: write `feed_lines` into it, close it, read the pty to the end."""
+    fifo = tmp_path / "feed.fifo"
+    os.mkfifo(fifo)
+    proc = subprocess.Popen([str(_ensure_board_sim()), "--feed", str(fifo)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        slave = proc.stdout.readline().decode().strip()
+        assert slave.startswith("/dev/"), f"board_sim printed {slave!r}"
+        fd = os.open(slave, os.O_RDONLY | os.O_NOCTTY)
+        data = bytearray()
+        try:
+            with open(fifo, "w") as w:   # blocks until board_sim opens the FIFO (after the pty line)
+                for line in feed_lines:
+                    w.write(line + "\n")
+                    w.flush()
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                ready, _, _ = select.select([fd], [], [], 0.5)
+                if not ready:
+                    if proc.poll() is not None:
+                        break
+                    continue
+                try:
+                    chunk = os.read(fd, 4096)
+                except OSError:   # EIO: hung up after the drain
+                    break
+                if not chunk:
+                    break
+                data += chunk
+        finally:
+            os.close(fd)
+        rc = proc.wait(timeout=10)
+        return bytes(data), proc.stderr.read().decode(), rc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_board_sim_feed_round_trip(tmp_path):
+    # The CSV_ROWS scene fed as a live stream, one line every 50 ms of simulated time (as
+    # robot-server --board-feed writes one per control cycle), ending with a line at 6.0 s.
+    # The feed's time drives the clock, so the packets are those of the CSV run: commanded loop,
+    # packets at 990 + 248 k ms up to the last feed time 6000 ms -> k = 0..20.
+    lines = ["time_s,s0_m,s1_m,s2_m,s3_m,s4_m"]
+    for i in range(121):
+        t = i * 0.05
+        rs = [rs for t0, rs in CSV_ROWS if t0 <= t + 1e-9][-1]
+        lines.append(",".join([f"{t:.2f}"] + ["nan" if math.isnan(r) else f"{r}" for r in rs]))
+    data, err, rc = _run_feed(tmp_path, lines)
+    assert rc == 0, err
+    assert "121 rows" in err and "clock ended at 6.000 s" in err, err
+    r = decode_stream(data)
+    assert r.errors == {} and r.noise_bytes == 0 and r.lost == 0, err
+    assert [p.sequence for p in r.packets] == list(range(21)), err
+    t = 0.990 + 0.248 * np.arange(21)
+    vals = r.ranges_m()
+    for i, (t0, rs) in enumerate(CSV_ROWS):
+        t1 = CSV_ROWS[i + 1][0] if i + 1 < len(CSV_ROWS) else 6.0
+        settled = [k for k in range(2, 21) if t0 + 1.25 <= t[k] < t1]
+        assert len(settled) >= 2
+        want = np.array([_expected_mm(x) for x in rs]) / 1000.0
+        for k in settled:
+            np.testing.assert_allclose(vals[k], want, atol=0.0055)
+    assert np.isnan(vals[0]).all() and np.isnan(vals[1]).all()
+
+
+def test_board_sim_feed_clock_follows_feed_time(tmp_path):
+    # Two lines only, 0 s and 3.0 s: the board runs 0..3000 ms on the first line's ranges
+    # (held), so packets at 990 + 248 k <= 3000 -> k = 0..8, all 1.00 m = 39 in = 990.6 mm once filled.
+    data, err, rc = _run_feed(tmp_path, ["0,1,1,1,1,1", "3.0,2,2,2,2,2"])
+    assert rc == 0, err
+    r = decode_stream(data)
+    assert [p.sequence for p in r.packets] == list(range(9)), err
+    np.testing.assert_allclose(r.ranges_m()[2:], 0.9906, atol=0.0055)
+
+
+def test_board_sim_feed_bad_line_names_path_line_field(tmp_path):
+    data, err, rc = _run_feed(tmp_path, ["0,1,1,1,1,1", "0.5,1,1,x,1,1"])
+    assert rc == 2
+    assert "feed.fifo line 2: field s2_m: 'x' is not a number" in err, err

@@ -3,7 +3,9 @@
 The thesis demonstration in one test: the hallway run in accelerated time, a 10 % left wheel-radius loss
 injected half way, the EKF bank isolating it, the run's MCAP recording fetched over the protocol, mapped with
 ``sonarslam map --backend graph`` and scored against the simulator's truth (ATE) and the world raster (F1).
-Also: the board simulator streaming the firmware's packets on a pseudo-terminal into the server's serial
+The hallway run has the board in the loop: the server feeds its world model's true ranges to
+``board_sim --feed`` on a FIFO and records the firmware's packets that come back on a pseudo-terminal.
+Also: the board simulator streaming a fixed CSV's packets on a pseudo-terminal into the server's serial
 reader, and a server killed with -9 mid-run leaving a recording that reads (and maps) up to the kill.
 
 The binary is robot-server/build/robot-server; if absent it is built with ``bash robot-server/test.sh
@@ -91,7 +93,47 @@ def _sonarslam(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_hallway_fault_map_end_to_end(tmp_path):
-    srv = Server(tmp_path, "--world", str(WORLD), "--seed", "3", time_scale=50.0)
+    # Board in the loop: each control cycle the server writes the five true ranges of its beam-cone
+    # world model to a FIFO; board_sim --feed runs the firmware's conductor (EZ0 sequencing, 1-inch
+    # quantisation, ADC, spike filter, packet encoder) on that feed's clock and answers on a pty,
+    # and the recorded readings are the packets decoded by the server's serial reader.
+    fifo = tmp_path / "board.feed"
+    os.mkfifo(fifo)
+    board = subprocess.Popen([str(_board_sim()), "--feed", str(fifo)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        pty = board.stdout.readline().strip()
+        assert pty.startswith("/dev/"), pty
+        srv = Server(tmp_path, "--world", str(WORLD), "--board-feed", str(fifo), "--sonar-serial", pty,
+                     "--seed", "3", time_scale=50.0)
+        son = _hallway_run(srv, tmp_path)
+    finally:
+        if board.poll() is None:
+            try:
+                board.wait(15)   # the server closed the feed: EOF ends the board's run
+            except subprocess.TimeoutExpired:
+                board.kill()
+                board.wait()
+    board_err = board.stderr.read()
+    print(f"board: {board_err.strip()}; server sonar status {son}")
+    assert board.returncode == 0, board_err
+    assert son["source"] == "serial" and son["board_feed"] is True, son
+    # one packet per 248 ms of board time over a run of about 520 s: > 2000; no corruption on a pty
+    assert son["packets"] > 2000 and son["corrupt"] == 0, son
+    assert son["feed_dropped"] <= son["feed_lines"] / 100, son
+    _map_and_score(tmp_path / "hallway.mcap", tmp_path, ate_max_m=0.10, f1_min=F1_MIN_BOARD)
+
+
+# Map F1 floor with the board in the loop (EZ0 1-inch steps, one packet per 248 ms, median/mean filter
+# lag). The run is not bit-identical: which control cycle a packet arrives in depends on wall-clock
+# scheduling. Measured on this machine, seed 3, four runs: ATE 0.040 / 0.050 / 0.047 / 0.047 m, F1 0.275 /
+# 0.258 / 0.255 / 0.261; the beam-cone world model read directly (no board) gave F1 0.382 and 0.290 in two
+# runs. The floor sits below every board-in-the-loop measurement.
+F1_MIN_BOARD = 0.20
+
+
+def _hallway_run(srv: "Server", tmp_path: Path) -> dict:
+    """The hallway run with a left radius loss half way; returns the final status's sonar block."""
     try:
         with srv.client("control") as c:
             rep = c.run(HALLWAY, speed_mps=0.08, corner_radius_m=1.0)
@@ -112,13 +154,18 @@ def test_hallway_fault_map_end_to_end(tmp_path):
             print(f"radius loss injected at {t_inject:.2f} s, isolated {delay:.2f} s later")
             assert 0 < delay < 15.0
             c.wait_until(lambda s: all(r["complete"] for r in c.recordings()), timeout_s=10)
-            got = c.fetch("run-001.mcap", tmp_path / "hallway.mcap")
+            c.fetch("run-001.mcap", tmp_path / "hallway.mcap")
+            son = st["sonar"]
     finally:
         srv.close()
+    return son
+
+
+def _map_and_score(got: Path, tmp_path: Path, ate_max_m: float, f1_min: float) -> None:
     rec = read_recording(got)
     assert rec.ring.name == "thesis-ez0-5" and rec.truth_t is not None
     assert rec.metadata["world"]["segments"], "the world travels in the recording's metadata"
-    assert rec.duration_s > dur
+    assert rec.duration_s > 500.0
     odo_err = np.hypot(*(rec.odom_pose[-1, :2] - rec.truth_pose[-1, :2]))
     print(f"recording: {len(rec.odom_t)} odometry poses, {rec.n_readings} readings; final odometry error "
           f"{odo_err:.3f} m")
@@ -131,10 +178,8 @@ def test_hallway_fault_map_end_to_end(tmp_path):
     import json
     m = json.loads((out / "metrics.json").read_text())
     print(f"{backend}: ATE RMSE {m['ate_rmse_m']:.3f} m, map F1 {m['f1']:.3f}")
-    assert m["ate_rmse_m"] <= 0.10
-    # Measured on this (bit-identical, seed 3) recording while pipeline/backends/graph.py was being
-    # changed by another issue: ATE 0.010 / F1 0.48 and ATE 0.084 / F1 0.26.  The bound is below both.
-    assert m["f1"] >= 0.20
+    assert m["ate_rmse_m"] <= ate_max_m
+    assert m["f1"] >= f1_min
 
 
 def _wait_for(pred, timeout_s: float, what: str):

@@ -8,11 +8,21 @@
  *   board_sim --csv ranges.csv [--form extended|thesis] [--mode commanded|constant]
  *             [--speed 1.0] [--loop] [--corrupt-every N] [--seed S] [--tail-s 1.0]
  *   board_sim --scene box [--duration-s 10] ...
+ *   board_sim --feed PATH [--tail-s 0] ...     (board in the loop)
  *
  * CSV: header `time_s,s0_m,s1_m,s2_m,s3_m,s4_m`; each row gives the true range of
  * every sonar from time_s on (held until the next row; the last row is held for
  * --tail-s). Empty or `nan` = nothing in range: the EZ0 then reports its maximum.
  * The simulated EZ0 quantises to whole inches (6..254), the ADC to counts.
+ * --feed PATH: read rows `time_s,s0_m,...,s4_m` (same fields and rules as the CSV; the
+ * header line is optional) from PATH, a FIFO or a file, as they arrive. The feed's time
+ * drives the simulated clock: on each row the conductor is run from the last simulated
+ * millisecond up to (not including) round(time_s * 1000) with the previous row's ranges
+ * held, then the new ranges take effect. Before the first row nothing is in range. No
+ * wall-clock pacing (--speed is ignored): the board keeps pace with whatever writes the
+ * feed (robot-server --board-feed, in its accelerated time). EOF on the feed ends the
+ * run (after --tail-s more simulated seconds, default 0 here). Times must increase.
+ * The pty path is printed before PATH is opened, so a FIFO writer may start after it.
  * --speed: simulated seconds per wall second (0 = as fast as the reader reads).
  * --corrupt-every N: change one byte of every Nth packet (reader robustness tests).
  * Exit status 0 after streaming; 2 on bad arguments or input (message names the
@@ -51,6 +61,9 @@ typedef struct {
     uint64_t rng;
     unsigned long packets;
     double now_s;
+    int feed;              /* --feed: ranges come from feed_row, not rows[] */
+    int feed_have;         /* a feed row has arrived */
+    Row feed_row;          /* latest feed row, held until the next */
 } Sim;
 
 static void die(const char *fmt, ...) __attribute__((format(printf, 1, 2), noreturn));
@@ -74,6 +87,39 @@ static uint64_t next_rand(Sim *s)
     return s->rng * 2685821657736338717ULL;
 }
 
+/* One data row `time_s,s0_m,...,s4_m` into *r; dies naming path, line and field.
+ * prev: the row before (times must increase), or NULL. */
+static void parse_row(const char *path, long ln, char *line, Row *r, const Row *prev)
+{
+    char *p = line;
+    for (int col = 0; col <= (int)BOARD_SONAR_COUNT; col++) {
+        static const char *const names[] = {"time_s", "s0_m", "s1_m", "s2_m", "s3_m", "s4_m"};
+        char *end = strchr(p, ',');
+        if (col < (int)BOARD_SONAR_COUNT && !end) die("%s line %ld: field %s: missing (6 fields needed)", path, ln, names[col + 1]);
+        if (col == (int)BOARD_SONAR_COUNT && end) die("%s line %ld: more than 6 fields", path, ln);
+        if (end) *end = '\0';
+        double v;
+        if (col > 0 && (*p == '\0' || strcmp(p, "nan") == 0 || strcmp(p, "NaN") == 0)) {
+            v = NAN;
+        } else {
+            char *e;
+            errno = 0;
+            v = strtod(p, &e);
+            if (e == p || *e != '\0' || errno != 0 || !isfinite(v))
+                die("%s line %ld: field %s: '%s' is not a number", path, ln, names[col], p);
+            if (v < 0.0) die("%s line %ld: field %s: must be >= 0, got %s", path, ln, names[col], p);
+        }
+        if (col == 0) {
+            if (prev && v <= prev->t_s)
+                die("%s line %ld: field time_s: times must increase", path, ln);
+            r->t_s = v;
+        } else {
+            r->range_m[col - 1] = v;
+        }
+        if (end) p = end + 1;
+    }
+}
+
 static void load_csv(Sim *s, const char *path)
 {
     FILE *f = fopen(path, "r");
@@ -91,34 +137,7 @@ static void load_csv(Sim *s, const char *path)
         }
         if (line[0] == '\0' || line[0] == '#') continue;
         if (s->nrows >= MAX_ROWS) die("%s line %ld: more than %d rows", path, ln, MAX_ROWS);
-        Row *r = &s->rows[s->nrows];
-        char *p = line;
-        for (int col = 0; col <= (int)BOARD_SONAR_COUNT; col++) {
-            static const char *const names[] = {"time_s", "s0_m", "s1_m", "s2_m", "s3_m", "s4_m"};
-            char *end = strchr(p, ',');
-            if (col < (int)BOARD_SONAR_COUNT && !end) die("%s line %ld: field %s: missing (6 fields needed)", path, ln, names[col + 1]);
-            if (col == (int)BOARD_SONAR_COUNT && end) die("%s line %ld: more than 6 fields", path, ln);
-            if (end) *end = '\0';
-            double v;
-            if (col > 0 && (*p == '\0' || strcmp(p, "nan") == 0 || strcmp(p, "NaN") == 0)) {
-                v = NAN;
-            } else {
-                char *e;
-                errno = 0;
-                v = strtod(p, &e);
-                if (e == p || *e != '\0' || errno != 0 || !isfinite(v))
-                    die("%s line %ld: field %s: '%s' is not a number", path, ln, names[col], p);
-                if (v < 0.0) die("%s line %ld: field %s: must be >= 0, got %s", path, ln, names[col], p);
-            }
-            if (col == 0) {
-                if (s->nrows > 0 && v <= s->rows[s->nrows - 1].t_s)
-                    die("%s line %ld: field time_s: times must increase", path, ln);
-                r->t_s = v;
-            } else {
-                r->range_m[col - 1] = v;
-            }
-            if (end) p = end + 1;
-        }
+        parse_row(path, ln, line, &s->rows[s->nrows], s->nrows > 0 ? &s->rows[s->nrows - 1] : NULL);
         s->nrows++;
     }
     fclose(f);
@@ -142,6 +161,7 @@ static double box_range(double t_s, unsigned k)
 static double true_range(const Sim *s, unsigned k)
 {
     if (s->scene_box) return box_range(s->now_s, k);
+    if (s->feed) return s->feed_have ? s->feed_row.range_m[k] : NAN;
     size_t i = 0;
     while (i + 1 < s->nrows && s->rows[i + 1].t_s <= s->now_s) i++;
     if (s->now_s < s->rows[0].t_s) return NAN;
@@ -202,10 +222,56 @@ static void sleep_until(const struct timespec *start, double wall_s)
     while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &t, NULL) == EINTR) {}
 }
 
+/* --feed: the feed's time_s drives the simulated millisecond clock (see the header). */
+static void run_feed(Sim *s, const BoardConfig *cfg, const BoardPorts *ports, const char *path,
+                     double tail_s)
+{
+    BoardConductor bc;
+    if (!BoardConductor_Init(&bc, cfg, ports, 0u)) die("bad board configuration");
+    FILE *f = fopen(path, "r");   /* a FIFO: blocks until the writer opens it */
+    if (!f) die("%s: cannot open: %s", path, strerror(errno));
+    static const char *const header = "time_s,s0_m,s1_m,s2_m,s3_m,s4_m";
+    char line[1024];
+    long ln = 0;
+    uint32_t next_ms = 0;   /* the first millisecond not yet run */
+    Row prev = {0};
+    int have_prev = 0;
+    unsigned long rows = 0;
+    while (fgets(line, sizeof line, f)) {
+        ln++;
+        if (strchr(line, '\n') == NULL && !feof(f)) die("%s line %ld: longer than %zu bytes", path, ln, sizeof line - 2);
+        line[strcspn(line, "\r\n")] = '\0';
+        if (line[0] == '\0' || line[0] == '#') continue;
+        if (ln == 1 && strcmp(line, header) == 0) continue;
+        Row r;
+        parse_row(path, ln, line, &r, have_prev ? &prev : NULL);
+        if (r.t_s > 4.0e6) die("%s line %ld: field time_s: %g s is beyond the 32-bit ms clock", path, ln, r.t_s);
+        uint32_t until_ms = (uint32_t)llround(r.t_s * 1000.0);
+        for (; next_ms < until_ms; next_ms++) {
+            s->now_s = next_ms / 1000.0;
+            BoardConductor_Run(&bc, next_ms);
+        }
+        s->feed_row = r;
+        s->feed_have = 1;
+        prev = r;
+        have_prev = 1;
+        rows++;
+    }
+    if (ferror(f)) die("%s: read error: %s", path, strerror(errno));
+    fclose(f);
+    uint32_t end_ms = next_ms + (uint32_t)llround(tail_s * 1000.0);
+    for (; next_ms <= end_ms; next_ms++) {
+        s->now_s = next_ms / 1000.0;
+        BoardConductor_Run(&bc, next_ms);
+    }
+    fprintf(stderr, "board_sim: feed %s: %lu rows, clock ended at %.3f s\n", path, rows, s->now_s);
+}
+
 int main(int argc, char **argv)
 {
     Sim s = {0};
-    const char *csv = NULL;
+    const char *csv = NULL, *feed = NULL;
+    int tail_given = 0;
     double speed = 1.0, tail_s = 1.0, drain_timeout_s = 5.0;
     int loop = 0;
     BoardConfig cfg = g_board_config_default;
@@ -218,6 +284,7 @@ int main(int argc, char **argv)
         if (!v) die("argument %s needs a value", a);
         i++;
         if (!strcmp(a, "--csv")) csv = v;
+        else if (!strcmp(a, "--feed")) feed = v;
         else if (!strcmp(a, "--scene")) {
             if (strcmp(v, "box") != 0) die("--scene %s: unknown scene (known: box)", v);
             s.scene_box = 1;
@@ -230,14 +297,18 @@ int main(int argc, char **argv)
             else if (!strcmp(v, "constant")) cfg.sequencer.mode = SEQ_MODE_CONSTANT;
             else die("--mode %s: must be commanded or constant", v);
         } else if (!strcmp(a, "--speed")) speed = atof(v);
-        else if (!strcmp(a, "--tail-s")) tail_s = atof(v);
+        else if (!strcmp(a, "--tail-s")) { tail_s = atof(v); tail_given = 1; }
         else if (!strcmp(a, "--duration-s")) s.duration_s = atof(v);
         else if (!strcmp(a, "--drain-timeout-s")) drain_timeout_s = atof(v);
         else if (!strcmp(a, "--corrupt-every")) s.corrupt_every = (unsigned)strtoul(v, NULL, 10);
         else if (!strcmp(a, "--seed")) s.rng = strtoull(v, NULL, 10) * 2654435761ULL + 1ULL;
         else die("unknown argument %s", a);
     }
-    if (!csv == !s.scene_box) die("give exactly one of --csv FILE or --scene box");
+    if ((csv != NULL) + (feed != NULL) + s.scene_box != 1)
+        die("give exactly one of --csv FILE, --feed PATH or --scene box");
+    if (feed && loop) die("--loop cannot be used with --feed");
+    if (feed && !tail_given) tail_s = 0.0;
+    if (tail_s < 0.0) die("--tail-s must be >= 0");
     if (speed < 0.0) die("--speed must be >= 0");
     if (csv) {
         load_csv(&s, csv);
@@ -268,7 +339,10 @@ int main(int argc, char **argv)
     fflush(stdout);
 
     BoardPorts ports = {sim_adc_read, sim_set_strobe, sim_set_supplies, sim_robot_write, NULL, &s};
-    do {
+    if (feed) {
+        s.feed = 1;
+        run_feed(&s, &cfg, &ports, feed, tail_s);
+    } else do {
         BoardConductor bc;
         if (!BoardConductor_Init(&bc, &cfg, &ports, 0u)) {
             fprintf(stderr, "board_sim: bad board configuration\n");

@@ -26,6 +26,7 @@ std::string usage() {
          "       robot-server --comedi /dev/comediN [--duration S] [--speed M_PER_S]\n"
          "       robot-server --sim --serve --access FILE [--listen HOST:PORT] [--time-scale X]\n"
          "                    [--world FILE | --sonar-serial DEV] [--record-dir DIR] [--watchdog S]\n"
+         "                    [--world FILE --board-feed FIFO --sonar-serial DEV]  (board in the loop)\n"
          "                    [--start-pose X,Y,YAW] [--seed N] [--pose-fix-period S]\n"
          "  KIND: radius_loss | motor_failure | encoder_stuck | bumper;  WHEEL: left | right\n";
 }
@@ -87,6 +88,7 @@ AppOptions parse_args(int argc, const char* const* argv) {
     else if (a == "--access") o.access_file = value();
     else if (a == "--world") o.world_file = value();
     else if (a == "--sonar-serial") o.sonar_serial = value();
+    else if (a == "--board-feed") o.board_feed = value();
     else if (a == "--record-dir") o.record_dir = value();
     else if (a == "--time-scale") o.time_scale = parse_double(a, value(), 0.01, 1000);
     else if (a == "--watchdog") o.watchdog_s = parse_double(a, value(), 0.05, 3600);
@@ -125,8 +127,13 @@ AppOptions parse_args(int argc, const char* const* argv) {
     throw std::invalid_argument("exactly one of --sim or --comedi DEV is required");
   if (o.serve && !o.sim) throw std::invalid_argument("option --serve: needs --sim (the DAQ server is not built)");
   if (o.serve && o.access_file.empty()) throw std::invalid_argument("option --serve: needs --access FILE");
-  if (!o.world_file.empty() && !o.sonar_serial.empty())
-    throw std::invalid_argument("options --world and --sonar-serial: give one sonar source");
+  if (!o.board_feed.empty() && (!o.sim || o.world_file.empty() || o.sonar_serial.empty()))
+    throw std::invalid_argument(
+        "option --board-feed: needs --sim, --world FILE (the true ranges) and --sonar-serial DEV "
+        "(the board's answer)");
+  if (o.board_feed.empty() && !o.world_file.empty() && !o.sonar_serial.empty())
+    throw std::invalid_argument(
+        "options --world and --sonar-serial: give one sonar source (or both with --board-feed)");
   return o;
 }
 
@@ -179,6 +186,7 @@ int run_server(const AppOptions& o, std::ostream& out, std::ostream& err) {
   for (std::size_t i = 0; i < o.faults.size(); ++i) so.sim.faults[i] = o.faults[i];
   so.world_path = o.world_file;
   so.sonar_serial = o.sonar_serial;
+  so.board_feed = o.board_feed;
   so.record_dir = o.record_dir;
   so.watchdog_s = o.watchdog_s;
   so.seed = o.seed;

@@ -1,8 +1,16 @@
 #include "robot/robot_service.hpp"
 
+#include <fcntl.h>
 #include <time.h>
+#include <unistd.h>
 
+#include <cerrno>
+#include <chrono>
 #include <cmath>
+#include <csignal>
+#include <cstdio>
+#include <cstring>
+#include <thread>
 #include <limits>
 #include <stdexcept>
 
@@ -45,6 +53,34 @@ bool RobotService::start(std::string& msg) {
     msg = e.what();
     return false;
   }
+  if (!o_.board_feed.empty()) {
+    if (!world_sonar_) {
+      msg = "board feed " + o_.board_feed + ": needs a world (--world FILE) for the true ranges";
+      return false;
+    }
+    // True ranges: the same beam cones and multipath, but no noise, quantisation, clamping or
+    // dropouts: the board (EZ0 model, ADC, filter) adds its own.
+    BeamModel truth;
+    truth.range_noise_std_m = 0;
+    truth.range_noise_rel = 0;
+    truth.quantisation_m = 0;
+    truth.clamp_below_min = false;
+    truth.dropout_prob = 0;
+    feed_sonar_ = std::make_unique<WorldSonar>(world_, ring_, truth, o_.seed * 7919 + 29);
+    // A FIFO opened O_WRONLY|O_NONBLOCK fails (ENXIO) until its reader has opened it: wait up
+    // to 5 s here, before the loop starts; the loop itself never blocks on the feed.
+    std::signal(SIGPIPE, SIG_IGN);  // a vanished reader gives EPIPE (a dropped line), not death
+    for (int i = 0; i < 500 && feed_fd_ < 0; ++i) {
+      feed_fd_ = ::open(o_.board_feed.c_str(), O_WRONLY | O_NONBLOCK | O_CLOEXEC);
+      if (feed_fd_ < 0 && errno != ENXIO) break;
+      if (feed_fd_ < 0) std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    if (feed_fd_ < 0) {
+      msg = "board feed " + o_.board_feed + ": cannot open for writing: " + std::strerror(errno) +
+            (errno == ENXIO ? " (no reader on the FIFO after 5 s; start board_sim --feed first)" : "");
+      return false;
+    }
+  }
   if (!o_.sonar_serial.empty()) {
     serial_ = std::make_unique<SerialSonar>(ring_.sensors.size());
     if (!serial_->start(o_.sonar_serial, msg)) return false;
@@ -61,6 +97,8 @@ void RobotService::stop() {
   quit_ = true;
   if (th_.joinable()) th_.join();
   if (serial_) serial_->stop();
+  if (feed_fd_ >= 0) ::close(feed_fd_);  // EOF on the feed ends the board simulator's run
+  feed_fd_ = -1;
   std::lock_guard<std::mutex> lk(own_m_);
   for (auto& r : recs_)
     if (r->running()) r->stop();
@@ -115,7 +153,8 @@ Recorder* RobotService::new_recorder(int run_id, std::string& msg) {
   std::string md = "{\"source\":\"robot-server\",\"run_id\":" + std::to_string(run_id) +
                    ",\"time_scale\":" + std::to_string(o_.time_scale) +
                    ",\"sonar_source\":\"" +
-                   (serial_ ? "serial" : (world_sonar_ ? "world_model" : "none")) + "\"";
+                   (feed_fd_ >= 0 ? "board_in_the_loop"
+                               : serial_ ? "serial" : (world_sonar_ ? "world_model" : "none")) + "\"";
   if (!world_.empty()) {
     md += ",\"world\":{\"name\":\"" + world_name_ + "\",\"segments\":[";
     for (std::size_t i = 0; i < world_.size(); ++i) {
@@ -276,6 +315,25 @@ void RobotService::loop() {
     s.n_prob = std::min<std::size_t>(bo.n, s.prob.size());
     for (std::size_t i = 0; i < s.n_prob; ++i) s.prob[i] = bo.prob[i];
     s.fault_events = static_cast<int>(ctl.fault_count());
+    if (feed_fd_ >= 0) {
+      // One feed line `time_s,s0_m,...,s4_m` per cycle (nan = nothing in range), formatted on
+      // the stack; one write of < PIPE_BUF bytes to a FIFO is atomic: all of it or EAGAIN.
+      char line[160];
+      int len = std::snprintf(line, sizeof line, "%.4f", t);
+      for (std::size_t i = 0; i < ring_.sensors.size() && len > 0 && len < 140; ++i) {
+        const double r = feed_sonar_->reading(s.truth, i);
+        const std::size_t room = sizeof line - static_cast<std::size_t>(len);
+        len += std::isfinite(r) ? std::snprintf(line + len, room, ",%.4f", r)
+                                : std::snprintf(line + len, room, ",nan");
+      }
+      if (len > 0 && len < 158) {
+        line[len++] = '\n';
+        if (::write(feed_fd_, line, static_cast<std::size_t>(len)) == len) ++local_.feed_lines;
+        else ++local_.feed_dropped;
+      } else {
+        ++local_.feed_dropped;
+      }
+    }
     if (serial_) {
       const std::size_t n = serial_->try_take(pk, 2);
       for (std::size_t j = 0; j < n; ++j)

@@ -400,6 +400,11 @@ Json Server::status_json() {
   Json sonar;
   sonar["source"] = svc_.has_serial() ? "serial" : (svc_.options().world_path.empty() ? "none" : "world_model");
   sonar["readings"] = static_cast<unsigned long long>(s.sonar_readings);
+  if (!svc_.options().board_feed.empty()) {
+    sonar["board_feed"] = true;  // ranges from the world model, readings from the board's answer
+    sonar["feed_lines"] = static_cast<unsigned long long>(s.feed_lines);
+    sonar["feed_dropped"] = static_cast<unsigned long long>(s.feed_dropped);
+  }
   if (svc_.has_serial()) {
     const StreamCounters sc = svc_.serial_counters();
     sonar["packets"] = static_cast<unsigned long long>(sc.packets);

@@ -45,6 +45,25 @@ TEST(App, BadArgumentsNameOptionAndRule) {
   EXPECT_NE(error_of({"--sim", "--bogus"}).find("unknown option '--bogus'"), std::string::npos);
 }
 
+TEST(App, BoardFeedNeedsWorldAndSerial) {
+  // board in the loop: world (true ranges) + feed (to board_sim) + serial (the board's answer)
+  const AppOptions o = parse({"--sim", "--world", "w.yaml", "--board-feed", "/tmp/f", "--sonar-serial",
+                              "/dev/pts/9"});
+  EXPECT_EQ(o.board_feed, "/tmp/f");
+  EXPECT_EQ(o.world_file, "w.yaml");
+  EXPECT_EQ(o.sonar_serial, "/dev/pts/9");
+  EXPECT_NE(error_of({"--sim", "--board-feed", "/tmp/f", "--sonar-serial", "/dev/pts/9"})
+                .find("option --board-feed: needs --sim, --world FILE"),
+            std::string::npos);
+  EXPECT_NE(error_of({"--sim", "--world", "w.yaml", "--board-feed", "/tmp/f"})
+                .find("--sonar-serial DEV"),
+            std::string::npos);
+  // without the feed, world and serial are two competing sonar sources
+  EXPECT_NE(error_of({"--sim", "--world", "w.yaml", "--sonar-serial", "/dev/pts/9"})
+                .find("give one sonar source"),
+            std::string::npos);
+}
+
 TEST(App, ShortSimRunReportsPoseErrorAndFaults) {
   std::ostringstream out, err;
   const AppOptions o = parse({"--sim", "--duration", "40", "--fault", "motor_failure:left:20"});

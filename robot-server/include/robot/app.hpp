@@ -29,6 +29,7 @@ struct AppOptions {
   double time_scale = 1.0;           // --time-scale X: simulated seconds per wall second
   std::string world_file;            // --world FILE: beam-cone sonar model of this world
   std::string sonar_serial;          // --sonar-serial DEV: the board's packets (pty or UART)
+  std::string board_feed;            // --board-feed PATH: true ranges to board_sim --feed (sim)
   std::string record_dir;            // --record-dir DIR: one MCAP Recording per run
   double watchdog_s = 1.0;           // --watchdog S: control silence that stops the motors
   double start_pose[3] = {0, 0, 0};  // --start-pose X,Y,YAW: axle midpoint A at t = 0 (sim)

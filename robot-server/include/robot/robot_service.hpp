@@ -32,6 +32,9 @@ struct ServiceOptions {
   ControllerConfig ctrl;
   std::string world_path;           // beam-cone sonar from this world file (sim)
   std::string sonar_serial;         // board packets from this serial device (pty or UART)
+  std::string board_feed;           // board in the loop: true ranges to this FIFO each cycle (sim;
+                                    // needs world_path; the board_sim --feed reading it answers
+                                    // on sonar_serial)
   std::string record_dir;           // empty = runs are not recorded
   double watchdog_s = 1.0;          // [s] wall: control silence that stops the motors
   double run_tail_s = 2.0;          // [s] sim: recording continues this long after a run ends
@@ -83,6 +86,8 @@ struct Snapshot {
   double pi_kp = 0, pi_ki = 0;
   SmcParams smc;
   std::uint64_t sonar_readings = 0;
+  std::uint64_t feed_lines = 0;     // board feed lines written
+  std::uint64_t feed_dropped = 0;   // board feed lines dropped (FIFO full or reader gone)
   int injected = 0;              // faults injected in the plant so far
 };
 
@@ -130,6 +135,8 @@ class RobotService {
   std::string world_name_;
   std::unique_ptr<WorldSonar> world_sonar_;
   std::unique_ptr<SerialSonar> serial_;
+  std::unique_ptr<WorldSonar> feed_sonar_;  // noise-free true ranges for the board feed
+  int feed_fd_ = -1;
   std::unique_ptr<SimPlant> plant_;
   std::unique_ptr<RobotController> ctrl_;
   std::thread th_;
