@@ -158,24 +158,9 @@ def _expected_mm(r_m: float) -> float:
     return inches * 25.4
 
 
-def test_board_sim_pty_round_trip(tmp_path):
-    csv = tmp_path / "ranges.csv"
-    lines = ["time_s,s0_m,s1_m,s2_m,s3_m,s4_m"]
-    for t, rs in CSV_ROWS:
-        lines.append(",".join([f"{t}"] + ["" if math.isnan(r) else f"{r}" for r in rs]))
-    csv.write_text("\n".join(lines) + "\n")
-    data, err = _capture_pty(["--csv", str(csv), "--speed", "0", "--tail-s", "2.0"])
-    r = decode_stream(data)
-    assert r.errors == {} and r.noise_bytes == 0 and r.lost == 0, err
-    # commanded loop: packets at 990 ms + 248 ms * k until 6.0 s -> k = 0..20
-    assert len(r.packets) == 21, err
-    assert [p.sequence for p in r.packets] == list(range(21))
-    # packet k is sent at t_k with the readings of the cycle ending at t_k, filtered by a
-    # median of 3 and a mean of 2: after a change at t0 the cycle spanning t0 is mixed and
-    # three more all-new cycles settle it, so packets sent from t0 + 4 * 0.248 + 0.248 = t0 + 1.24 s on
-    # carry the new ranges; packets 0 and 1 are the filter fill ("no reading").
+def assert_settled_ranges(vals: np.ndarray) -> None:
+    """The 21 packets of a CSV_ROWS run (sent at 0.990 + 0.248 k s) carry the fed ranges once settled."""
     t = 0.990 + 0.248 * np.arange(21)
-    vals = r.ranges_m()
     for i, (t0, rs) in enumerate(CSV_ROWS):
         t1 = CSV_ROWS[i + 1][0] if i + 1 < len(CSV_ROWS) else 6.0
         settled = [k for k in range(2, 21) if t0 + 1.25 <= t[k] < t1]
@@ -186,6 +171,30 @@ def test_board_sim_pty_round_trip(tmp_path):
             np.testing.assert_allclose(vals[k], want, atol=0.0055)
     # before the spike filter holds three readings the board sends "no reading"
     assert np.isnan(vals[0]).all() and np.isnan(vals[1]).all()
+
+
+def write_ranges_csv(path) -> None:
+    """CSV_ROWS as the board simulator's --csv input."""
+    lines = ["time_s,s0_m,s1_m,s2_m,s3_m,s4_m"]
+    for t, rs in CSV_ROWS:
+        lines.append(",".join([f"{t}"] + ["" if math.isnan(r) else f"{r}" for r in rs]))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_board_sim_pty_round_trip(tmp_path):
+    csv = tmp_path / "ranges.csv"
+    write_ranges_csv(csv)
+    data, err = _capture_pty(["--csv", str(csv), "--speed", "0", "--tail-s", "2.0"])
+    r = decode_stream(data)
+    assert r.errors == {} and r.noise_bytes == 0 and r.lost == 0, err
+    # commanded loop: packets at 990 ms + 248 ms * k until 6.0 s -> k = 0..20
+    assert len(r.packets) == 21, err
+    assert [p.sequence for p in r.packets] == list(range(21))
+    # packet k is sent at t_k with the readings of the cycle ending at t_k, filtered by a
+    # median of 3 and a mean of 2: after a change at t0 the cycle spanning t0 is mixed and
+    # three more all-new cycles settle it, so packets sent from t0 + 4 * 0.248 + 0.248 = t0 + 1.24 s on
+    # carry the new ranges; packets 0 and 1 are the filter fill ("no reading").
+    assert_settled_ranges(r.ranges_m())
 
 
 def test_board_sim_corruption_is_detected_not_misread(tmp_path):
@@ -260,16 +269,7 @@ def test_board_sim_feed_round_trip(tmp_path):
     r = decode_stream(data)
     assert r.errors == {} and r.noise_bytes == 0 and r.lost == 0, err
     assert [p.sequence for p in r.packets] == list(range(21)), err
-    t = 0.990 + 0.248 * np.arange(21)
-    vals = r.ranges_m()
-    for i, (t0, rs) in enumerate(CSV_ROWS):
-        t1 = CSV_ROWS[i + 1][0] if i + 1 < len(CSV_ROWS) else 6.0
-        settled = [k for k in range(2, 21) if t0 + 1.25 <= t[k] < t1]
-        assert len(settled) >= 2
-        want = np.array([_expected_mm(x) for x in rs]) / 1000.0
-        for k in settled:
-            np.testing.assert_allclose(vals[k], want, atol=0.0055)
-    assert np.isnan(vals[0]).all() and np.isnan(vals[1]).all()
+    assert_settled_ranges(r.ranges_m())
 
 
 def test_board_sim_feed_clock_follows_feed_time(tmp_path):

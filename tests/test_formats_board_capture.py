@@ -1,7 +1,5 @@
 """The board's serial-capture reader: packets (both forms) + an odometry CSV -> a Recording; corrupt,
 truncated and lost packets are counted, never read as ranges; the board simulator's live stream comes back."""
-import math
-
 import numpy as np
 import pytest
 
@@ -84,12 +82,9 @@ def test_capture_without_any_valid_packet(tmp_path):
 
 def test_board_simulator_stream_read_back(tmp_path):
     """The board simulator's pty stream, captured to a file, reads back as the ranges it was fed."""
-    from test_board_packet import CSV_ROWS, _capture_pty, _expected_mm
+    from test_board_packet import _capture_pty, assert_settled_ranges, write_ranges_csv
     csv = tmp_path / "ranges.csv"
-    lines = ["time_s,s0_m,s1_m,s2_m,s3_m,s4_m"]
-    for t, rs in CSV_ROWS:
-        lines.append(",".join([f"{t}"] + ["" if math.isnan(r) else f"{r}" for r in rs]))
-    csv.write_text("\n".join(lines) + "\n")
+    write_ranges_csv(csv)
     data, err = _capture_pty(["--csv", str(csv), "--speed", "0", "--tail-s", "2.0"])
     cap = tmp_path / "board.sonarcap"
     cap.write_bytes(data)
@@ -97,10 +92,5 @@ def test_board_simulator_stream_read_back(tmp_path):
     # the simulator's first packet leaves at 0.990 s, then one per 0.248 s (see test_board_packet)
     rec = load_recording(cap, options={"start_time_s": 0.990})
     assert rec.rejected == {} and rec.n_readings == 21 * 5, err
-    t = np.unique(rec.range_t)
-    np.testing.assert_allclose(t, 0.990 + 0.248 * np.arange(21))
-    vals = rec.range_m.reshape(21, 5)
-    for i, (t0, rs) in enumerate(CSV_ROWS):                   # settled packets carry the fed ranges
-        t1 = CSV_ROWS[i + 1][0] if i + 1 < len(CSV_ROWS) else 6.0
-        for k in [k for k in range(2, 21) if t0 + 1.25 <= t[k] < t1]:
-            np.testing.assert_allclose(vals[k], np.array([_expected_mm(x) for x in rs]) / 1000.0, atol=0.0055)
+    np.testing.assert_allclose(np.unique(rec.range_t), 0.990 + 0.248 * np.arange(21))
+    assert_settled_ranges(rec.range_m.reshape(21, 5))
