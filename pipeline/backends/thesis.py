@@ -63,6 +63,22 @@ with maturity 200 1.38. None beats odometry: issue 2's "thesis beats odometry on
 met by this back-end. Defaults on the other runs (odometry / thesis ATE m): hallway seed 1 0.147 / 8.05,
 seed 2 0.166 / 7.20; thesis-room 0.191 / 3.22; loop 0.872 / 6.89; open-hall 0.218 / 0.958.
 
+Second round (measured, same set-up, true poses, first 25 % of thesis-hallway): widening the window to
++-4 cells shows that the minimum of ``occupied`` lies 2.7-3.4 cells BEHIND the robot, one STM's travel
+(~10 cm at 80 mm/s): the STM fits the previous STM's robot-fixed arcs. Not removed by an LTM lagging 2-6
+STMs (the minimum moves to the window's edge), by scoring only LTM cells marked occupied by >= 2 or 4
+distinct STMs, or STM cells with log-odds > 1, 4 or 10. A candidate-independent cell set whose LTM
+neighbourhood of +-4 cells is all known does centre it (along-track 0 in 93 % of STMs) and gives hallway
+ATE 1.25 / 0.68 / 1.04 m (seeds 0-2), room 2.65, loop 4.01, open-hall 0.187 m, but only because it drops
+the cells beside walls (their far side is unknown): it no longer recovers a known one-cell odometry step
+(tests/test_thesis_backend.py: 0.24-0.29 m error against the step's 0.035 m). Keeping the cells beside
+walls and excluding only the cells near Yamauchi frontiers (unknown cells next to free ones) brings the
+bias back (hallway 4.21 m). What remains even without the along-track bias is the heading: a 1 deg
+rotation moves a 10 cm STM's arc cells by ~2.4 cm at 1.4 m range, under one 35 mm cell, so heading choices
+are noise (zero heading in 9 % of STMs with true poses); in closed loop the heading error reached -14 deg
+after 3.75 m (odometry: +0.6 deg). With stronger encoder errors (wheel radii 0.5 % / 1 % apart) odometry
+ATE is 0.81 / 1.61 m and thesis 5.86 / 4.62 m.
+
 Translations of exactly one cell map the lattice onto itself, so the 9 translations of one rotation are
 the same rasterised STM shifted by whole cells: each STM is rasterised 7 times (once per heading offset),
 and all 63 candidates are scored at once from those 7 windows.
