@@ -3,7 +3,11 @@ seed, the graph's ATE with an injected false loop closure, and the graph's wall 
 (20-minute) simulated log. Prints numbers; asserts none.
 
     .venv/bin/python benchmarks/bench_graph.py [--seeds 0 1 2] [--duration-scale 1.0] [--long-minutes 20]
-                                               [--runs 3] [--skip-thesis]
+                                               [--runs 3] [--skip-thesis] [--graph-set KEY=YAML ...]
+
+``--graph-set`` overrides graph config keys (YAML values), e.g. ``--graph-set sparse_sequential=false
+submap_sparse_min_points=0`` for the back-end without the open-area rule (the numbers before issue 3's
+sparse factors).
 
 False loop: a loop factor injected through ``graph.debug_injected_loops`` between the submaps at 30 %
 and 60 % of the run, measuring the identity (the two anchors at the same place) with 3 cm / 0.01 rad
@@ -18,6 +22,7 @@ import statistics
 import time
 
 import numpy as np
+import yaml
 
 from sonarslam.evaluation.metrics import ate_rmse, map_prf
 from sonarslam.evaluation.sim import SCENARIOS, World, simulate
@@ -56,8 +61,15 @@ def main() -> None:
     ap.add_argument("--long-minutes", type=float, default=20.0)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--skip-thesis", action="store_true")
+    ap.add_argument("--graph-set", nargs="*", default=[], metavar="KEY=YAML")
     a = ap.parse_args()
     cfg = Config()
+    for item in a.graph_set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--graph-set {item!r}: expected KEY=VALUE")
+        # validated by pydantic: an unknown key or a bad value names the field
+        cfg.graph = type(cfg.graph).model_validate({**cfg.graph.model_dump(), key: yaml.safe_load(value)})
     bad_cfg = cfg.model_copy(deep=True)
     bad_cfg.graph.debug_injected_loops = [FALSE_LOOP]
     runners = {"odometry": BACKENDS["odometry"], "graph": graph.run}

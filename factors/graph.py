@@ -5,6 +5,8 @@ yaw, perturbation on the right: see ``registration.to_between_covariance``). Loo
 factors (``factors.lines``: walls taken to be the same wall) carry a robust kernel, Cauchy by default
 (REFERENCE.md: Huber alone does not reject gross false loops), or none when the optimiser is GNC
 (graduated non-convexity on those factors, the others known inliers).
+Kinds (``KINDS``): prior, odometry, sequential (scan-to-map), line, loop, and sparse (an open-area
+submap matched to the submap that holds the same isolated objects; robust in the graph back-end).
 A prior holds the first node (GTSAM needs a gauge; without it the system is singular).
 
 Two ways to optimise:
@@ -19,7 +21,7 @@ from typing import Literal, Optional
 import gtsam
 import numpy as np
 
-KINDS = ("prior", "odometry", "sequential", "line", "loop")
+KINDS = ("prior", "odometry", "sequential", "line", "loop", "sparse")
 
 
 @dataclass

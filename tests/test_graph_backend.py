@@ -175,3 +175,57 @@ def test_inflated_adds_independent_noise_in_quadrature():
     assert np.allclose(out, [[1e-3, 1e-5, 0.0], [1e-5, 1.3e-3, 0.0], [0.0, 0.0, 4.01e-4]], rtol=0, atol=1e-12)
     assert graph.inflated(cov, 0.0, 0.0) is cov           # the default: the measured covariance as is
     assert np.allclose(cov[0, 0], 1e-4)                   # input not modified
+
+
+def test_open_area_submaps_give_a_sparse_factor_weak_where_the_objects_say_nothing():
+    # The first 75 s of open-hall (seed 0): the first leg and corner of the 8 m square. Measured: submaps
+    # 2, 3 and 6 see nothing within submap_occupied_max_range_m and are rebuilt with their far arcs
+    # (sparse); submap 3 (the approach to the corner) sees the pillar at (10, 4) from ~4.5 m, submap 5
+    # passes it 2 m abeam. The sparse match of 5 against the local map of 2-4 is tied to 3 (the submap
+    # holding the matched pillar), with translation sigmas 0.089 m (across the pillar's face) and 1 m
+    # (the unconstrained floor: one pillar face does not fix the other direction) and yaw 0.5 rad (the
+    # unconstrained floor: one isolated object says nothing about yaw); its error along the strong
+    # direction is -0.28 sigma.
+    rec = simulate("open-hall", seed=0, duration_s=75.0)
+    cfg = small_config()
+    sms = graph.build_submaps(rec, cfg)
+    assert any(s.sparse for s in sms) and not all(s.sparse for s in sms)
+    gb = graph.build_graph(sms, cfg)
+    sparse = [r for r in gb.graph.records if r.kind == "sparse"]
+    assert sparse, gb.reasons
+    from sonarslam.pipeline.recording import between, interpolate_poses
+    truth = interpolate_poses(np.array([s.t_anchor for s in sms]), rec.truth_t, rec.truth_pose)
+    for r in sparse:
+        assert r.i < r.j - 1 or sms[r.i].sparse or sms[r.j].sparse
+        assert r.robust                                 # a false object match is weighed down, not obeyed
+        ev, evec = np.linalg.eigh(r.covariance[:2, :2])
+        assert np.sqrt(ev[0]) < 0.15                    # the object fixes one direction to centimetres
+        assert np.sqrt(ev[1]) > 3 * np.sqrt(ev[0])      # ... and is weak in another (anisotropic)
+        assert np.sqrt(r.covariance[2, 2]) >= 0.3       # yaw from one pillar: weak
+        err = r.measured[:2] - between(truth[r.i], truth[r.j])[:2]
+        assert abs(evec[:, 0] @ err) < 3 * np.sqrt(ev[0])
+    # A corridor never needs the rule: the hallway's submaps all have near walls.
+    assert not any(s.sparse for s in graph.build_submaps(simulate("thesis-hallway", seed=3, duration_s=40.0), cfg))
+
+
+def test_empty_sparse_submaps_give_no_factor():
+    # Two submaps marked sparse (open area) that hold no occupied cell at all: the sparse branch is
+    # tried and gives no factor (too few source points), only the prior and the odometry.
+    def empty(k):
+        return graph.Submap(k, k, k + 1, float(k), np.array([k * 2.0, 0.0, 0.0]), 2.0 * k, 2.0 * k + 1.9,
+                            np.zeros((1, 1), np.float32), (0, 0), np.zeros((0, 2)), 10, 2.0 * (k > 0), 0.0,
+                            [], True)
+    gb = graph.build_graph([empty(0), empty(1), empty(2)], small_config())
+    assert gb.graph.counts()["sparse"] == 0
+    assert gb.graph.counts()["odometry"] == 2 and gb.graph.counts()["prior"] == 1
+    assert sum(v for k, v in gb.reasons.items() if k.startswith("sparse_")) == 2
+
+
+def test_reframe_moves_a_match_into_the_frame_of_the_submap_that_holds_the_objects():
+    # ref_T_j = (1, 0, 90 deg), ref_T_k = (1, 2, 90 deg): k is 2 m along ref's y = j's x, same heading,
+    # so j_T_k = (2, 0, 0). Translation perturbations rotate by R(-90 deg): ref x -> j -y, ref y -> j x,
+    # so diag(0.01, 0.04, 0.09) in ref is diag(0.04, 0.01, 0.09) in j (yaw unchanged).
+    z, cov = graph.reframe(np.array([1.0, 0.0, np.pi / 2]), np.array([1.0, 2.0, np.pi / 2]),
+                           np.diag([0.01, 0.04, 0.09]))
+    assert np.allclose(z, [2.0, 0.0, 0.0], atol=1e-12)
+    assert np.allclose(cov, np.diag([0.04, 0.01, 0.09]), atol=1e-12)

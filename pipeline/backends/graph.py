@@ -7,7 +7,9 @@ Steps (``run``):
    places), one per sensor per ``submap_reading_spacing_m`` / ``_rad`` of motion; readings beyond
    ``submap_occupied_max_range_m`` give free space only. A submap closes when the odometry has
    travelled ``submap_max_distance_m`` or turned ``submap_max_rotation_rad`` since its first reading,
-   or at ``submap_maturity_readings`` readings (the thesis' count rule). Its anchor is the odometry
+   or at ``submap_maturity_readings`` readings (the thesis' count rule). A submap whose near readings
+   give fewer than ``submap_sparse_min_points`` occupied cells (an open area) is rebuilt with its far
+   arcs too and marked ``sparse``. Its anchor is the odometry
    pose at its first reading; its readings are placed by odometry relative to the anchor and their
    inverse-sensor-model log-odds summed (no clamp; free evidence weighted by ``submap_free_weight``)
    in a grid in the anchor frame. Cells at or above ``submap_occupied_logodds`` are the submap's
@@ -20,7 +22,10 @@ Steps (``run``):
    the path since the estimate was last tied down, after which the graph is re-optimised so that later
    loop searches start from the corrected estimate. Optional *sequential* factors (scan-to-map against
    the submaps of the previous ``local_map_distance_m``; off by default: on the built-in rings they
-   measured worse than odometry, see graph_config). A match that fails gives no factor and its reason
+   measured worse than odometry, see graph_config); *sparse* factors (Cauchy kernel) where the submap
+   or one of the previous ``local_map_distance_m`` is sparse: an uncropped match against that local
+   map, tied to the submap holding most of the matched cells, with the score surface's covariance
+   (one isolated object: strong across its face, weak elsewhere). A match that fails gives no factor and its reason
    is counted. Online mode (``online: true``) runs ISAM2 after every submap instead.
 3. Optimise: Levenberg-Marquardt (or GNC) over the whole graph from the front-end estimate; in online
    mode the last ISAM2 estimate.
@@ -82,6 +87,7 @@ class Submap:
     distance_m: float             # odometry path length since the previous anchor
     rotation_rad: float           # summed |heading change| since the previous anchor
     lines: list = dataclasses.field(default_factory=list)   # factors.lines.Line walls in the anchor frame
+    sparse: bool = False          # built with its far arcs too (too few near points: an open area)
 
 
 @dataclass
@@ -208,6 +214,40 @@ def spaced_readings(recording: Recording, used: np.ndarray, dist_r: np.ndarray, 
     return keep
 
 
+def _fuse_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, anchor: np.ndarray,
+                 odom_r: np.ndarray, idx: np.ndarray, far: Optional[np.ndarray]
+                 ) -> tuple[np.ndarray, tuple[int, int], np.ndarray]:
+    """Summed log-odds (float32, offset) and occupied points of readings ``idx`` in the frame of
+    ``anchor``. ``far`` (M,) bool or None: readings whose arcs give free space only."""
+    grid = OccupancyGrid(c, -SUBMAP_LOGODDS_CLAMP, SUBMAP_LOGODDS_CLAMP)
+    # (proj.cells, with the far readings' ranges shortened: ``idx`` holds used readings only)
+    sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
+    rng = recording.range_m[idx]
+    if far is not None:
+        # Far readings give free space only: their arc is wider than a corridor (2 beta r) and
+        # lies where the nearest surface in the cone happens to be, not on a wall. Their free
+        # cone is used up to submap_occupied_max_range_m only (the cost of a cone grows with
+        # its range squared; the free space near the robot is what carves the arcs' wings).
+        rng = np.where(far[idx], cfg.submap_occupied_max_range_m, rng)
+    k_, ci, cj, cdl = model_cells(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params)
+    if far is not None:
+        keep_c = (cdl < 0) | ~far[idx[k_]]
+        ci, cj, cdl = ci[keep_c], cj[keep_c], cdl[keep_c]
+    if cfg.submap_free_weight != 1.0:
+        # Free evidence down-weighted: a wall at grazing incidence returns no echo (specular), so
+        # the cones of readings that pass it mark it free; its own perpendicular readings must
+        # still win.
+        cdl = np.where(cdl < 0, cfg.submap_free_weight * cdl, cdl)
+    grid.add(ci, cj, cdl)
+    if grid.empty:
+        return np.zeros((1, 1), dtype=np.float32), (0, 0), np.zeros((0, 2))
+    lo = grid.logodds.astype(np.float32)
+    off = (int(grid.offset[0]), int(grid.offset[1]))
+    jj, ii = np.nonzero(lo >= cfg.submap_occupied_logodds)
+    pts = np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c]
+    return lo, off, pts
+
+
 def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] = None) -> list[Submap]:
     """Cut ``recording`` into submaps (see the module docstring). Readings are all assigned to a submap;
     a recording without readings gives no submap."""
@@ -242,47 +282,33 @@ def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] =
         e = max(s + 1, min(e_count, e_dist, e_rot, m))
         idx = s + np.flatnonzero(keep[s:e])
         anchor = odom_r[s]
-        grid = OccupancyGrid(c, -SUBMAP_LOGODDS_CLAMP, SUBMAP_LOGODDS_CLAMP)
+        sparse = False
         if len(idx):
-            # (proj.cells, with the far readings' ranges shortened: ``idx`` holds used readings only)
-            sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
-            rng = recording.range_m[idx]
-            if far is not None:
-                # Far readings give free space only: their arc is wider than a corridor (2 beta r) and
-                # lies where the nearest surface in the cone happens to be, not on a wall. Their free
-                # cone is used up to submap_occupied_max_range_m only (the cost of a cone grows with
-                # its range squared; the free space near the robot is what carves the arcs' wings).
-                rng = np.where(far[idx], cfg.submap_occupied_max_range_m, rng)
-            k_, ci, cj, cdl = model_cells(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params)
-            if far is not None:
-                keep_c = (cdl < 0) | ~far[idx[k_]]
-                ci, cj, cdl = ci[keep_c], cj[keep_c], cdl[keep_c]
-            if cfg.submap_free_weight != 1.0:
-                # Free evidence down-weighted: a wall at grazing incidence returns no echo (specular), so
-                # the cones of readings that pass it mark it free; its own perpendicular readings must
-                # still win.
-                cdl = np.where(cdl < 0, cfg.submap_free_weight * cdl, cdl)
-            grid.add(ci, cj, cdl)
-        if grid.empty:
-            lo = np.zeros((1, 1), dtype=np.float32)
-            off = (0, 0)
-            pts = np.zeros((0, 2))
+            lo, off, pts = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, far)
+            if far is not None and len(pts) < cfg.submap_sparse_min_points:
+                # Open area: the near readings found (almost) nothing, so the far arcs are the only
+                # structure there is. The far-arc rule exists for corridors (an arc that spans the
+                # corridor lies wherever the nearest wall in the cone is); a submap with fewer than
+                # submap_sparse_min_points near occupied cells has no such walls in reach, and its far
+                # echoes come from isolated objects, where the summed arcs of several readings meet.
+                lo2, off2, pts2 = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, None)
+                if len(pts2) > len(pts):
+                    lo, off, pts, sparse = lo2, off2, pts2, True
         else:
-            lo = grid.logodds.astype(np.float32)
-            off = grid.offset
-            jj, ii = np.nonzero(lo >= cfg.submap_occupied_logodds)
-            pts = np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c]
+            lo, off, pts = np.zeros((1, 1), dtype=np.float32), (0, 0), np.zeros((0, 2))
+        grid_empty = not np.any(lo)
         lines = []
         # No walls from a submap that turned: a sonar sweeping round smears its arcs into curves that
         # pass for short walls, and odometry's own yaw is at its worst there.
-        if cfg.line_factors and not grid.empty and rot_r[e - 1] - rot_r[s] <= cfg.line_max_rotation_rad:
+        if cfg.line_factors and not grid_empty and rot_r[e - 1] - rot_r[s] <= cfg.line_max_rotation_rad:
             jj, ii = np.nonzero(lo >= cfg.line_occupied_logodds)
             lines = extract_lines(np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c], seed=len(submaps),
                                   inlier_m=cfg.line_inlier_m, min_points=cfg.line_min_points,
                                   min_length_m=cfg.line_min_length_m, max_sagitta_m=cfg.line_max_sagitta_m)
         submaps.append(Submap(len(submaps), s, e, float(recording.range_t[s]), anchor.copy(),
                               float(dist_r[s]), float(dist_r[e - 1]), lo, (int(off[0]), int(off[1])), pts,
-                              int(len(idx)), float(dist_r[s] - prev_d), float(rot_r[s] - prev_r), lines))
+                              int(len(idx)), float(dist_r[s] - prev_d), float(rot_r[s] - prev_r), lines,
+                              sparse))
         prev_d, prev_r = dist_r[s], rot_r[s]
         s = e
         report(s, m, "submaps")
@@ -348,6 +374,34 @@ def match_submap(cfg, sm: Submap, targets: list[Submap], target_poses: np.ndarra
         return RegistrationResult(False, guess.copy(), np.full((3, 3), np.nan), reason="low_overlap",
                                   n_source=len(src), n_target=len(tgt))
     return register(cfg, src, tgt, guess, params)
+
+
+def best_support(targets: list[Submap], poses: np.ndarray, pts: np.ndarray, threshold: float,
+                 inlier_m: float, cell_size_m: float) -> int:
+    """Index into ``targets`` of the submap (anchors ``poses`` in the reference frame) whose occupied
+    cells (at or above ``threshold``) lie within ``inlier_m`` of the most of ``pts`` (reference frame);
+    ties to the latest."""
+    best, arg = -1, len(targets) - 1
+    for q in range(len(targets) - 1, -1, -1):
+        tp = own_map(targets[q], cell_size_m).points(threshold)
+        if not len(tp) or not len(pts):
+            continue
+        d, _ = cKDTree(transform_points(poses[q], tp)).query(pts, k=1, distance_upper_bound=inlier_m + 1e-9)
+        n = int(np.sum(d <= inlier_m))
+        if n > best:
+            best, arg = n, q
+    return arg
+
+
+def reframe(ref_T_j: np.ndarray, ref_T_k: np.ndarray, cov_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``j_T_k`` and its covariance over (x, y, yaw) perturbations in frame j, from ``ref_T_k`` measured
+    with ``cov_ref`` (perturbations in the reference frame) and a fixed ``ref_T_j``: the translation
+    perturbations rotate by R(yaw_j)^T, the yaw perturbation is unchanged."""
+    z = between(ref_T_j, ref_T_k)
+    cth, sth = np.cos(ref_T_j[2]), np.sin(ref_T_j[2])
+    jm = np.array([[cth, sth, 0.0], [-sth, cth, 0.0], [0.0, 0.0, 1.0]])
+    cov = jm @ cov_ref @ jm.T
+    return z, 0.5 * (cov + cov.T)
 
 
 def odometry_disagreement(z_odo: np.ndarray, cov_odo: np.ndarray, z_reg: np.ndarray, cov_reg: np.ndarray
@@ -422,10 +476,11 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
     noise = OdometryNoise(cfg.odometry_floor_xy_m, cfg.odometry_xy_var_m2_per_m, cfg.odometry_floor_yaw_rad,
                           cfg.odometry_yaw_var_rad2_per_m, cfg.odometry_yaw_var_rad2_per_rad)
     seq_params = match_params(cfg, c, sequential=True)
+    sparse_params = dataclasses.replace(seq_params, min_inlier_fraction=cfg.sparse_min_inlier_fraction)
     loop_params = match_params(cfg, c, sequential=False)
     last_good_loop_path = -np.inf        # path length at the last loop the optimiser kept
     pg = PoseGraph(cfg.loop_kernel, cfg.loop_kernel_scale,
-                   ("loop", "line", "sequential") if cfg.sequential_robust else ("loop", "line"))
+                   ("loop", "line", "sparse", "sequential") if cfg.sequential_robust else ("loop", "line", "sparse"))
     isam = Isam2Session(pg) if cfg.online else None
     est = np.zeros((len(submaps), 3))
     path = np.array([s.path_m for s in submaps])
@@ -452,8 +507,10 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
         z_step = z_odo
         # --- sequential: scan-to-map against the previous local_map_distance_m of path -------------
         t0 = time.perf_counter()
+        js = [j for j in range(k) if end_path[j] >= path[k] - cfg.local_map_distance_m] or [k - 1]
+        sparse_here = (not cfg.sequential and cfg.sparse_sequential
+                       and (sm.sparse or any(submaps[j].sparse for j in js)))
         if cfg.sequential:
-            js = [j for j in range(k) if end_path[j] >= path[k] - cfg.local_map_distance_m] or [k - 1]
             r = match_submap(cfg, sm, [submaps[j] for j in js], between(est[k - 1], est[js]), z_odo,
                              seq_params, c, crop=cfg.sequential_crop)
             if r.ok:
@@ -467,6 +524,29 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
                 z_step = _fuse(z_odo, cov_odo, r.pose, cov)
             else:
                 reasons[f"sequential_{r.reason}"] += 1
+        elif sparse_here:
+            # Open area: match against the local map of the last local_map_distance_m uncropped (the
+            # overlap test is made at the result), and tie the result to the submap that holds the
+            # matched objects (most inliers), not to k-1: at a corner k-1 is the turn, which saw nothing.
+            sub = [submaps[j] for j in js]
+            ref_poses = between(est[k - 1], est[js])
+            r = match_submap(cfg, sm, sub, ref_poses, z_odo, sparse_params, c, crop=False)
+            if r.ok:
+                j = js[best_support(sub, ref_poses, transform_points(r.pose, sm.points), cfg.submap_occupied_logodds,
+                                    cfg.inlier_distance_m, c)]
+                z_jk, cov_j = reframe(ref_poses[js.index(j)], r.pose, r.covariance_target)
+                cov = to_between_covariance(z_jk, inflated(cov_j, cfg.sequential_extra_sigma_xy_m,
+                                                           cfg.sequential_extra_sigma_yaw_rad))
+                z_pred = compose(between(est[j], est[k - 1]), z_odo)
+                cov_pred = noise.covariance(sm.path_m - submaps[j].path_m,
+                                            sum(submaps[q].rotation_rad for q in range(j + 1, k + 1)))
+                if cfg.sparse_gate_chi2 is not None and \
+                        odometry_disagreement(z_pred, cov_pred, z_jk, cov) > cfg.sparse_gate_chi2:
+                    r.ok, r.reason = False, "disagrees_with_odometry"
+            if r.ok:
+                pg.add("sparse", j, k, z_jk, cov)
+            else:
+                reasons[f"sparse_{r.reason}"] += 1
         # --- line: collinear walls of this submap and the previous one (factors.lines) -------------
         if cfg.line_factors:
             for dk in range(1, min(cfg.line_neighbours, k) + 1):

@@ -29,6 +29,21 @@ built-in scenarios, seeds 0, 1 and 2):
   different sonars (different arc biases), and the matches measured 5-30 cm and 1-5 deg off the truth
   where the odometry between the same anchors was within 1 cm and 0.5 deg; on the ``thesis-room`` runs
   they made the ATE worse than odometry.
+- Open areas (``sparse_*``, ``submap_sparse_min_points``): a submap whose near readings (below
+  ``submap_occupied_max_range_m``) give fewer than 25 occupied cells is rebuilt with its far arcs too and
+  marked *sparse*: with no wall in reach the corridor failure of far arcs cannot happen, and its far
+  echoes come from isolated objects, where the summed arcs of several readings meet. (Measured, seed 0:
+  no submap of ``thesis-hallway``, ``thesis-room`` or ``loop`` is sparse; 8 of 16 on ``open-hall``.)
+  A submap that is sparse, or whose local map (the last ``local_map_distance_m``) holds a sparse one, is
+  matched against that local map uncropped (overlap tested at the result, inlier fraction >= 0.3: the
+  corner matches of a pillar seen from 4.5 m and then 2 m abeam measured 0.33-0.44), and the *sparse* factor
+  ties it to the submap that holds most of the matched cells, not to k-1 (at a corner k-1 is the turn,
+  which saw nothing). Its covariance is the score surface's: one isolated object fixes one or two
+  translation directions to 5-10 cm and leaves yaw at the unconstrained floor, so the factor is strong
+  only where the surface says so. Cauchy kernel, no odometry gate (``sparse_gate_chi2`` None): measured
+  on ``open-hall`` seeds 0/1/2, graph ATE 0.157/0.212/0.202 m without the gate, 0.162/0.218/0.227 with
+  the 11.34 gate (odometry 0.218/0.243/0.237). With the gate and tied to k-1 instead, the same
+  matches measured 0.204/0.233/0.244: the information is about the submap that saw the object.
 - Line factors: walls of 1 m or more (25 cells, 4 cm band, sagitta <= 1.5 cm so that an arc is not
   taken for a wall) of a submap paired with collinear walls (within 0.05 rad and 15 cm across, at most
   3 m apart along) of each of the previous 3 submaps. Two submaps that see the same straight wall from
@@ -81,6 +96,8 @@ class GraphConfig(BaseModel):
     submap_occupied_max_range_m: Optional[float] = Field(3.0, gt=0.0)
     # Free-space log-odds are multiplied by this in submap grids (see graph.build_submaps).
     submap_free_weight: float = Field(0.25, ge=0.0, le=1.0)
+    # A submap with fewer near occupied cells than this is rebuilt with its far arcs too (an open area).
+    submap_sparse_min_points: int = Field(25, ge=0)
     submap_reading_spacing_m: float = Field(0.05, ge=0.0)
     submap_reading_spacing_rad: float = Field(0.05, ge=0.0)
     submap_maturity_readings: int = Field(3000, ge=1)
@@ -100,6 +117,12 @@ class GraphConfig(BaseModel):
     registration: Literal["correlative", "icp", "kiss"] = "correlative"
     icp_method: Literal["point_to_point", "gicp"] = "point_to_point"
     sequential: bool = False
+    # Sparse factors (open areas, see the module docstring): a submap that is sparse or whose local map
+    # holds a sparse one is matched uncropped and tied to the submap holding the matched objects.
+    sparse_sequential: bool = True
+    sparse_min_inlier_fraction: float = Field(0.3, ge=0.0, le=1.0)
+    # Odometry gate on sparse factors (chi-square, 3 dof); None = none, the Cauchy kernel alone.
+    sparse_gate_chi2: Optional[float] = Field(None, gt=0.0)
     # Crop source and local map to their common known area at the guess (graph.crop_to_common).
     sequential_crop: bool = True
     local_map_distance_m: float = Field(5.0, gt=0.0)
