@@ -79,6 +79,15 @@ are noise (zero heading in 9 % of STMs with true poses); in closed loop the head
 after 3.75 m (odometry: +0.6 deg). With stronger encoder errors (wheel radii 0.5 % / 1 % apart) odometry
 ATE is 0.81 / 1.61 m and thesis 5.86 / 4.62 m.
 
+Why no variant beats odometry here (measured): the simulator's odometry error is a slow drift (wheel
+radii 0.1 % apart: ~0.0025 rad of heading per metre, +5.6 deg over the run), and a local registration
+against an LTM the robot built itself cannot see a slow drift: the LTM bends with the trajectory. With
+the all-known interior mask and no heading search (9 candidates) the end-of-run error before alignment
+falls from odometry's 1.65 m to 1.05 m, but what is left is a smooth bend and the ATE after SE(2)
+alignment (which removes most of odometry's rigid drift, leaving 0.136 m) is 0.212 m; with the heading
+search, the heading noise above makes it worse. Continuous localisation corrects errors that are fast
+against the map's own scale (steps: tests/test_thesis_backend.py), not this one.
+
 Translations of exactly one cell map the lattice onto itself, so the 9 translations of one rotation are
 the same rasterised STM shifted by whole cells: each STM is rasterised 7 times (once per heading offset),
 and all 63 candidates are scored at once from those 7 windows.
