@@ -111,7 +111,7 @@ def main() -> None:
           f"submap grids and points), ATE {ate:.3f} m; graph wall time median of {a.runs}: "
           f"{statistics.median(walls):.2f} s, CPU {statistics.median(cpus):.2f} s (stages of the last run: "
           + ", ".join(f"{k} {v:.2f}" for k, v in res.timings_s.items()) + f"); peak RSS "
-          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 
 if __name__ == "__main__":

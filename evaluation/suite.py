@@ -463,7 +463,9 @@ def _rss_mb() -> float:
 
 def _maxrss_mb() -> float:
     import resource
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3     # Linux: KiB
+    # Linux reports KiB (1024 bytes); MB here are 1e6 bytes, as in _rss_mb (dividing KiB by 1e3 under-read
+    # the peak by 2.4 % and made it fall below the start RSS of a small run).
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6
 
 
 def _fork_available() -> bool:

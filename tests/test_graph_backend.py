@@ -229,3 +229,71 @@ def test_reframe_moves_a_match_into_the_frame_of_the_submap_that_holds_the_objec
                            np.diag([0.01, 0.04, 0.09]))
     assert np.allclose(z, [2.0, 0.0, 0.0], atol=1e-12)
     assert np.allclose(cov, np.diag([0.04, 0.01, 0.09]), atol=1e-12)
+
+
+def test_despike_drops_an_out_of_order_odometry_sample_and_keeps_a_clean_path():
+    # Straight drive along x in 2 cm steps; sample 5 carries the pose of sample 9 (x = 0.18 instead of
+    # 0.10: a message out of order). Via sample 5 the path 4 -> 5 -> 6 is 0.10 + 0.06 = 0.16 m against
+    # 0.04 m direct, 0.12 m over the 1 cm tolerance: dropped. Every other triple is collinear and
+    # monotone (via = direct): kept. A clean arc (constant turn of 0.01 rad per step) loses nothing.
+    x = np.arange(12) * 0.02
+    p = np.c_[x, np.zeros(12), np.zeros(12)]
+    p[5, 0] = 0.18
+    keep = graph.despike_odometry(p, 0.01, 0.02)
+    assert np.flatnonzero(~keep).tolist() == [5]
+    # a heading spike alone: sample 3 turned by 0.1 rad and back (via 0.2 rad against 0 direct)
+    q = np.c_[x, np.zeros(12), np.zeros(12)]
+    q[3, 2] = 0.1
+    assert np.flatnonzero(~graph.despike_odometry(q, 0.01, 0.02)).tolist() == [3]
+    th = np.arange(30) * 0.01
+    arc = np.c_[np.sin(th), 1 - np.cos(th), th]
+    assert graph.despike_odometry(arc, 0.01, 0.02).all()
+
+
+def test_correct_yaw_bias_turns_a_straight_drive_into_an_arc():
+    # A straight drive of 1 m steps with a drift of pi/20 rad per metre: after the k-th step the heading
+    # is k pi/20, and the step from sample k is taken along heading k pi/20 (composing the body-frame step
+    # (1, 0) onto the corrected heading), so sample 10 is at sum_k (cos, sin)(k pi/20), k = 0..9, heading
+    # pi/2. Checked against an explicit composition loop.
+    p = np.c_[np.arange(11.0), np.zeros(11), np.zeros(11)]
+    b = np.pi / 20
+    out = graph.correct_yaw_bias(p, b)
+    exp = np.zeros((11, 3))
+    for k in range(10):
+        exp[k + 1] = compose(exp[k], np.array([1.0, 0.0, b]))
+    assert np.allclose(out, exp, atol=1e-12)
+    assert np.isclose(out[10, 2], np.pi / 2)
+    assert np.allclose(graph.correct_yaw_bias(p, 0.0), p)
+
+
+def test_residual_yaw_bias_recovers_the_drift_between_odometry_and_anchors():
+    # Odometry anchors drifting by -0.05 rad/m against the optimised ones (a square-ish path with turns):
+    # the residual is +0.05 rad/m (exact: the heading difference is linear in the path).
+    steps = np.array([[1.0, 0.0, 0.0]] * 5 + [[1.0, 0.0, np.pi / 2]] + [[1.0, 0.0, 0.0]] * 5)
+    truth = np.zeros((len(steps) + 1, 3))
+    for k, st in enumerate(steps):
+        truth[k + 1] = compose(truth[k], st)
+    odo = graph.correct_yaw_bias(truth, -0.05)
+    path = np.arange(len(truth), dtype=float)
+    assert np.isclose(graph.residual_yaw_bias(odo, truth, path), 0.05, atol=1e-9)
+    assert np.isclose(graph.residual_yaw_bias(truth, truth, path), 0.0)
+
+
+def test_prepared_odometry_gives_poses_at_every_original_stamp():
+    # A short simulated run with every 50th odometry sample displaced 0.3 m ahead (out of order): with
+    # odometry_despike those samples are dropped (and counted), the result still has one pose per
+    # original stamp, and the reported trajectory carries no 0.3 m spike.
+    import dataclasses
+    rec = simulate("thesis-hallway", seed=2, duration_s=30.0)
+    p = rec.odom_pose.copy()
+    bad = np.arange(25, len(p) - 1, 50)
+    p[bad] = compose(p[bad], np.array([0.3, 0.0, 0.0]))
+    spiky = dataclasses.replace(rec, odom_pose=p)
+    res = graph.run(spiky, small_config(odometry_despike=True))
+    assert res.extra["odometry_despiked"] >= len(bad)
+    assert res.poses.shape == rec.odom_pose.shape and np.array_equal(res.t, rec.odom_t)
+    jump = np.hypot(*np.diff(res.poses[:, :2], axis=0).T)
+    assert jump.max() < 0.1
+    # a given bias is applied and reported
+    res2 = graph.run(rec, small_config(odometry_yaw_bias_rad_per_m=0.01))
+    assert res2.extra["odometry_yaw_bias_rad_per_m"] == 0.01

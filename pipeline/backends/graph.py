@@ -2,6 +2,11 @@
 
 Steps (``run``):
 
+0. ``prepare_odometry`` (off by default, see graph_config): drop odometry samples out of order
+   (``odometry_despike``) and remove a heading drift per metre of path, given or estimated from the
+   sharpness of long submaps (``odometry_yaw_bias_*``). With ``odometry_yaw_bias_refine_passes`` the drift
+   left between the solved graph and the odometry is removed and steps 1-3 run again. The result is still
+   reported at every original odometry stamp.
 1. ``build_submaps``: cut the readings into submaps, in time order. Submaps use readings up to
    ``submap_max_range_m`` (longer than the final map's model cut, so that a wall is seen from several
    places), one per sensor per ``submap_reading_spacing_m`` / ``_rad`` of motion; readings beyond
@@ -58,7 +63,7 @@ from sonarslam.gridmap import OccupancyGrid
 from sonarslam.gridmap.sonar_model import model_cells
 
 from ..readings import ReadingProjector, classify_readings, render_grid
-from ..recording import Recording, between, compose, wrap_angle
+from ..recording import Recording, between, compose, interpolate_poses, wrap_angle
 from .base import BackendResult, ProgressFn, progress_or_null
 
 
@@ -212,6 +217,134 @@ def spaced_readings(recording: Recording, used: np.ndarray, dist_r: np.ndarray, 
         new = np.r_[True, (np.diff(kd) != 0) | (np.diff(kr) != 0)]
         keep[idx[~new]] = False
     return keep
+
+
+def despike_odometry(poses: np.ndarray, tol_m: float, tol_rad: float, rounds: int = 20) -> np.ndarray:
+    """(N,) bool: the odometry samples to keep. A sample is dropped when the path via it exceeds the direct
+    path between its kept neighbours by more than ``tol_m``, or its heading changes by more than ``tol_rad``
+    beyond the direct change: a sample that leaves the path and comes back (out of order in time). Never
+    two neighbours in one round (a spike is one sample; its neighbours are judged again in the next
+    round); the first and last samples are always kept. A genuine reversal of direction loses its one
+    turning sample too, so this is for logs whose stamps are known to be jittered (graph_config)."""
+    poses = np.asarray(poses, dtype=float)
+    keep = np.ones(len(poses), dtype=bool)
+    for _ in range(rounds):
+        idx = np.flatnonzero(keep)
+        if len(idx) < 3:
+            break
+        a, b, c = poses[idx[:-2]], poses[idx[1:-1]], poses[idx[2:]]
+        via = np.hypot(*(b[:, :2] - a[:, :2]).T) + np.hypot(*(c[:, :2] - b[:, :2]).T)
+        direct = np.hypot(*(c[:, :2] - a[:, :2]).T)
+        via_yaw = np.abs(wrap_angle(b[:, 2] - a[:, 2])) + np.abs(wrap_angle(c[:, 2] - b[:, 2]))
+        direct_yaw = np.abs(wrap_angle(c[:, 2] - a[:, 2]))
+        bad = (via > direct + tol_m) | (via_yaw > direct_yaw + tol_rad)
+        bad &= ~np.r_[False, bad[:-1]]
+        if not bad.any():
+            break
+        keep[idx[1:-1][bad]] = False
+    return keep
+
+
+def correct_yaw_bias(poses: np.ndarray, bias_rad_per_m: float) -> np.ndarray:
+    """Odometry (N, 3) with ``bias_rad_per_m`` times the path travelled added to the heading, the positions
+    re-integrated: the step from sample k to k+1 (in the world frame) is rotated by bias * s_k, s_k the path
+    up to sample k, which is composing the original body-frame steps onto the corrected headings."""
+    poses = np.asarray(poses, dtype=float)
+    out = poses.copy()
+    if bias_rad_per_m == 0.0 or len(poses) < 2:
+        return out
+    d = np.diff(poses[:, :2], axis=0)
+    s = np.r_[0.0, np.cumsum(np.hypot(d[:, 0], d[:, 1]))]
+    a = bias_rad_per_m * s[:-1]
+    ca, sa = np.cos(a), np.sin(a)
+    rot = np.c_[ca * d[:, 0] - sa * d[:, 1], sa * d[:, 0] + ca * d[:, 1]]
+    out[1:, :2] = poses[0, :2] + np.cumsum(rot, axis=0)
+    out[:, 2] = wrap_angle(poses[:, 2] + bias_rad_per_m * s)
+    return out
+
+
+def map_blur(recording: Recording, config, bias_rad_per_m: float) -> int:
+    """Cells of positive log-odds in the long submaps (``odometry_yaw_bias_window_m`` of path each, no
+    rotation or count limit) of ``recording`` with its odometry corrected by ``bias_rad_per_m``: the
+    fewer, the sharper (a wall seen twice under a wrong heading drift lies in two places)."""
+    cal = config.model_copy(deep=True)
+    g = cal.graph
+    g.submap_max_distance_m = g.odometry_yaw_bias_window_m
+    g.submap_max_rotation_rad = 1e9
+    g.submap_maturity_readings = 10 ** 9
+    g.line_factors = False
+    rec = dataclasses.replace(recording, odom_pose=correct_yaw_bias(recording.odom_pose, bias_rad_per_m))
+    return int(sum(np.count_nonzero(sm.logodds > 0) for sm in build_submaps(rec, cal)))
+
+
+def estimate_yaw_bias(recording: Recording, config) -> tuple[float, dict[float, int]]:
+    """The heading drift per metre whose long submaps are sharpest (``map_blur``), searched over the first
+    ``odometry_yaw_bias_path_m`` of path on a grid of ``odometry_yaw_bias_step_rad_per_m`` within
+    +-``odometry_yaw_bias_max_rad_per_m``; the minimum refined by the vertex of the parabola through it
+    and its two neighbours (at the grid's edge: the edge). Returns the bias and every candidate's blur.
+
+    The range must stay small against the window: a drift that turns a window's path by much more than
+    a right angle folds the path onto itself and piles every reading up, the degenerate sharpest map
+    (measured on intel with 20 m windows and +-6 deg/m: the blur falls all the way to -6 deg/m)."""
+    g = config.graph
+    cum, _ = path_increments(recording.odom_pose)
+    stop = int(np.searchsorted(cum, g.odometry_yaw_bias_path_m, side="right"))
+    stop = max(stop, min(2, len(cum)))
+    t_end = recording.odom_t[stop - 1]
+    mr = recording.range_t <= t_end
+    head = dataclasses.replace(recording, odom_t=recording.odom_t[:stop], odom_pose=recording.odom_pose[:stop],
+                               range_t=recording.range_t[mr], range_sensor=recording.range_sensor[mr],
+                               range_m=recording.range_m[mr])
+    step = g.odometry_yaw_bias_step_rad_per_m
+    n = int(np.floor(g.odometry_yaw_bias_max_rad_per_m / step + 1e-9))
+    grid = np.arange(-n, n + 1) * step
+    blur = np.array([map_blur(head, config, float(b)) for b in grid], dtype=float)
+    scores = {float(b): int(v) for b, v in zip(grid, blur)}
+    k = int(np.argmin(blur))
+    if 0 < k < len(grid) - 1:
+        y0, y1, y2 = blur[k - 1], blur[k], blur[k + 1]
+        den = y0 - 2.0 * y1 + y2
+        off = 0.5 * (y0 - y2) / den if den > 0 else 0.0
+        return float(grid[k] + np.clip(off, -0.5, 0.5) * step), scores
+    return float(grid[k]), scores
+
+
+def prepare_odometry(recording: Recording, config, bias_rad_per_m: Optional[float] = None
+                     ) -> tuple[Recording, dict]:
+    """The recording the graph works on: odometry despiked and its heading drift corrected if so
+    configured (``odometry_despike``, ``odometry_yaw_bias_*``), and what was done. ``bias_rad_per_m``
+    given: that drift is removed instead of the configured (or estimated) one."""
+    g = config.graph
+    info: dict = {}
+    rec = recording
+    if g.odometry_despike and len(rec.odom_t) >= 3:
+        keep = despike_odometry(rec.odom_pose, g.odometry_despike_tolerance_m, g.odometry_despike_tolerance_rad)
+        info["odometry_despiked"] = int(np.sum(~keep))
+        rec = dataclasses.replace(rec, odom_t=rec.odom_t[keep], odom_pose=rec.odom_pose[keep])
+    bias = float(g.odometry_yaw_bias_rad_per_m) if bias_rad_per_m is None else float(bias_rad_per_m)
+    if bias_rad_per_m is None and g.odometry_yaw_bias_auto and rec.n_readings:
+        est, scores = estimate_yaw_bias(rec, config)
+        info["odometry_yaw_bias_estimated_rad_per_m"] = est
+        info["odometry_yaw_bias_blur"] = {f"{k:.5f}": v for k, v in scores.items()}
+        bias += est
+    if bias != 0.0:
+        rec = dataclasses.replace(rec, odom_pose=correct_yaw_bias(rec.odom_pose, bias))
+    info["odometry_yaw_bias_rad_per_m"] = bias
+    return rec, info
+
+
+def residual_yaw_bias(anchor_odom: np.ndarray, anchors: np.ndarray, path_m: np.ndarray) -> float:
+    """Heading drift per metre of path [rad/m] left between odometry and optimised anchors: the least-squares
+    slope (through the first anchor) of the summed heading difference, optimised minus odometry, step by
+    step (each step's heading change is below pi: a submap closes after submap_max_rotation_rad of turning),
+    against the path from the first anchor."""
+    if len(anchors) < 2:
+        return 0.0
+    d = wrap_angle(np.diff(anchors[:, 2])) - wrap_angle(np.diff(anchor_odom[:, 2]))
+    c = np.cumsum(wrap_angle(d))
+    s = np.asarray(path_m[1:], dtype=float) - float(path_m[0])
+    den = float(np.sum(s * s))
+    return float(np.sum(s * c) / den) if den > 0 else 0.0
 
 
 def _fuse_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, anchor: np.ndarray,
@@ -639,37 +772,68 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     cfg = config.graph
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    submaps = build_submaps(recording, config, progress)
-    timings["submaps"] = time.perf_counter() - t0
-    extra: dict = {"registration": cfg.registration, "online": bool(cfg.online), "submaps": len(submaps)}
-    if not submaps:
-        # No readings: the odometry is all there is (one node, nothing to optimise).
-        poses = recording.odom_pose.copy()
-        grid, counts = render_grid(recording, np.zeros((0, 3)), config)
-        extra.update({"nodes": 0, "factors": {}, "loop_closures_accepted": 0, "loop_closures_rejected": 0,
-                      "optimizer_iterations": 0, "final_error": 0.0, "registration_rejected": {}})
-        return BackendResult("graph", recording.odom_t.copy(), poses, grid, counts, timings, extra)
-    t1 = time.perf_counter()
-    gb = build_graph(submaps, config, progress)
-    timings["graph"] = time.perf_counter() - t1
-    timings.update({f"graph_{k}": v for k, v in gb.timings.items()})
-    t2 = time.perf_counter()
-    pg = gb.graph
-    if gb.isam is not None:
-        anchors = gb.estimate
-        iterations = gb.isam.updates
-        final_error = float(pg.graph.error(gb.isam.estimate))
-        initial_error = float(pg.graph.error(pg.initial))
-        loop_w = pg.loop_weights(anchors)
-    else:
-        res = pg.optimize(cfg.max_iterations, cfg.relative_error_tol, initial=gb.estimate)
-        anchors, iterations = res.poses, res.iterations
-        final_error, initial_error, loop_w = res.final_error, res.initial_error, res.loop_weights
-    timings["optimize"] = time.perf_counter() - t2
+    original = recording
+    recording, odo_info = prepare_odometry(original, config)
+    timings["prepare_odometry"] = time.perf_counter() - t0
+    extra: dict = {"registration": cfg.registration, "online": bool(cfg.online), **odo_info}
+    biases = [odo_info["odometry_yaw_bias_rad_per_m"]]
+    refine = cfg.odometry_yaw_bias_refine_passes
+
+    def add_time(key: str, t_start: float) -> None:
+        timings[key] = timings.get(key, 0.0) + time.perf_counter() - t_start
+
+    while True:
+        # The corrected trajectory is reported at every original odometry stamp, from the prepared odometry.
+        odom_out = (original.odom_pose if recording is original
+                    else interpolate_poses(original.odom_t, recording.odom_t, recording.odom_pose))
+        t0 = time.perf_counter()
+        submaps = build_submaps(recording, config, progress)
+        add_time("submaps", t0)
+        extra["submaps"] = len(submaps)
+        if not submaps:
+            # No readings: the odometry is all there is (one node, nothing to optimise).
+            poses = odom_out.copy()
+            grid, counts = render_grid(recording, np.zeros((0, 3)), config)
+            extra.update({"nodes": 0, "factors": {}, "loop_closures_accepted": 0, "loop_closures_rejected": 0,
+                          "optimizer_iterations": 0, "final_error": 0.0, "registration_rejected": {}})
+            return BackendResult("graph", original.odom_t.copy(), poses, grid, counts, timings, extra)
+        t1 = time.perf_counter()
+        gb = build_graph(submaps, config, progress)
+        add_time("graph", t1)
+        for k, v in gb.timings.items():
+            timings[f"graph_{k}"] = timings.get(f"graph_{k}", 0.0) + v
+        t2 = time.perf_counter()
+        pg = gb.graph
+        if gb.isam is not None:
+            anchors = gb.estimate
+            iterations = gb.isam.updates
+            final_error = float(pg.graph.error(gb.isam.estimate))
+            initial_error = float(pg.graph.error(pg.initial))
+            loop_w = pg.loop_weights(anchors)
+        else:
+            res = pg.optimize(cfg.max_iterations, cfg.relative_error_tol, initial=gb.estimate)
+            anchors, iterations = res.poses, res.iterations
+            final_error, initial_error, loop_w = res.final_error, res.initial_error, res.loop_weights
+        add_time("optimize", t2)
+        if refine <= 0:
+            break
+        # Refinement: the heading drift left in the prepared odometry, as the optimised graph sees it; run again
+        # with it removed (graph_config: odometry_yaw_bias_refine_passes).
+        db = residual_yaw_bias(np.array([sm.anchor_odom for sm in submaps]), anchors,
+                               np.array([sm.path_m for sm in submaps]))
+        if abs(db) < cfg.odometry_yaw_bias_refine_tol_rad_per_m:
+            break
+        refine -= 1
+        t0 = time.perf_counter()
+        recording, _ = prepare_odometry(original, config, bias_rad_per_m=biases[-1] + db)
+        add_time("prepare_odometry", t0)
+        biases.append(biases[-1] + db)
+    extra["odometry_yaw_bias_passes"] = biases
+    extra["odometry_yaw_bias_rad_per_m"] = biases[-1]
     t3 = time.perf_counter()
     t_anchor = np.array([s.t_anchor for s in submaps])
     anchor_odom = np.array([s.anchor_odom for s in submaps])
-    poses = correct_poses(recording.odom_t, recording.odom_pose, t_anchor, anchor_odom, anchors)
+    poses = correct_poses(original.odom_t, odom_out, t_anchor, anchor_odom, anchors)
     poses_r = correct_poses(recording.range_t, recording.reading_poses(), t_anchor, anchor_odom, anchors)
     timings["correct"] = time.perf_counter() - t3
     t4 = time.perf_counter()
@@ -710,5 +874,5 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     # so a reader can re-optimise with its own kernel), information = covariance^-1.
     edges = [(r.i, r.j, tuple(float(v) for v in r.measured), np.linalg.inv(r.covariance))
              for r in pg.records if r.kind != "prior"]
-    return BackendResult("graph", recording.odom_t.copy(), poses, grid, counts, timings, extra,
+    return BackendResult("graph", original.odom_t.copy(), poses, grid, counts, timings, extra,
                          pose_graph=(anchors.copy(), edges))

@@ -61,11 +61,33 @@ built-in scenarios, seeds 0, 1 and 2):
 - ``loop_extra_sigma_*`` / ``sequential_extra_sigma_*`` (0 = off): independent noise added in quadrature
   to a match's score-surface covariance. Tried on intel through the virtual ring (0.1 m / 0.03 rad on
   loops, 0.03 m / 0.01 rad on sequential matches): relation error 5.52 m vs 5.38 m without; kept as
-  knobs, off by default.
+  knobs, off by default. The ``real`` suite sets 0.05 m / 0.05 rad on sequential matches (their measured
+  yaw error against a relation-derived reference; see evaluation/suites/real.yaml).
 - ``sequential_robust`` (off): the sequential factors carry the loops' Cauchy kernel too. Measured with the
   ``real`` suite's virtual-ring settings: relation error intel 6.48 m (5.38 without), aces 0.345 m
   (0.512), fr079 5.79 m (5.72): it helps where a false sequential match does harm, costs where the
   matches are right but disagree with an overconfident neighbour.
+- Odometry preprocessing (both off by default; the simulator's odometry needs neither):
+  ``odometry_despike`` drops odometry samples that leave the path and come back (a sample out of order:
+  the path via it exceeds the direct path between its neighbours by ``odometry_despike_tolerance_m`` or
+  its heading by ``_rad``). Measured on the Freiburg intel bag: 2576 of 26915 /odom samples, the
+  summed path 675 m -> 513 m (the reference trajectory's: 503 m). It also removes the one sample at a
+  genuine reversal of direction, so it is for logs whose stamps are known to be jittered.
+  ``odometry_yaw_bias_rad_per_m``: a known heading drift per metre of path, added to the odometry's
+  heading increments (a wheel-diameter mismatch turns a straight drive into an arc of constant
+  curvature). ``odometry_yaw_bias_auto``: estimate that drift from the readings (graph.estimate_yaw_bias):
+  the readings of the first ``odometry_yaw_bias_path_m`` (100 m) of path are fused into long submaps
+  (``odometry_yaw_bias_window_m``, 10 m of path each, no rotation limit) under each candidate drift on a
+  grid of ``odometry_yaw_bias_step_rad_per_m`` (1 deg/m) within +-``odometry_yaw_bias_max_rad_per_m``
+  (4 deg/m); the drift whose submaps have the fewest cells of positive log-odds (the sharpest maps: a
+  wall seen twice under a wrong drift lies in two places) wins, refined by a parabola through the minimum
+  and its neighbours. The range must stay small against the window (a drift that folds a window's path
+  onto itself piles every reading up: measured on intel, 20 m windows and +-6 deg/m, the blur fell all the
+  way to -6 deg/m). Measured (first 100 m, despiked): intel's blur minimum at 3 deg/m (46682 cells, 46753
+  at 2, 46798 at 4; parabola 2.88 deg/m) where the heading drift against a reference trajectory solved
+  from intel.relations is 3.17 deg/m of despiked path, linear along the whole log; aces and fr079 at
+  0 deg/m. ``odometry_yaw_bias_refine_passes``: after the graph is solved, the drift left between the
+  optimised anchors and the odometry (graph.residual_yaw_bias) is removed and the graph solved again.
 - ``debug_injected_loops``: loop factors added by hand (tests and the benchmark of the robust kernel:
   a false loop must not wreck the trajectory). Empty in normal use.
 """
@@ -110,6 +132,20 @@ class GraphConfig(BaseModel):
     odometry_floor_yaw_rad: float = Field(0.002, gt=0.0)
     odometry_yaw_var_rad2_per_m: float = Field(1e-4, ge=0.0)
     odometry_yaw_var_rad2_per_rad: float = Field(4e-4, ge=0.0)
+    # --- odometry preprocessing (graph.prepare_odometry; see the module docstring) -----------------------
+    odometry_despike: bool = False
+    odometry_despike_tolerance_m: float = Field(0.01, gt=0.0)
+    odometry_despike_tolerance_rad: float = Field(0.02, gt=0.0)
+    odometry_yaw_bias_rad_per_m: float = 0.0
+    odometry_yaw_bias_auto: bool = False
+    odometry_yaw_bias_max_rad_per_m: float = Field(0.07, gt=0.0)       # 4 deg/m
+    odometry_yaw_bias_step_rad_per_m: float = Field(0.0175, gt=0.0)    # 1 deg/m
+    odometry_yaw_bias_window_m: float = Field(10.0, gt=0.0)
+    odometry_yaw_bias_path_m: float = Field(100.0, gt=0.0)
+    # After the graph is solved, re-estimate the drift left (graph.residual_yaw_bias) and solve again, up to
+    # this many times, until the change is below the tolerance.
+    odometry_yaw_bias_refine_passes: int = Field(0, ge=0)
+    odometry_yaw_bias_refine_tol_rad_per_m: float = Field(0.0009, gt=0.0)    # 0.05 deg/m
     # Prior on the first node (the map frame = the odometry frame at the first anchor).
     prior_sigma_xy_m: float = Field(0.001, gt=0.0)
     prior_sigma_yaw_rad: float = Field(0.001, gt=0.0)
