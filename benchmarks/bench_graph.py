@@ -9,7 +9,7 @@ seed, the graph's ATE with an injected false loop closure, and the graph's wall 
 submap_sparse_min_points=0`` for the back-end without the open-area rule (the numbers before issue 3's
 sparse factors).
 
-False loop: a loop factor injected through ``graph.debug_injected_loops`` between the submaps at 30 %
+False loop: a loop factor injected through ``graph.loops.debug_injected`` between the submaps at 30 %
 and 60 % of the run, measuring the identity (the two anchors at the same place) with 3 cm / 0.01 rad
 sigmas; the printed truth distance between the two anchors shows how false it is. Target (issue 3):
 the run's ATE within 2x of the clean run's.
@@ -28,8 +28,8 @@ from sonarslam.evaluation.metrics import ate_rmse, map_prf
 from sonarslam.evaluation.sim import SCENARIOS, World, simulate
 from sonarslam.pipeline.backends import BACKENDS
 from sonarslam.pipeline.backends import graph
-from sonarslam.pipeline.backends.graph_config import InjectedLoop
-from sonarslam.pipeline.config import Config
+from sonarslam.pipeline.backends.graph.config import InjectedLoop
+from sonarslam.pipeline.config import Config, apply_overrides
 from sonarslam.pipeline.recording import interpolate_poses
 
 FALSE_LOOP = InjectedLoop(from_fraction=0.3, to_fraction=0.6)
@@ -61,17 +61,20 @@ def main() -> None:
     ap.add_argument("--long-minutes", type=float, default=20.0)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--skip-thesis", action="store_true")
-    ap.add_argument("--graph-set", nargs="*", default=[], metavar="KEY=YAML")
+    ap.add_argument("--graph-set", nargs="*", default=[], metavar="SECTION.KEY=YAML")
     a = ap.parse_args()
     cfg = Config()
     for item in a.graph_set:
         key, sep, value = item.partition("=")
         if not sep:
             raise SystemExit(f"--graph-set {item!r}: expected KEY=VALUE")
-        # validated by pydantic: an unknown key or a bad value names the field
-        cfg.graph = type(cfg.graph).model_validate({**cfg.graph.model_dump(), key: yaml.safe_load(value)})
+        # SECTION.KEY (e.g. loops.min_score), validated: an unknown key or a bad value names the field
+        nested: dict = yaml.safe_load(value)
+        for part in reversed(key.split(".")):
+            nested = {part: nested}
+        cfg = apply_overrides(cfg, {"graph": nested}, "--graph-set")
     bad_cfg = cfg.model_copy(deep=True)
-    bad_cfg.graph.debug_injected_loops = [FALSE_LOOP]
+    bad_cfg.graph.loops.debug_injected = [FALSE_LOOP]
     runners = {"odometry": BACKENDS["odometry"], "graph": graph.run}
     if not a.skip_thesis:
         runners = {"odometry": BACKENDS["odometry"], "thesis": BACKENDS["thesis"], "graph": graph.run}

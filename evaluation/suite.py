@@ -24,8 +24,9 @@ A suite is a YAML file (or a built-in name: ``sim``, ``real``, the files in ``ev
         format: null                # optional: reader name, if the file name does not tell it
         options: {}                 # optional: reader options (pipeline/formats/*), e.g. {flaser_angles: span}
         relations: freiburg/intel/intel.relations   # optional: Kuemmerle relation file
-        config: {}                  # optional: overrides for this log, applied last
         backends: [odometry, graph] # optional: a subset of the suite's back-ends for this log
+      (no per-log `config`: a setting fitted to one log would be judged on that log; settings go in the
+      suite-wide `config` or `backend_config`)
 
 The key ``backend`` is not allowed inside any ``config``: the suite sets it for each run.
 
@@ -61,7 +62,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from sonarslam.pipeline.backends import BACKENDS
 from sonarslam.pipeline.backends.base import ProgressFn, progress_or_null
@@ -103,8 +104,17 @@ class _LogModel(_Strict):
     format: Optional[str] = None
     options: dict[str, Any] = Field(default_factory=dict)
     relations: Optional[str] = None
-    config: dict[str, Any] = Field(default_factory=dict)
     backends: Optional[list[str]] = Field(default=None, min_length=1)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_per_log_settings(cls, data: Any) -> Any:
+        # A setting fitted to one log is judged on that log only: the defaults (or the suite's `config`,
+        # the same for every log) are what is measured.
+        if isinstance(data, dict) and "config" in data:
+            raise ValueError("per-log `config` is not allowed: a log names its file, ring, reader options and "
+                             "ground truth; settings go in the suite's `config` (the same for every log)")
+        return data
 
 
 class _SuiteModel(_Strict):
@@ -306,7 +316,6 @@ def suite_from_dict(d: dict[str, Any], source: str, base_dir: Path,
     logs: list[LogSpec] = []
     for k, lg in enumerate(m.logs):
         key = f"logs[{k}]"
-        check_config(f"{key}.config", lg.config)
         backends = tuple(lg.backends) if lg.backends else tuple(m.backends)
         for n, b in enumerate(backends):
             if b not in m.backends:
@@ -350,7 +359,7 @@ def suite_from_dict(d: dict[str, Any], source: str, base_dir: Path,
             if not _NAME_RE.match(name):
                 raise err(f"{key}.name", f"log name {name!r} may only hold letters, digits, '.', '_', '-' "
                                          f"(it names files of the report)")
-            logs.append(LogSpec(name, key, lg.description, src, rel_path, lg.relations, dict(lg.config), backends))
+            logs.append(LogSpec(name, key, lg.description, src, rel_path, lg.relations, {}, backends))
     seen: dict[str, str] = {}
     for lg in logs:
         if lg.name in seen:

@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sonarslam.gridmap.config import GridConfig, SonarModelConfig
 
-from .backends.graph_config import GraphConfig
+from .backends.graph.config import GraphConfig
 from .yaml_file import load_yaml_file
 from .backends.thesis_config import ThesisConfig
 
@@ -23,7 +23,7 @@ class ConfigError(ValueError):
 
 class Config(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    backend: Literal["odometry", "thesis", "graph"] = "thesis"
+    backend: Literal["odometry", "thesis", "graph"] = "graph"
     grid: GridConfig = Field(default_factory=GridConfig)
     sonar_model: SonarModelConfig = Field(default_factory=SonarModelConfig)
     thesis: ThesisConfig = Field(default_factory=ThesisConfig)

@@ -34,8 +34,7 @@ TINY = {
     "logs": [
         {"sim": {"scenario": "loop", "seed": 0, "duration_scale": 0.05}},
         {"name": "room", "sim": {"scenario": "thesis-room", "seeds": [1], "duration_scale": 0.05}},
-        {"name": "hallway-file", "path": "./hall.mcap", "relations": "./hall.relations",
-         "config": {"grid": {"cell_size_m": 0.06}}},
+        {"name": "hallway-file", "path": "./hall.mcap", "relations": "./hall.relations"},
         {"name": "gone", "path": "nowhere/missing.bag", "relations": "nowhere/missing.relations"},
     ],
 }
@@ -156,10 +155,10 @@ def test_metrics_present_where_they_apply(tiny):
     for r in f.runs:
         assert r.metrics["rel_n"] == tiny["n_rel"] > 10 and r.metrics["rel_n_outside"] == 1
         assert 0 <= r.metrics["rel_trans_mean_m"] < 1.0
-    # config layering: suite 0.05, thesis back-end 0.04, per-log 0.06 wins for the file log
+    # config layering: suite 0.05, thesis back-end 0.04 (no per-log settings)
     cell = {(lg.spec.name, r.backend): r.config["grid"]["cell_size_m"] for lg in logs.values() for r in lg.runs}
     assert cell[("loop-s0", "odometry")] == 0.05 and cell[("loop-s0", "thesis")] == 0.04
-    assert cell[("hallway-file", "thesis")] == 0.06
+    assert cell[("hallway-file", "thesis")] == 0.04 and cell[("hallway-file", "odometry")] == 0.05
     # progress counted every run, ending at total
     d, t, _ = tiny["stages"][-1]
     assert d == t == 8
@@ -227,8 +226,8 @@ BAD = [
     ({"backends": ["odometry"], "config": {"grid": {"cell_size_m": -1}}, "logs": [{"path": "a.bag"}]},
      r"bad\.yaml: config: key grid\.cell_size_m"),
     ({"backends": ["odometry"], "config": {"gird": {}}, "logs": [{"path": "a.bag"}]}, r"config: key gird"),
-    ({"backends": ["odometry"], "logs": [{"path": "a.bag", "config": {"backend": "thesis"}}]},
-     r"key logs\[0\]\.config\.backend: the suite sets the back-end"),
+    ({"backends": ["odometry"], "logs": [{"path": "a.bag", "config": {"grid": {"cell_size_m": 0.06}}}]},
+     r"logs\[0\].*per-log `config` is not allowed"),
     ({"backends": ["odometry"], "backend_config": {"thesis": {}}, "logs": [{"path": "a.bag"}]},
      r"key backend_config\.thesis: 'thesis' is not one of the suite's back-ends"),
     ({"backends": ["odometry"], "logs": [{"path": "a.bag"}, {"path": "b/a.mcap"}]},

@@ -4,14 +4,21 @@ import pytest
 
 from sonarslam.evaluation.sim import SCENARIOS, simulate
 from sonarslam.pipeline.backends import graph
+from sonarslam.pipeline.backends.graph.config import InjectedLoop
+from sonarslam.pipeline.backends.graph.local_map import local_map
+from sonarslam.pipeline.backends.graph.matching import inflated, loop_search_params, match_params, reframe
+from sonarslam.pipeline.backends.graph.odometry_prep import correct_yaw_bias, despike_odometry, residual_yaw_bias
+from sonarslam.pipeline.backends.graph.submaps import spaced_readings
 from sonarslam.pipeline.config import Config
 from sonarslam.pipeline.recording import compose
 
 
 def small_config(**graph_overrides):
+    """Config() with graph keys set as section__key=value (e.g. submaps__max_distance_m=0.5)."""
     cfg = Config()
     for k, v in graph_overrides.items():
-        setattr(cfg.graph, k, v)
+        section, key = k.split("__")
+        setattr(getattr(cfg.graph, section), key, v)
     return cfg
 
 
@@ -46,19 +53,19 @@ def test_fixed_seed_gives_identical_trajectories(hallway):
 
 
 def test_online_isam2_mode_runs(hallway):
-    res = graph.run(hallway, small_config(online=True))
+    res = graph.run(hallway, small_config(solver__online=True))
     assert res.extra["online"] is True
     assert np.all(np.isfinite(res.poses))
 
 
 @pytest.mark.parametrize("front_end", ["icp", "kiss"])
 def test_other_front_ends_run(hallway, front_end):
-    res = graph.run(hallway, small_config(registration=front_end))
+    res = graph.run(hallway, small_config(matching__front_end=front_end))
     assert res.extra["registration"] == front_end and np.all(np.isfinite(res.poses))
 
 
 def test_submaps_respect_the_limits(hallway):
-    cfg = small_config(submap_maturity_readings=100, submap_max_distance_m=0.5)
+    cfg = small_config(submaps__maturity_readings=100, submaps__max_distance_m=0.5)
     sms = graph.build_submaps(hallway, cfg)
     assert sms[0].start == 0 and sms[-1].stop == hallway.n_readings
     assert all(a.stop == b.start for a, b in zip(sms, sms[1:]))
@@ -93,10 +100,9 @@ def ate(rec, res):
 def test_injected_false_loop_is_rejected_on_a_simulated_run():
     # 120 s of the hallway (9.6 m of corridor); the false loop claims that the submaps at 10 % and 90 %
     # of the run are at the same place (they are ~7 m apart) with a confident 3 cm / 0.01 rad factor.
-    from sonarslam.pipeline.backends.graph_config import InjectedLoop
     rec = simulate("thesis-hallway", seed=0, duration_s=120.0)
     clean = graph.run(rec, small_config())
-    cfg = small_config(debug_injected_loops=[InjectedLoop(from_fraction=0.1, to_fraction=0.9)])
+    cfg = small_config(loops__debug_injected=[InjectedLoop(from_fraction=0.1, to_fraction=0.9)])
     bad = graph.run(rec, cfg)
     assert bad.extra["loop_closures_injected"] == 1 and bad.extra["factors"]["loop"] >= 1
     assert bad.extra["injected_loop_weights"][0] < 0.01   # the Cauchy kernel switched it off
@@ -111,12 +117,12 @@ def test_spaced_readings_keeps_one_per_sensor_per_spacing():
     class R:
         range_sensor = np.array([0, 1] * 5)
     d = np.arange(10) * 0.01
-    keep = graph.spaced_readings(R, np.ones(10, bool), d, np.zeros(10), 0.04, 0.0)
+    keep = spaced_readings(R, np.ones(10, bool), d, np.zeros(10), 0.04, 0.0)
     assert np.flatnonzero(keep).tolist() == [0, 1, 4, 5, 8, 9]
     # Reading 4 unused: sensor 0's used readings 0, 2, 6, 8 have bins 0, 0, 1, 2 -> keeps 0, 6, 8.
     used = np.ones(10, bool)
     used[4] = False
-    assert np.flatnonzero(graph.spaced_readings(R, used, d, np.zeros(10), 0.04, 0.0)).tolist() == [0, 1, 5, 6, 8, 9]
+    assert np.flatnonzero(spaced_readings(R, used, d, np.zeros(10), 0.04, 0.0)).tolist() == [0, 1, 5, 6, 8, 9]
 
 
 def test_local_map_sums_log_odds_in_the_reference_frame():
@@ -126,7 +132,7 @@ def test_local_map_sums_log_odds_in_the_reference_frame():
     def sm(val):
         return graph.Submap(0, 0, 1, 0.0, np.zeros(3), 0.0, 0.0, np.array([[val]], np.float32), (0, 0),
                             np.zeros((0, 2)), 1, 0.0, 0.0)
-    lm = graph.local_map([sm(2.0), sm(2.0), sm(-3.0)], np.array([[0, 0, 0], [0.1, 0, 0], [0, 0, 0.0]]), 0.1)
+    lm = local_map([sm(2.0), sm(2.0), sm(-3.0)], np.array([[0, 0, 0], [0.1, 0, 0], [0, 0, 0.0]]), 0.1)
     pts = np.array([[0.05, 0.05], [0.15, 0.05]])
     i, j = np.floor(pts / 0.1).astype(int).T - np.array(lm.offset)[:, None]
     assert np.allclose(lm.logodds[j, i], [-1.0, 2.0])
@@ -137,12 +143,12 @@ def test_local_map_sums_log_odds_in_the_reference_frame():
 def test_loop_window_grows_with_the_path_since_the_last_tie():
     # loop_drift_xy_per_m 0.04, loop_drift_yaw_per_m 0.006, clipped to [0.3, 2.0] m and [0.06, 0.25] rad
     cfg = small_config()
-    base = graph.match_params(cfg.graph, 0.035, sequential=False)
-    p = graph.loop_search_params(cfg.graph, base, 20.0)     # 0.8 m, 0.12 rad
+    base = match_params(cfg.graph, 0.035, sequential=False)
+    p = loop_search_params(cfg.graph, base, 20.0)     # 0.8 m, 0.12 rad
     assert np.isclose(p.window_xy_m, 0.8) and np.isclose(p.window_yaw_rad, 0.12)
     assert np.isclose(p.prior_sigma_xy_m, 0.4)
-    assert np.isclose(graph.loop_search_params(cfg.graph, base, 1.0).window_xy_m, 0.3)
-    assert np.isclose(graph.loop_search_params(cfg.graph, base, 1000.0).window_yaw_rad, 0.25)
+    assert np.isclose(loop_search_params(cfg.graph, base, 1.0).window_xy_m, 0.3)
+    assert np.isclose(loop_search_params(cfg.graph, base, 1000.0).window_yaw_rad, 0.25)
 
 
 def test_loop_closes_on_the_second_lap():
@@ -171,9 +177,9 @@ def test_inflated_adds_independent_noise_in_quadrature():
     # cov = diag(1e-4, 4e-4, 1e-6) (+ an off-diagonal 1e-5); extra 0.03 m, 0.02 rad adds
     # diag(9e-4, 9e-4, 4e-4): the diagonal becomes (1e-3, 1.3e-3, 4.01e-4), the off-diagonal stays.
     cov = np.array([[1e-4, 1e-5, 0.0], [1e-5, 4e-4, 0.0], [0.0, 0.0, 1e-6]])
-    out = graph.inflated(cov, 0.03, 0.02)
+    out = inflated(cov, 0.03, 0.02)
     assert np.allclose(out, [[1e-3, 1e-5, 0.0], [1e-5, 1.3e-3, 0.0], [0.0, 0.0, 4.01e-4]], rtol=0, atol=1e-12)
-    assert graph.inflated(cov, 0.0, 0.0) is cov           # the default: the measured covariance as is
+    assert inflated(cov, 0.0, 0.0) is cov           # the default: the measured covariance as is
     assert np.allclose(cov[0, 0], 1e-4)                   # input not modified
 
 
@@ -225,7 +231,7 @@ def test_reframe_moves_a_match_into_the_frame_of_the_submap_that_holds_the_objec
     # ref_T_j = (1, 0, 90 deg), ref_T_k = (1, 2, 90 deg): k is 2 m along ref's y = j's x, same heading,
     # so j_T_k = (2, 0, 0). Translation perturbations rotate by R(-90 deg): ref x -> j -y, ref y -> j x,
     # so diag(0.01, 0.04, 0.09) in ref is diag(0.04, 0.01, 0.09) in j (yaw unchanged).
-    z, cov = graph.reframe(np.array([1.0, 0.0, np.pi / 2]), np.array([1.0, 2.0, np.pi / 2]),
+    z, cov = reframe(np.array([1.0, 0.0, np.pi / 2]), np.array([1.0, 2.0, np.pi / 2]),
                            np.diag([0.01, 0.04, 0.09]))
     assert np.allclose(z, [2.0, 0.0, 0.0], atol=1e-12)
     assert np.allclose(cov, np.diag([0.04, 0.01, 0.09]), atol=1e-12)
@@ -239,15 +245,15 @@ def test_despike_drops_an_out_of_order_odometry_sample_and_keeps_a_clean_path():
     x = np.arange(12) * 0.02
     p = np.c_[x, np.zeros(12), np.zeros(12)]
     p[5, 0] = 0.18
-    keep = graph.despike_odometry(p, 0.01, 0.02)
+    keep = despike_odometry(p, 0.01, 0.02)
     assert np.flatnonzero(~keep).tolist() == [5]
     # a heading spike alone: sample 3 turned by 0.1 rad and back (via 0.2 rad against 0 direct)
     q = np.c_[x, np.zeros(12), np.zeros(12)]
     q[3, 2] = 0.1
-    assert np.flatnonzero(~graph.despike_odometry(q, 0.01, 0.02)).tolist() == [3]
+    assert np.flatnonzero(~despike_odometry(q, 0.01, 0.02)).tolist() == [3]
     th = np.arange(30) * 0.01
     arc = np.c_[np.sin(th), 1 - np.cos(th), th]
-    assert graph.despike_odometry(arc, 0.01, 0.02).all()
+    assert despike_odometry(arc, 0.01, 0.02).all()
 
 
 def test_correct_yaw_bias_turns_a_straight_drive_into_an_arc():
@@ -257,13 +263,13 @@ def test_correct_yaw_bias_turns_a_straight_drive_into_an_arc():
     # pi/2. Checked against an explicit composition loop.
     p = np.c_[np.arange(11.0), np.zeros(11), np.zeros(11)]
     b = np.pi / 20
-    out = graph.correct_yaw_bias(p, b)
+    out = correct_yaw_bias(p, b)
     exp = np.zeros((11, 3))
     for k in range(10):
         exp[k + 1] = compose(exp[k], np.array([1.0, 0.0, b]))
     assert np.allclose(out, exp, atol=1e-12)
     assert np.isclose(out[10, 2], np.pi / 2)
-    assert np.allclose(graph.correct_yaw_bias(p, 0.0), p)
+    assert np.allclose(correct_yaw_bias(p, 0.0), p)
 
 
 def test_residual_yaw_bias_recovers_the_drift_between_odometry_and_anchors():
@@ -273,10 +279,10 @@ def test_residual_yaw_bias_recovers_the_drift_between_odometry_and_anchors():
     truth = np.zeros((len(steps) + 1, 3))
     for k, st in enumerate(steps):
         truth[k + 1] = compose(truth[k], st)
-    odo = graph.correct_yaw_bias(truth, -0.05)
+    odo = correct_yaw_bias(truth, -0.05)
     path = np.arange(len(truth), dtype=float)
-    assert np.isclose(graph.residual_yaw_bias(odo, truth, path), 0.05, atol=1e-9)
-    assert np.isclose(graph.residual_yaw_bias(truth, truth, path), 0.0)
+    assert np.isclose(residual_yaw_bias(odo, truth, path), 0.05, atol=1e-9)
+    assert np.isclose(residual_yaw_bias(truth, truth, path), 0.0)
 
 
 def test_prepared_odometry_gives_poses_at_every_original_stamp():
@@ -289,11 +295,38 @@ def test_prepared_odometry_gives_poses_at_every_original_stamp():
     bad = np.arange(25, len(p) - 1, 50)
     p[bad] = compose(p[bad], np.array([0.3, 0.0, 0.0]))
     spiky = dataclasses.replace(rec, odom_pose=p)
-    res = graph.run(spiky, small_config(odometry_despike=True))
+    res = graph.run(spiky, small_config(odometry__despike=True))
     assert res.extra["odometry_despiked"] >= len(bad)
     assert res.poses.shape == rec.odom_pose.shape and np.array_equal(res.t, rec.odom_t)
     jump = np.hypot(*np.diff(res.poses[:, :2], axis=0).T)
     assert jump.max() < 0.1
     # a given bias is applied and reported
-    res2 = graph.run(rec, small_config(odometry_yaw_bias_rad_per_m=0.01))
+    res2 = graph.run(rec, small_config(odometry__yaw_bias_rad_per_m=0.01))
     assert res2.extra["odometry_yaw_bias_rad_per_m"] == 0.01
+
+
+def test_a_first_generation_config_file_is_refused_naming_the_new_key(tmp_path):
+    from sonarslam.pipeline.config import ConfigError, load_config
+    p = tmp_path / "old.yaml"
+    p.write_text("graph:\n  submap_max_range_m: 3.0\n")
+    with pytest.raises(ConfigError, match=r"old\.yaml.*graph\.submap_max_range_m .*use graph\.submaps\.max_range_m"):
+        load_config(p)
+    p.write_text("graph:\n  sequential: true\n")       # the old flat bool, now a section
+    with pytest.raises(ConfigError, match=r"use graph\.sequential\.enabled"):
+        load_config(p)
+    p.write_text("graph:\n  sequential: {enabled: true}\n  loops: {min_separation_m: 6.0}\n")
+    cfg = load_config(p)
+    assert cfg.graph.sequential.enabled and cfg.graph.loops.min_separation_m == 6.0
+
+
+def test_the_incremental_builder_gives_the_batch_estimate(hallway):
+    # The interface a live mapper drives: submaps added one at a time, the estimate read after each.
+    cfg = small_config()
+    sms = graph.build_submaps(hallway, cfg)
+    b = graph.GraphBuilder(cfg)
+    for k, sm in enumerate(sms):
+        b.add_submap(sm)
+        assert b.estimate.shape == (k + 1, 3)
+    batch = graph.build_graph(sms, cfg)
+    assert np.array_equal(b.estimate, batch.estimate)
+    assert np.allclose(b.solve().poses, batch.solve().poses)

@@ -1,0 +1,133 @@
+"""The ``graph`` back-end: short-term sonar submaps as factors in a GTSAM pose graph.
+
+``run`` is the whole flow; each step is one module of this package and reads its own config section
+(``graph.config``):
+
+1. ``odometry_prep.prepare_odometry`` (``graph.odometry``): despike, remove a heading drift per metre;
+2. ``submaps.build_submaps`` (``graph.submaps``, ``graph.lines``): cut the readings into submaps and
+   fuse each in its anchor's frame (``local_map`` sums several in one frame);
+3. ``builder.GraphBuilder`` (``graph.matching``, ``sequential``, ``sparse``, ``lines``, ``loops``): one
+   node per anchor, odometry, sequential or sparse, line and loop factors, added one submap at a time
+   (``matching`` registers a submap against a local map);
+4. ``GraphBuilder.solve`` (``graph.solver``): Levenberg-Marquardt (or GNC) over the whole graph, or the
+   last ISAM2 estimate in online mode; with ``odometry.yaw_bias_refine_passes`` the drift left between
+   the solved anchors and the odometry is removed and steps 2-4 run again;
+5. ``correction.correct_poses``: every odometry pose and every reading's pose corrected through its two
+   surrounding anchors; the final grid by ``pipeline.readings.render_grid`` (``graph.render``).
+"""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import numpy as np
+
+from sonarslam.factors.odometry import path_increments
+
+from ...readings import classify_readings, render_grid
+from ...recording import Recording, interpolate_poses
+from ..base import BackendResult, ProgressFn, progress_or_null
+from .builder import GraphBuilder
+from .config import GraphConfig
+from .correction import correct_poses
+from .odometry_prep import prepare_odometry, residual_yaw_bias
+from .submaps import Submap, build_submaps, spaced_readings
+
+__all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "run"]
+
+
+def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = None) -> GraphBuilder:
+    """Every submap added to a new ``GraphBuilder`` in time order (the batch use of the builder)."""
+    builder = GraphBuilder(config, n_expected=len(submaps))
+    report = progress_or_null(progress)
+    for k, sm in enumerate(submaps):
+        builder.add_submap(sm)
+        report(k + 1, len(submaps), "graph")
+    return builder
+
+
+def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:
+    """Graph back-end: odometry preparation, submaps, factors, optimisation, corrected trajectory, grid."""
+    cfg = config.graph
+    timings: dict[str, float] = {}
+
+    def add_time(key: str, t_start: float) -> None:
+        timings[key] = timings.get(key, 0.0) + time.perf_counter() - t_start
+
+    t0 = time.perf_counter()
+    original = recording
+    recording, odo_info = prepare_odometry(original, config)
+    add_time("prepare_odometry", t0)
+    extra: dict = {"registration": cfg.matching.front_end, "online": bool(cfg.solver.online), **odo_info}
+    biases = [odo_info["odometry_yaw_bias_rad_per_m"]]
+    refine = cfg.odometry.yaw_bias_refine_passes
+    while True:
+        t0 = time.perf_counter()
+        submaps = build_submaps(recording, config, progress)
+        add_time("submaps", t0)
+        extra["submaps"] = len(submaps)
+        if not submaps:
+            return _odometry_only(original, recording, config, timings, extra)
+        t0 = time.perf_counter()
+        builder = build_graph(submaps, config, progress)
+        add_time("graph", t0)
+        for k, v in builder.timings.items():
+            timings[f"graph_{k}"] = timings.get(f"graph_{k}", 0.0) + v
+        t0 = time.perf_counter()
+        solution = builder.solve()
+        add_time("optimize", t0)
+        if refine <= 0:
+            break
+        # The heading drift left in the prepared odometry, as the solved graph sees it: run again without it.
+        db = residual_yaw_bias(np.array([sm.anchor_odom for sm in submaps]), solution.poses,
+                               np.array([sm.path_m for sm in submaps]))
+        if abs(db) < cfg.odometry.yaw_bias_refine_tol_rad_per_m:
+            break
+        refine -= 1
+        t0 = time.perf_counter()
+        recording, _ = prepare_odometry(original, config, bias_rad_per_m=biases[-1] + db)
+        add_time("prepare_odometry", t0)
+        biases.append(biases[-1] + db)
+    extra["odometry_yaw_bias_passes"] = biases
+    extra["odometry_yaw_bias_rad_per_m"] = biases[-1]
+    t0 = time.perf_counter()
+    anchors = solution.poses
+    t_anchor = np.array([s.t_anchor for s in submaps])
+    anchor_odom = np.array([s.anchor_odom for s in submaps])
+    # The corrected trajectory is reported at every original odometry stamp, from the prepared odometry.
+    odom_out = (original.odom_pose if recording is original
+                else interpolate_poses(original.odom_t, recording.odom_t, recording.odom_pose))
+    poses = correct_poses(original.odom_t, odom_out, t_anchor, anchor_odom, anchors)
+    poses_r = correct_poses(recording.range_t, recording.reading_poses(), t_anchor, anchor_odom, anchors)
+    add_time("correct", t0)
+    t0 = time.perf_counter()
+    grid, counts = render_grid(recording, poses_r, config, mask=_render_mask(recording, config), progress=progress)
+    add_time("render_map", t0)
+    extra.update(builder.details(solution))
+    extra.update({"submap_points_mean": float(np.mean([len(s.points) for s in submaps])),
+                  "anchor_t": t_anchor.tolist(), "anchor_end_t": [float(recording.range_t[s.stop - 1]) for s in submaps],
+                  "anchor_odom": anchor_odom.tolist(), "anchor_poses": anchors.tolist()})
+    return BackendResult("graph", original.odom_t.copy(), poses, grid, counts, timings, extra,
+                         pose_graph=(anchors.copy(), builder.edges()))
+
+
+def _render_mask(recording: Recording, config) -> Optional[np.ndarray]:
+    """One reading per sensor per ``render.reading_spacing_*`` of motion: a slow robot's consecutive
+    readings repeat each other, and the render's cost should grow with the path, not the sample rate. The
+    readings left out are counted by render_grid as masked_out. None: every used reading."""
+    rc = config.graph.render
+    if rc.reading_spacing_m <= 0 and rc.reading_spacing_rad <= 0:
+        return None
+    used, _ = classify_readings(recording, config.sonar_model)
+    cum_d, cum_r = path_increments(recording.odom_pose)
+    return spaced_readings(recording, used, np.interp(recording.range_t, recording.odom_t, cum_d),
+                           np.interp(recording.range_t, recording.odom_t, cum_r),
+                           rc.reading_spacing_m, rc.reading_spacing_rad)
+
+
+def _odometry_only(original: Recording, recording: Recording, config, timings: dict, extra: dict) -> BackendResult:
+    """No readings: the odometry is all there is (one node, nothing to optimise)."""
+    grid, counts = render_grid(recording, np.zeros((0, 3)), config)
+    extra.update({"nodes": 0, "factors": {}, "loop_closures_accepted": 0, "loop_closures_rejected": 0,
+                  "optimizer_iterations": 0, "final_error": 0.0, "registration_rejected": {}, "loops": []})
+    return BackendResult("graph", original.odom_t.copy(), original.odom_pose.copy(), grid, counts, timings, extra)

@@ -1,0 +1,304 @@
+"""The pose graph, built one finished submap at a time: the incremental interface of the graph back-end.
+
+``GraphBuilder(config)`` takes submaps in time order (``add_submap``) and keeps a running estimate of
+every anchor (``estimate``); ``solve()`` optimises the whole graph at the end. The batch back-end
+(``graph.run``) and a live mapper drive the same object. Per submap, in order:
+
+1. ``_add_odometry``: a node and an odometry factor from the previous anchor;
+2. ``_add_sequential`` (off by default) or ``_add_sparse`` (open areas): a match against the local map of
+   the last ``matching.local_map_distance_m`` of path;
+3. ``_add_lines``: collinear walls against each of the previous ``lines.neighbours`` submaps;
+4. ``_add_loop``: a match against the old submaps near the current estimate;
+5. ``_reoptimise``: after a new loop (or every submap in online mode, ISAM2), so that the local maps of
+   the submaps to come sit on the corrected estimate.
+
+A match that fails gives no factor; its reason is counted in ``reasons``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import Counter
+from typing import Optional
+
+import numpy as np
+
+from sonarslam.factors.graph import FactorRecord, Isam2Session, PoseGraph
+from sonarslam.factors.lines import match_lines
+from sonarslam.factors.odometry import OdometryNoise
+from sonarslam.factors.registration import to_between_covariance, transform_points
+
+from ...recording import between, compose
+from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
+                       odometry_disagreement, reframe)
+from .submaps import Submap
+
+
+def odometry_noise(odo_cfg) -> OdometryNoise:
+    return OdometryNoise(odo_cfg.floor_xy_m, odo_cfg.xy_var_m2_per_m, odo_cfg.floor_yaw_rad,
+                         odo_cfg.yaw_var_rad2_per_m, odo_cfg.yaw_var_rad2_per_rad)
+
+
+def injected_loops(loops_cfg, n: int) -> dict[int, list[tuple[int, np.ndarray, np.ndarray]]]:
+    """``graph.loops.debug_injected`` as {later node: [(earlier node, measured pose, covariance)]}."""
+    out: dict[int, list] = {}
+    for q in loops_cfg.debug_injected:
+        a = int(round(q.from_fraction * (n - 1)))
+        b = int(round(q.to_fraction * (n - 1)))
+        if a == b:
+            continue
+        i, j = min(a, b), max(a, b)
+        cov = np.diag([q.sigma_xy_m ** 2, q.sigma_xy_m ** 2, q.sigma_yaw_rad ** 2])
+        out.setdefault(j, []).append((i, np.array(q.pose, dtype=float), cov))
+    return out
+
+
+class GraphBuilder:
+    """Nodes and factors for submaps added in time order; in online mode ISAM2 runs as it goes.
+
+    ``n_expected``: the number of submaps a batch run will add (only ``loops.debug_injected`` needs it).
+    """
+
+    def __init__(self, config, n_expected: Optional[int] = None) -> None:
+        self.cfg = cfg = config.graph
+        self.c = float(config.grid.cell_size_m)
+        self.noise = odometry_noise(cfg.odometry)
+        self.seq_params = match_params(cfg, self.c, sequential=True)
+        self.sparse_params = dataclasses.replace(self.seq_params, min_inlier_fraction=cfg.sparse.min_inlier_fraction)
+        self.loop_params = match_params(cfg, self.c, sequential=False)
+        robust = ("loop", "line", "sparse") + (("sequential",) if cfg.sequential.robust else ())
+        self.graph = PoseGraph(cfg.loops.kernel, cfg.loops.kernel_scale, robust)
+        self.isam = Isam2Session(self.graph) if cfg.solver.online else None
+        self.submaps: list[Submap] = []
+        self._est: list[np.ndarray] = []
+        self.inject = injected_loops(cfg.loops, n_expected) if n_expected else {}
+        self.reasons: Counter = Counter()
+        self.loops_tried = self.loops_added = self.loops_injected = 0
+        self.loop_records: list[FactorRecord] = []
+        self.injected_records: list[FactorRecord] = []
+        self.timings = {"sequential": 0.0, "loop": 0.0, "reoptimize": 0.0}
+        self._last_good_loop_path = -np.inf      # path length at the last loop the optimiser kept
+
+    # --- the interface ---------------------------------------------------------------------------
+    @property
+    def estimate(self) -> np.ndarray:
+        """(K, 3) the running (front-end or ISAM2) estimate of every anchor so far."""
+        return np.array(self._est).reshape(-1, 3)
+
+    def add_submap(self, sm: Submap) -> None:
+        """Add the next finished submap: its node, its factors, and a re-optimisation where due."""
+        k = len(self.submaps)
+        self.submaps.append(sm)
+        if k == 0:
+            self._add_first(sm)
+            return
+        z_odo, cov_odo = self._add_odometry(k, sm)
+        t0 = time.perf_counter()
+        z_step = z_odo
+        js = self._local_window(k)
+        if self.cfg.sequential.enabled:
+            z_step = self._add_sequential(k, sm, js, z_odo, cov_odo)
+        elif self.cfg.sparse.enabled and (sm.sparse or any(self.submaps[j].sparse for j in js)):
+            self._add_sparse(k, sm, js, z_odo)
+        if self.cfg.lines.enabled:
+            z_step = self._add_lines(k, sm, z_step, cov_odo)
+        self._est[k] = compose(self._est[k - 1], z_step)
+        self.timings["sequential"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        new_loop, real_loop = self._add_loop(k, sm)
+        for i, z, cov in self.inject.get(k, []):
+            self.injected_records.append(self.graph.add("loop", i, k, z, cov))
+            self.loops_injected += 1
+            new_loop = True
+        self.timings["loop"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self._reoptimise(new_loop)
+        if real_loop is not None and self.graph.factor_weight(real_loop, self.estimate) >= self.cfg.loops.accept_weight:
+            self._last_good_loop_path = sm.path_m
+        self.timings["reoptimize"] += time.perf_counter() - t0
+
+    # --- the steps ---------------------------------------------------------------------------------
+    def _add_first(self, sm: Submap) -> None:
+        s = self.cfg.solver
+        self._est.append(sm.anchor_odom.copy())
+        self.graph.add_node(self._est[0])
+        self.graph.add("prior", 0, 0, self._est[0],
+                       np.diag([s.prior_sigma_xy_m ** 2, s.prior_sigma_xy_m ** 2, s.prior_sigma_yaw_rad ** 2]))
+        if self.isam is not None:
+            self._est[0] = self.isam.step()[0]
+
+    def _add_odometry(self, k: int, sm: Submap) -> tuple[np.ndarray, np.ndarray]:
+        z_odo = between(self.submaps[k - 1].anchor_odom, sm.anchor_odom)
+        cov_odo = self.noise.covariance(sm.distance_m, sm.rotation_rad)
+        self._est.append(compose(self._est[k - 1], z_odo))
+        self.graph.add_node(self._est[k])
+        self.graph.add("odometry", k - 1, k, z_odo, cov_odo)
+        return z_odo, cov_odo
+
+    def _local_window(self, k: int) -> list[int]:
+        """The submaps of the last ``matching.local_map_distance_m`` of path before k (at least k-1)."""
+        start = self.submaps[k].path_m - self.cfg.matching.local_map_distance_m
+        return [j for j in range(k) if self.submaps[j].end_path_m >= start] or [k - 1]
+
+    def _path_covariance(self, i: int, k: int) -> np.ndarray:
+        """The odometry covariance of the path from anchor i to anchor k."""
+        sm = self.submaps
+        return self.noise.covariance(sm[k].path_m - sm[i].path_m, sum(sm[q].rotation_rad for q in range(i + 1, k + 1)))
+
+    def _add_sequential(self, k: int, sm: Submap, js: list[int], z_odo: np.ndarray, cov_odo: np.ndarray
+                        ) -> np.ndarray:
+        """Scan-to-map against the local window; returns the running step estimate."""
+        seq = self.cfg.sequential
+        est = self.estimate
+        r = match_submap(self.cfg, sm, [self.submaps[j] for j in js], between(est[k - 1], est[js]), z_odo,
+                         self.seq_params, self.c, crop=seq.crop)
+        if r.ok:
+            cov = to_between_covariance(r.pose, inflated(r.covariance_target, seq.extra_sigma_xy_m,
+                                                         seq.extra_sigma_yaw_rad))
+            if seq.gate_chi2 is not None and odometry_disagreement(z_odo, cov_odo, r.pose, cov) > seq.gate_chi2:
+                r.ok, r.reason = False, "disagrees_with_odometry"
+        if not r.ok:
+            self.reasons[f"sequential_{r.reason}"] += 1
+            return z_odo
+        self.graph.add("sequential", k - 1, k, r.pose, cov)
+        return _fuse(z_odo, cov_odo, r.pose, cov)
+
+    def _add_sparse(self, k: int, sm: Submap, js: list[int], z_odo: np.ndarray) -> None:
+        """Open area: match against the local window uncropped (the overlap test is made at the result),
+        and tie the result to the submap that holds the matched objects (most inliers), not to k-1: at a
+        corner k-1 is the turn, which saw nothing."""
+        cfg, est = self.cfg, self.estimate
+        sub = [self.submaps[j] for j in js]
+        ref_poses = between(est[k - 1], est[js])
+        r = match_submap(cfg, sm, sub, ref_poses, z_odo, self.sparse_params, self.c, crop=False)
+        if r.ok:
+            j = js[best_support(sub, ref_poses, transform_points(r.pose, sm.points), cfg.submaps.occupied_logodds,
+                                cfg.matching.inlier_distance_m, self.c)]
+            z_jk, cov_j = reframe(ref_poses[js.index(j)], r.pose, r.covariance_target)
+            cov = to_between_covariance(z_jk, inflated(cov_j, cfg.sequential.extra_sigma_xy_m,
+                                                       cfg.sequential.extra_sigma_yaw_rad))
+            z_pred = compose(between(est[j], est[k - 1]), z_odo)
+            if cfg.sparse.gate_chi2 is not None and \
+                    odometry_disagreement(z_pred, self._path_covariance(j, k), z_jk, cov) > cfg.sparse.gate_chi2:
+                r.ok, r.reason = False, "disagrees_with_odometry"
+        if r.ok:
+            self.graph.add("sparse", j, k, z_jk, cov)
+        else:
+            self.reasons[f"sparse_{r.reason}"] += 1
+
+    def _add_lines(self, k: int, sm: Submap, z_step: np.ndarray, cov_odo: np.ndarray) -> np.ndarray:
+        """Collinear walls of this submap and each of the previous ``lines.neighbours``."""
+        lc, gate = self.cfg.lines, self.cfg.sequential.gate_chi2
+        est = self.estimate
+        for dk in range(1, min(lc.neighbours, k) + 1):
+            i = k - dk
+            # odometry-predicted a_T_b from the estimate of i and the step since k-1
+            z_pred = compose(between(est[i], est[k - 1]), z_step)
+            m = match_lines(self.submaps[i].lines, sm.lines, z_pred, lc.max_angle_rad, lc.max_offset_m,
+                            lc.max_gap_m, sigma_scale=lc.sigma_scale)
+            if not m.ok:
+                self.reasons[f"line_{m.reason}"] += 1
+                continue
+            cov = to_between_covariance(m.pose, m.covariance)
+            if gate is not None and odometry_disagreement(z_pred, self._path_covariance(i, k), m.pose, cov) > gate:
+                self.reasons["line_disagrees_with_odometry"] += 1
+                continue
+            self.graph.add("line", i, k, m.pose, cov)
+            if dk == 1:
+                z_step = _fuse(z_step, cov_odo, m.pose, cov)
+        return z_step
+
+    def _add_loop(self, k: int, sm: Submap) -> tuple[bool, Optional[FactorRecord]]:
+        """A match against a local map of the old submaps near the current estimate."""
+        lc = self.cfg.loops
+        if not lc.enabled or lc.max_per_submap <= 0:
+            return False, None
+        est = self.estimate
+        end_path = np.array([s.end_path_m for s in self.submaps[:k]])
+        older = np.flatnonzero(end_path <= sm.path_m - lc.min_separation_m)
+        if not len(older):
+            return False, None
+        d = np.hypot(est[older, 0] - est[k, 0], est[older, 1] - est[k, 1])
+        near = older[d <= lc.search_radius_m]
+        if not len(near):
+            return False, None
+        j = int(near[np.argmin(d[d <= lc.search_radius_m])])
+        self.loops_tried += 1
+        drift_path = sm.path_m - max(self.submaps[j].path_m, self._last_good_loop_path)
+        r = match_submap(self.cfg, sm, [self.submaps[q] for q in near], between(est[j], est[near]),
+                         between(est[j], est[k]), loop_search_params(self.cfg, self.loop_params, drift_path),
+                         self.c, crop=False)
+        if not r.ok:
+            self.reasons[f"loop_{r.reason}"] += 1
+            return False, None
+        cov = inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad)
+        rec = self.graph.add("loop", j, k, r.pose, to_between_covariance(r.pose, cov))
+        self.loop_records.append(rec)
+        self.loops_added += 1
+        return True, rec
+
+    def _reoptimise(self, new_loop: bool) -> None:
+        k = len(self._est)
+        if self.isam is not None:
+            self._est = list(self.isam.step())
+        elif new_loop:
+            s = self.cfg.solver
+            opt = self.graph.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate[:k]).poses
+            self._est = list(opt)
+
+    # --- the end of a run ------------------------------------------------------------------------------
+    def solve(self) -> "Solution":
+        """The optimised anchors: LM (or GNC) over the whole graph from the running estimate, or in online
+        mode the last ISAM2 estimate."""
+        pg, s = self.graph, self.cfg.solver
+        if self.isam is not None:
+            poses = self.estimate
+            return Solution(poses, self.isam.updates, float(pg.graph.error(pg.initial)),
+                            float(pg.graph.error(self.isam.estimate)), pg.loop_weights(poses))
+        res = pg.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate)
+        return Solution(res.poses, res.iterations, res.initial_error, res.final_error, res.loop_weights)
+
+    def details(self, solution: "Solution") -> dict:
+        """The back-end's entries of summary.json: graph size, loop closures, registration failures."""
+        pg, lc = self.graph, self.cfg.loops
+        accepted = int(np.sum(solution.loop_weights >= lc.accept_weight))
+        n_loops = self.loops_added + self.loops_injected
+        t = [s.t_anchor for s in self.submaps]
+        loops = []
+        for rec in self.loop_records:
+            w = float(pg.factor_weight(rec, solution.poses))
+            loops.append({"i": int(rec.i), "j": int(rec.j), "t_i": float(t[rec.i]), "t_j": float(t[rec.j]),
+                          "measured": [float(v) for v in rec.measured], "weight": w,
+                          "accepted": bool(w >= lc.accept_weight)})
+        return {
+            "nodes": int(pg.n_nodes),
+            "factors": pg.counts(),
+            "loop_closures_tried": int(self.loops_tried),
+            "loop_closures_injected": int(self.loops_injected),
+            "loop_closures_accepted": accepted,
+            # rejected = matches that failed a test (no factor) + factors the robust kernel switched off
+            "loop_closures_rejected": int(self.loops_tried - self.loops_added + (n_loops - accepted)),
+            "loop_closures_downweighted": int(n_loops - accepted),
+            "loop_weights": [float(w) for w in solution.loop_weights],
+            "injected_loop_weights": [float(pg.factor_weight(r, solution.poses)) for r in self.injected_records],
+            "loops": loops,
+            "optimizer_iterations": int(solution.iterations),
+            "initial_error": solution.initial_error,
+            "final_error": solution.final_error,
+            "registration_rejected": dict(sorted(self.reasons.items())),
+        }
+
+    def edges(self) -> list:
+        """Every between factor for the g2o export (loops the kernel switched off too, so a reader can
+        re-optimise with its own kernel), information = covariance^-1."""
+        return [(r.i, r.j, tuple(float(v) for v in r.measured), np.linalg.inv(r.covariance))
+                for r in self.graph.records if r.kind != "prior"]
+
+
+@dataclasses.dataclass
+class Solution:
+    poses: np.ndarray            # (K, 3) optimised anchors
+    iterations: int
+    initial_error: float
+    final_error: float
+    loop_weights: np.ndarray     # robust weight of every loop factor (injected ones too) at the solution

@@ -1,0 +1,228 @@
+"""Configuration of the graph back-end, nested by the component that reads it.
+
+``GraphConfig`` has one section per step of ``graph.run`` (``submaps``, ``odometry``, ``matching``,
+``sequential``, ``sparse``, ``lines``, ``loops``, ``solver``, ``render``); each step receives its own
+section. Why each default is what it is, with the measurements behind it, is in
+``docs/experiments.md`` (graph back-end); a line here says what a key does.
+
+A configuration written for the first generation (90 flat keys such as ``submap_max_range_m``) is refused
+with a message naming the new key (``LEGACY_KEYS``).
+"""
+from __future__ import annotations
+
+from typing import Any, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SubmapConfig(_Section):
+    """Short-term submaps (``graph.submaps``)."""
+    max_range_m: Optional[float] = Field(4.5, gt=0.0)          # readings used up to this range (None = sensor max)
+    # Readings at or beyond this range give their free cone only, no occupied arc (None = all arcs).
+    occupied_max_range_m: Optional[float] = Field(3.0, gt=0.0)
+    free_weight: float = Field(0.25, ge=0.0, le=1.0)           # multiplies free-space log-odds in submaps
+    # A submap with fewer near occupied cells than this is rebuilt with its far arcs too (an open area).
+    sparse_min_points: int = Field(25, ge=0)
+    reading_spacing_m: float = Field(0.05, ge=0.0)             # one reading per sensor per this much path
+    reading_spacing_rad: float = Field(0.05, ge=0.0)           # ... or this much rotation
+    maturity_readings: int = Field(3000, ge=1)                 # a submap closes at this many readings
+    max_distance_m: float = Field(2.5, gt=0.0)                 # ... or this much path
+    max_rotation_rad: float = Field(1.6, gt=0.0)               # ... or this much summed turning
+    occupied_logodds: float = Field(3.0, gt=0.0)               # cells at or above: the submap's points
+
+
+class OdometryConfig(_Section):
+    """Odometry factors and preparation of the odometry stream (``graph.odometry``)."""
+    # Noise: variance linear in distance and rotation (factors.odometry.OdometryNoise).
+    floor_xy_m: float = Field(0.005, gt=0.0)
+    xy_var_m2_per_m: float = Field(4e-4, ge=0.0)
+    floor_yaw_rad: float = Field(0.002, gt=0.0)
+    yaw_var_rad2_per_m: float = Field(1e-4, ge=0.0)
+    yaw_var_rad2_per_rad: float = Field(4e-4, ge=0.0)
+    # Drop samples that leave the path and come back (graph.odometry.despike_odometry).
+    despike: bool = False
+    despike_tolerance_m: float = Field(0.01, gt=0.0)
+    despike_tolerance_rad: float = Field(0.02, gt=0.0)
+    # A known heading drift per metre of path, removed before anything else.
+    yaw_bias_rad_per_m: float = 0.0
+    # Estimate the drift from the sharpness of long submaps (graph.odometry.estimate_yaw_bias).
+    yaw_bias_auto: bool = False
+    yaw_bias_max_rad_per_m: float = Field(0.07, gt=0.0)        # 4 deg/m
+    yaw_bias_step_rad_per_m: float = Field(0.0175, gt=0.0)     # 1 deg/m
+    yaw_bias_window_m: float = Field(10.0, gt=0.0)
+    yaw_bias_path_m: float = Field(100.0, gt=0.0)
+    # After a solve, remove the drift left between anchors and odometry and solve again, up to this often.
+    yaw_bias_refine_passes: int = Field(0, ge=0)
+    yaw_bias_refine_tol_rad_per_m: float = Field(0.0009, gt=0.0)   # 0.05 deg/m
+
+
+class MatchingConfig(_Section):
+    """The registration front-end shared by sequential, sparse and loop matches (``graph.matching``)."""
+    front_end: Literal["correlative", "icp", "kiss"] = "correlative"
+    icp_method: Literal["point_to_point", "gicp"] = "point_to_point"
+    yaw_step_rad: float = Field(0.0087266, gt=0.0)             # 0.5 deg
+    field_sigma_m: float = Field(0.05, gt=0.0)
+    field_floor: float = Field(0.05, gt=0.0, lt=1.0)
+    score_temperature: float = Field(0.25, gt=0.0)
+    inlier_distance_m: float = Field(0.07, gt=0.0)
+    min_source_points: int = Field(25, ge=1)
+    min_target_points: int = Field(25, ge=1)
+    # A cropped match is tried only if this fraction of the source's points lies where the target has evidence.
+    min_overlap_fraction: float = Field(0.3, ge=0.0, le=1.0)
+    icp_max_correspondence_m: float = Field(0.15, gt=0.0)
+    # Mutual carving: occupied cells of one side deep in the other's free space dropped (None = none).
+    carve_free_logodds: Optional[float] = Field(3.0, gt=0.0)
+    carve_margin_cells: int = Field(3, ge=0)
+    # The local map of a sequential or sparse match: the submaps of the last this much path.
+    local_map_distance_m: float = Field(5.0, gt=0.0)
+
+
+class SequentialConfig(_Section):
+    """Scan-to-map factors between consecutive submaps (``graph.sequential``; off by default)."""
+    enabled: bool = False
+    crop: bool = True                                          # crop both sides to their common known area
+    gate_chi2: Optional[float] = Field(11.34, gt=0.0)          # odometry gate, chi-square 3 dof (None = none)
+    robust: bool = False                                       # the loops' robust kernel on these factors
+    window_xy_m: float = Field(0.2, ge=0.0)
+    window_yaw_rad: float = Field(0.1, ge=0.0)
+    prior_sigma_xy_m: Optional[float] = Field(0.1, gt=0.0)     # search prior about the guess
+    prior_sigma_yaw_rad: float = Field(0.05, gt=0.0)
+    min_inlier_fraction: float = Field(0.45, ge=0.0, le=1.0)
+    extra_sigma_xy_m: float = Field(0.0, ge=0.0)               # added in quadrature (sequential and sparse)
+    extra_sigma_yaw_rad: float = Field(0.0, ge=0.0)
+
+
+class SparseConfig(_Section):
+    """Open-area factors: a sparse submap matched uncropped, tied to the submap it matched (``graph.sparse``)."""
+    enabled: bool = True
+    min_inlier_fraction: float = Field(0.3, ge=0.0, le=1.0)
+    gate_chi2: Optional[float] = Field(None, gt=0.0)           # odometry gate (None = the Cauchy kernel alone)
+
+
+class LinesConfig(_Section):
+    """Collinear-wall factors between a submap and its previous neighbours (``graph.lines``)."""
+    enabled: bool = True
+    neighbours: int = Field(3, ge=1)
+    sigma_scale: float = Field(1.0, gt=0.0)
+    occupied_logodds: float = Field(1.5, gt=0.0)
+    inlier_m: float = Field(0.04, gt=0.0)
+    min_points: int = Field(25, ge=2)
+    min_length_m: float = Field(1.0, gt=0.0)
+    max_rotation_rad: float = Field(0.3, ge=0.0)               # submaps that turned more give no lines
+    max_sagitta_m: float = Field(0.015, gt=0.0)
+    max_angle_rad: float = Field(0.05, gt=0.0)
+    max_offset_m: float = Field(0.15, gt=0.0)
+    max_gap_m: float = Field(3.0, ge=0.0)
+
+
+class InjectedLoop(_Section):
+    """A loop factor between the submaps nearest to two fractions of the run (0 = first, 1 = last),
+    measuring ``pose`` (later anchor in the earlier anchor's frame) with the given sigmas."""
+    from_fraction: float = Field(ge=0.0, le=1.0)
+    to_fraction: float = Field(ge=0.0, le=1.0)
+    pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sigma_xy_m: float = Field(0.03, gt=0.0)
+    sigma_yaw_rad: float = Field(0.01, gt=0.0)
+
+
+class LoopsConfig(_Section):
+    """Loop closures (``graph.loops``)."""
+    enabled: bool = True
+    search_radius_m: float = Field(4.0, ge=0.0)                # old submaps within this of the estimate
+    min_separation_m: float = Field(8.0, ge=0.0)               # ... and at least this much path ago
+    window_xy_m: float = Field(2.0, ge=0.0)                    # largest search window
+    window_yaw_rad: float = Field(0.25, ge=0.0)
+    # The window grows with the path since the estimate was last tied down, from the tracking window.
+    drift_xy_per_m: float = Field(0.04, ge=0.0)
+    drift_yaw_per_m: float = Field(0.006, ge=0.0)
+    tracking_window_xy_m: float = Field(0.3, ge=0.0)
+    tracking_window_yaw_rad: float = Field(0.06, ge=0.0)
+    min_inlier_fraction: float = Field(0.6, ge=0.0, le=1.0)
+    max_per_submap: int = Field(1, ge=0)
+    extra_sigma_xy_m: float = Field(0.0, ge=0.0)               # added in quadrature to the measured covariance
+    extra_sigma_yaw_rad: float = Field(0.0, ge=0.0)
+    kernel: Literal["cauchy", "gnc"] = "cauchy"
+    kernel_scale: float = Field(1.0, gt=0.0)                   # whitened units
+    accept_weight: float = Field(0.5, gt=0.0, lt=1.0)          # robust weight below this: counted rejected
+    debug_injected: list[InjectedLoop] = Field(default_factory=list)   # tests and benchmarks only
+
+
+class SolverConfig(_Section):
+    """Optimisation (``graph.solver``)."""
+    online: bool = False                                       # ISAM2, one update per submap, in time order
+    max_iterations: int = Field(100, ge=1)
+    relative_error_tol: float = Field(1e-6, gt=0.0)
+    prior_sigma_xy_m: float = Field(0.001, gt=0.0)             # prior on the first anchor
+    prior_sigma_yaw_rad: float = Field(0.001, gt=0.0)
+
+
+class RenderConfig(_Section):
+    """The final map (``graph.render``): one reading per sensor per this much motion (0 and 0: every one)."""
+    reading_spacing_m: float = Field(0.02, ge=0.0)
+    reading_spacing_rad: float = Field(0.02, ge=0.0)
+
+
+# First-generation flat key -> (section, key). Kept only to refuse old files with a useful message.
+LEGACY_KEYS: dict[str, tuple[str, str]] = {
+    **{f"submap_{k}": ("submaps", k) for k in (
+        "max_range_m", "occupied_max_range_m", "free_weight", "sparse_min_points", "reading_spacing_m",
+        "reading_spacing_rad", "maturity_readings", "max_distance_m", "max_rotation_rad", "occupied_logodds")},
+    **{f"odometry_{k}": ("odometry", k) for k in (
+        "floor_xy_m", "xy_var_m2_per_m", "floor_yaw_rad", "yaw_var_rad2_per_m", "yaw_var_rad2_per_rad",
+        "despike", "despike_tolerance_m", "despike_tolerance_rad", "yaw_bias_rad_per_m", "yaw_bias_auto",
+        "yaw_bias_max_rad_per_m", "yaw_bias_step_rad_per_m", "yaw_bias_window_m", "yaw_bias_path_m",
+        "yaw_bias_refine_passes", "yaw_bias_refine_tol_rad_per_m")},
+    **{k: ("solver", k) for k in ("prior_sigma_xy_m", "prior_sigma_yaw_rad", "online", "max_iterations",
+                                  "relative_error_tol")},
+    "registration": ("matching", "front_end"),
+    **{k: ("matching", k) for k in (
+        "icp_method", "yaw_step_rad", "field_sigma_m", "field_floor", "score_temperature", "inlier_distance_m",
+        "min_source_points", "min_target_points", "min_overlap_fraction", "icp_max_correspondence_m",
+        "carve_free_logodds", "carve_margin_cells", "local_map_distance_m")},
+    "sequential": ("sequential", "enabled"),
+    "min_inlier_fraction": ("sequential", "min_inlier_fraction"),
+    **{f"sequential_{k}": ("sequential", k) for k in (
+        "crop", "gate_chi2", "robust", "window_xy_m", "window_yaw_rad", "prior_sigma_xy_m",
+        "prior_sigma_yaw_rad", "extra_sigma_xy_m", "extra_sigma_yaw_rad")},
+    "sparse_sequential": ("sparse", "enabled"),
+    "sparse_min_inlier_fraction": ("sparse", "min_inlier_fraction"),
+    "sparse_gate_chi2": ("sparse", "gate_chi2"),
+    "line_factors": ("lines", "enabled"),
+    **{f"line_{k}": ("lines", k) for k in (
+        "neighbours", "sigma_scale", "occupied_logodds", "inlier_m", "min_points", "min_length_m",
+        "max_rotation_rad", "max_sagitta_m", "max_angle_rad", "max_offset_m", "max_gap_m")},
+    "loop_closures": ("loops", "enabled"),
+    "debug_injected_loops": ("loops", "debug_injected"),
+    **{f"loop_{k}": ("loops", k) for k in (
+        "search_radius_m", "min_separation_m", "window_xy_m", "window_yaw_rad", "drift_xy_per_m",
+        "drift_yaw_per_m", "tracking_window_xy_m", "tracking_window_yaw_rad", "min_inlier_fraction",
+        "max_per_submap", "extra_sigma_xy_m", "extra_sigma_yaw_rad", "kernel", "kernel_scale", "accept_weight")},
+    **{f"render_{k}": ("render", k) for k in ("reading_spacing_m", "reading_spacing_rad")},
+}
+
+
+class GraphConfig(_Section):
+    submaps: SubmapConfig = Field(default_factory=SubmapConfig)
+    odometry: OdometryConfig = Field(default_factory=OdometryConfig)
+    matching: MatchingConfig = Field(default_factory=MatchingConfig)
+    sequential: SequentialConfig = Field(default_factory=SequentialConfig)
+    sparse: SparseConfig = Field(default_factory=SparseConfig)
+    lines: LinesConfig = Field(default_factory=LinesConfig)
+    loops: LoopsConfig = Field(default_factory=LoopsConfig)
+    solver: SolverConfig = Field(default_factory=SolverConfig)
+    render: RenderConfig = Field(default_factory=RenderConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _refuse_legacy_keys(cls, data: Any) -> Any:
+        # ``sequential`` is both an old flat bool and a new section: only a non-mapping value is the old key.
+        if isinstance(data, dict):
+            for key, value in data.items():
+                if key in LEGACY_KEYS and not (key == "sequential" and isinstance(value, dict)):
+                    section, new = LEGACY_KEYS[key]
+                    raise ValueError(f"graph.{key} is a first-generation key: use graph.{section}.{new}")
+        return data

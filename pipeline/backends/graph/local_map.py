@@ -1,0 +1,113 @@
+"""Local maps: the summed log-odds of several submaps in one reference frame, and cropping to common evidence."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+from scipy import ndimage
+
+from sonarslam.factors.registration import transform_points
+
+from ...recording import between
+from .submaps import Submap
+
+# Known-area masks are dilated by this many cells, so that the cells just behind a wall (never observed,
+# region 3) count as known: a point pushed through a wall must be penalised, not ignored.
+KNOWN_DILATION_CELLS = 2
+
+
+@dataclass
+class LocalMap:
+    """Summed log-odds of some submaps on the lattice of one reference frame."""
+
+    logodds: np.ndarray           # (ny, nx)
+    offset: tuple[int, int]       # lattice index (i0, j0) of logodds[0, 0]
+    cell_size_m: float
+    known: np.ndarray             # (ny, nx) bool, nonzero log-odds dilated by KNOWN_DILATION_CELLS
+
+    def points(self, threshold: float) -> np.ndarray:
+        """(P, 2) centres of the cells at or above ``threshold``."""
+        jj, ii = np.nonzero(self.logodds >= threshold)
+        c = self.cell_size_m
+        return np.c_[(ii + self.offset[0] + 0.5) * c, (jj + self.offset[1] + 0.5) * c]
+
+    def known_at(self, pts: np.ndarray) -> np.ndarray:
+        """(N,) bool: which of ``pts`` (N, 2, reference frame) fall on known cells."""
+        return self.mask_at(self.known, pts)
+
+    def free_at(self, pts: np.ndarray, threshold: float, margin_cells: int) -> np.ndarray:
+        """(N,) bool: which of ``pts`` fall deep in free space: on cells at or below ``-threshold``
+        whose neighbours within ``margin_cells`` are all so too (so a wall point of the other side that
+        is a cell or two off at the guess is not taken for a phantom)."""
+        free = self.logodds <= -threshold
+        if margin_cells > 0:
+            free = ndimage.binary_erosion(free, iterations=margin_cells, border_value=0)
+        return self.mask_at(free, pts)
+
+    def mask_at(self, mask: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        u = np.floor(pts / self.cell_size_m).astype(np.int64) - np.asarray(self.offset)
+        ny, nx = mask.shape
+        ok = (u[:, 0] >= 0) & (u[:, 0] < nx) & (u[:, 1] >= 0) & (u[:, 1] < ny)
+        out = np.zeros(len(pts), dtype=bool)
+        out[ok] = mask[u[ok, 1], u[ok, 0]]
+        return out
+
+
+def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> LocalMap:
+    """The summed log-odds of ``submaps`` with anchors at ``poses`` (S, 3) in the reference frame.
+
+    Every nonzero cell centre of a submap is moved into the reference frame and added to the reference
+    cell it falls in (nearest-cell resampling: under rotation a few reference cells get two source
+    cells and a few none, a one-cell effect that the likelihood field's sigma covers).
+    """
+    c = cell_size_m
+    xs, ls = [], []
+    for sm, pose in zip(submaps, poses):
+        jj, ii = np.nonzero(sm.logodds)
+        if len(ii) == 0:
+            continue
+        ctr = np.c_[(ii + sm.offset[0] + 0.5) * c, (jj + sm.offset[1] + 0.5) * c]
+        xs.append(transform_points(pose, ctr))
+        ls.append(sm.logodds[jj, ii].astype(float))
+    if not xs:
+        return LocalMap(np.zeros((1, 1)), (0, 0), c, np.zeros((1, 1), dtype=bool))
+    u = np.floor(np.concatenate(xs) / c).astype(np.int64)
+    lo = u.min(axis=0) - KNOWN_DILATION_CELLS
+    hi = u.max(axis=0) + KNOWN_DILATION_CELLS
+    nx, ny = (hi - lo + 1)
+    flat = (u[:, 1] - lo[1]) * nx + (u[:, 0] - lo[0])
+    acc = np.bincount(flat, weights=np.concatenate(ls), minlength=nx * ny).reshape(ny, nx)
+    seen = np.bincount(flat, minlength=nx * ny).reshape(ny, nx) > 0
+    known = ndimage.binary_dilation(seen, iterations=KNOWN_DILATION_CELLS)
+    return LocalMap(acc, (int(lo[0]), int(lo[1])), c, known)
+
+
+def own_map(sm: Submap, cell_size_m: float) -> LocalMap:
+    """The submap alone, in its anchor frame."""
+    return local_map([sm], np.zeros((1, 3)), cell_size_m)
+
+
+def crop_to_common(source: Submap, target: LocalMap, guess: np.ndarray, threshold: float, cell_size_m: float,
+                   free_threshold: Optional[float] = None, free_margin_cells: int = 3
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The source points and the target's occupied points that lie where both sides have evidence, at
+    ``guess`` (the source anchor in the target frame).
+
+    Cropping *both* sides to the common known area makes a featureless corridor score the same at
+    every shift along it (what a shift moves onto the other side's points at one end it moves off at the
+    other): without it the score grows with the overlap and drags a match towards where the target
+    knows more.
+    """
+    src_map = own_map(source, cell_size_m)
+    src_ref = transform_points(guess, source.points)
+    keep_s = target.known_at(src_ref)
+    tgt = target.points(threshold)
+    tgt_src = transform_points(between(guess, np.zeros(3)), tgt)
+    keep_t = src_map.known_at(tgt_src)
+    if free_threshold is not None:
+        # Mutual carving: an occupied cell of one side deep inside the other side's free space is an
+        # arc artefact (a far reading's arc spans the corridor; the other side drove through it).
+        keep_s &= ~target.free_at(src_ref, free_threshold, free_margin_cells)
+        keep_t &= ~src_map.free_at(tgt_src, free_threshold, free_margin_cells)
+    return source.points[keep_s], tgt[keep_t]

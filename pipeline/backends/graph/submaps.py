@@ -1,0 +1,167 @@
+"""Short-term submaps: readings cut by path, rotation and count, fused in their anchor's frame."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from sonarslam.factors.lines import extract_lines
+from sonarslam.factors.odometry import path_increments
+from sonarslam.gridmap import OccupancyGrid
+from sonarslam.gridmap.sonar_model import model_cells
+
+from ...readings import ReadingProjector
+from ...recording import Recording, between, compose
+from ..base import ProgressFn, progress_or_null
+
+# Submap grids sum log-odds without a practical clamp.
+SUBMAP_LOGODDS_CLAMP = 1e6
+
+
+@dataclass
+class Submap:
+    """One short-term map: readings [start, stop) of the recording, anchored at ``anchor_odom``."""
+
+    index: int
+    start: int
+    stop: int
+    t_anchor: float
+    anchor_odom: np.ndarray       # (3,) odometry pose at the first reading
+    path_m: float                 # odometry path length from the start of the run to the anchor
+    end_path_m: float             # ... to the submap's last reading
+    logodds: np.ndarray           # (ny, nx) float32 summed log-odds in the anchor frame's lattice
+    offset: tuple[int, int]       # anchor-frame lattice index (i0, j0) of logodds[0, 0]
+    points: np.ndarray            # (P, 2) occupied cell centres in the anchor frame [m]
+    n_used: int                   # readings fused
+    distance_m: float             # odometry path length since the previous anchor
+    rotation_rad: float           # summed |heading change| since the previous anchor
+    lines: list = dataclasses.field(default_factory=list)   # factors.lines.Line walls in the anchor frame
+    sparse: bool = False          # built with its far arcs too (too few near points: an open area)
+
+
+def submap_config(config):
+    """A copy of ``config`` whose sonar model keeps readings up to ``graph.submap_max_range_m``."""
+    sub = config.model_copy(deep=True)
+    sub.sonar_model.model_max_range_m = config.graph.submaps.max_range_m
+    return sub
+
+
+def spaced_readings(recording: Recording, used: np.ndarray, dist_r: np.ndarray, rot_r: np.ndarray,
+                    spacing_m: float, spacing_rad: float) -> np.ndarray:
+    """(M,) bool: the used readings kept for submaps, per sensor the first one in every bin of
+    ``spacing_m`` of path and ``spacing_rad`` of summed rotation (both 0: every used reading)."""
+    keep = used.copy()
+    if spacing_m <= 0 and spacing_rad <= 0:
+        return keep
+    for s in np.unique(recording.range_sensor):
+        idx = np.flatnonzero(used & (recording.range_sensor == s))
+        if len(idx) == 0:
+            continue
+        kd = np.floor(dist_r[idx] / spacing_m).astype(np.int64) if spacing_m > 0 else np.zeros(len(idx), np.int64)
+        kr = np.floor(rot_r[idx] / spacing_rad).astype(np.int64) if spacing_rad > 0 else np.zeros(len(idx), np.int64)
+        new = np.r_[True, (np.diff(kd) != 0) | (np.diff(kr) != 0)]
+        keep[idx[~new]] = False
+    return keep
+
+
+def _fuse_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, anchor: np.ndarray,
+                 odom_r: np.ndarray, idx: np.ndarray, far: Optional[np.ndarray]
+                 ) -> tuple[np.ndarray, tuple[int, int], np.ndarray]:
+    """Summed log-odds (float32, offset) and occupied points of readings ``idx`` in the frame of
+    ``anchor``. ``far`` (M,) bool or None: readings whose arcs give free space only."""
+    grid = OccupancyGrid(c, -SUBMAP_LOGODDS_CLAMP, SUBMAP_LOGODDS_CLAMP)
+    # (proj.cells, with the far readings' ranges shortened: ``idx`` holds used readings only)
+    sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
+    rng = recording.range_m[idx]
+    if far is not None:
+        # Far readings give free space only: their arc is wider than a corridor (2 beta r) and
+        # lies where the nearest surface in the cone happens to be, not on a wall. Their free
+        # cone is used up to submap_occupied_max_range_m only (the cost of a cone grows with
+        # its range squared; the free space near the robot is what carves the arcs' wings).
+        rng = np.where(far[idx], cfg.submaps.occupied_max_range_m, rng)
+    k_, ci, cj, cdl = model_cells(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params)
+    if far is not None:
+        keep_c = (cdl < 0) | ~far[idx[k_]]
+        ci, cj, cdl = ci[keep_c], cj[keep_c], cdl[keep_c]
+    if cfg.submaps.free_weight != 1.0:
+        # Free evidence down-weighted: a wall at grazing incidence returns no echo (specular), so
+        # the cones of readings that pass it mark it free; its own perpendicular readings must
+        # still win.
+        cdl = np.where(cdl < 0, cfg.submaps.free_weight * cdl, cdl)
+    grid.add(ci, cj, cdl)
+    if grid.empty:
+        return np.zeros((1, 1), dtype=np.float32), (0, 0), np.zeros((0, 2))
+    lo = grid.logodds.astype(np.float32)
+    off = (int(grid.offset[0]), int(grid.offset[1]))
+    jj, ii = np.nonzero(lo >= cfg.submaps.occupied_logodds)
+    pts = np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c]
+    return lo, off, pts
+
+
+def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] = None) -> list[Submap]:
+    """Cut ``recording`` into submaps (see the module docstring). Readings are all assigned to a submap;
+    a recording without readings gives no submap."""
+    cfg = config.graph
+    m = recording.n_readings
+    if m == 0:
+        return []
+    proj = ReadingProjector(recording, submap_config(config))
+    odom_r = recording.reading_poses()
+    cum_d, cum_r = path_increments(recording.odom_pose)
+    dist_r = np.interp(recording.range_t, recording.odom_t, cum_d)
+    rot_r = np.interp(recording.range_t, recording.odom_t, cum_r)
+    keep = spaced_readings(recording, proj.used, dist_r, rot_r, cfg.submaps.reading_spacing_m,
+                           cfg.submaps.reading_spacing_rad)
+    cum_used = np.r_[0, np.cumsum(keep)]          # kept readings in [0, k)
+    far = None
+    if cfg.submaps.occupied_max_range_m is not None:
+        # echoes only: a used no-echo reading (sonar_model.no_echo_free_range_m set) keeps its own reach
+        r_ = recording.range_m
+        far = np.isfinite(r_) & (np.nan_to_num(r_, nan=0.0) >= cfg.submaps.occupied_max_range_m)
+    c = float(config.grid.cell_size_m)
+    submaps: list[Submap] = []
+    s = 0
+    prev_d = dist_r[0]
+    prev_r = rot_r[0]
+    report = progress_or_null(progress)
+    while s < m:
+        # First index at which each rule is met; the submap is [s, e).
+        e_count = int(np.searchsorted(cum_used, cum_used[s] + cfg.submaps.maturity_readings, side="left"))
+        e_dist = int(np.searchsorted(dist_r, dist_r[s] + cfg.submaps.max_distance_m, side="left"))
+        e_rot = int(np.searchsorted(rot_r, rot_r[s] + cfg.submaps.max_rotation_rad, side="left"))
+        e = max(s + 1, min(e_count, e_dist, e_rot, m))
+        idx = s + np.flatnonzero(keep[s:e])
+        anchor = odom_r[s]
+        sparse = False
+        if len(idx):
+            lo, off, pts = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, far)
+            if far is not None and len(pts) < cfg.submaps.sparse_min_points:
+                # Open area: the near readings found (almost) nothing, so the far arcs are the only
+                # structure there is. The far-arc rule exists for corridors (an arc that spans the
+                # corridor lies wherever the nearest wall in the cone is); a submap with fewer than
+                # submap_sparse_min_points near occupied cells has no such walls in reach, and its far
+                # echoes come from isolated objects, where the summed arcs of several readings meet.
+                lo2, off2, pts2 = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, None)
+                if len(pts2) > len(pts):
+                    lo, off, pts, sparse = lo2, off2, pts2, True
+        else:
+            lo, off, pts = np.zeros((1, 1), dtype=np.float32), (0, 0), np.zeros((0, 2))
+        grid_empty = not np.any(lo)
+        lines = []
+        # No walls from a submap that turned: a sonar sweeping round smears its arcs into curves that
+        # pass for short walls, and odometry's own yaw is at its worst there.
+        if cfg.lines.enabled and not grid_empty and rot_r[e - 1] - rot_r[s] <= cfg.lines.max_rotation_rad:
+            jj, ii = np.nonzero(lo >= cfg.lines.occupied_logodds)
+            lines = extract_lines(np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c], seed=len(submaps),
+                                  inlier_m=cfg.lines.inlier_m, min_points=cfg.lines.min_points,
+                                  min_length_m=cfg.lines.min_length_m, max_sagitta_m=cfg.lines.max_sagitta_m)
+        submaps.append(Submap(len(submaps), s, e, float(recording.range_t[s]), anchor.copy(),
+                              float(dist_r[s]), float(dist_r[e - 1]), lo, (int(off[0]), int(off[1])), pts,
+                              int(len(idx)), float(dist_r[s] - prev_d), float(rot_r[s] - prev_r), lines,
+                              sparse))
+        prev_d, prev_r = dist_r[s], rot_r[s]
+        s = e
+        report(s, m, "submaps")
+    return submaps
