@@ -1,0 +1,430 @@
+"""Branch-and-bound correlative matching over a multi-resolution, max-filtered grid stack.
+
+After Cartographer's ``FastCorrelativeScanMatcher2D`` (Hess et al., ICRA 2016) and its use for loop
+closure with sparse sensors in sparse-gslam (max-filtered 3x3 grids), written for numpy.
+
+1. ``build_grid_stack`` (once per target: a finished submap or a local map): a grid of values in [0, 1]
+   (1 where the target has a point, optionally a Gaussian of the distance to the nearest one),
+   max-filtered over ``max_filter_cells`` x ``max_filter_cells`` cells, stored as integers 0..255.
+   Level ``h`` of the stack holds at each cell the maximum of the base grid over the 2^h x 2^h box
+   whose lower-left cell is that cell (two shifted maxima per level from the level below: O(cells)).
+2. ``match_branch_bound``: the lattice of poses is every yaw ``guess_yaw + k * yaw_step_rad`` within
+   the angular window and every whole-cell translation ``guess_xy + (dx, dy) * cell`` within the linear
+   window. The score of a lattice pose is the mean base value at the cells of the transformed source
+   points (points rotated by the yaw, translated by the guess, floored to cells, then shifted by
+   (dx, dy) cells). A node of level h (one yaw, a 2^h x 2^h block of translations) scored on level h
+   bounds the score of every lattice pose inside it, so a node whose bound cannot beat the best pose
+   found so far is pruned with its whole block.
+3. ``refine_match``: the lattice optimum refined by the project's correlative matcher on a finer
+   likelihood field (one lattice step of window), with the covariance from its score surface.
+
+Scores are integer sums of 0..255 values, so bounds and comparisons are exact and the result does not
+depend on the order in which nodes are visited. Ties between lattice poses of equal score are broken
+towards the guess: smaller |yaw offset|, then smaller squared translation offset, then smaller
+(k, dx, dy); ``match_exhaustive`` applies the same order to every lattice pose and returns the same pose.
+
+The search is best-first in batches rather than Cartographer's depth-first recursion: each round
+expands the ``batch`` most promising nodes (highest bound first) with one vectorised gather, because a
+numpy call per node costs more than the look-ups it does. The optimum is the same (exact search); the
+number of nodes scored is reported in ``LatticeMatch.evaluations``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from .registration import (MatchParams, RegistrationError, RegistrationResult, check_points, check_pose)
+
+# Grid values are stored as round(value * SCORE_MAX), value in [0, 1].
+SCORE_MAX = 255
+# Elements of one gathered (nodes x points) block; bounds the temporary memory of one scoring call
+# (int64 indices: 8 bytes per element, a few such arrays at once).
+_CHUNK_ELEMENTS = 1 << 21
+
+
+@dataclass(frozen=True)
+class GridStack:
+    """Precomputed multi-resolution grids of one target.
+
+    ``levels[h]`` has shape (ny + pad + 1, nx + pad + 1) with ``pad = 2**depth``: base cell (ix, iy)
+    (covering x in [origin_x + ix c, origin_x + (ix + 1) c), likewise y) is element
+    [iy + pad, ix + pad]; ``levels[h][r, s]`` = max of level 0 over rows r..r+2^h-1, columns s..s+2^h-1.
+    The first row and column and the last row and column are zero at every level, so a look-up clipped
+    to the array scores 0 outside the target. Memory: (depth + 1) * (ny + pad + 1) * (nx + pad + 1)
+    bytes (``nbytes``); e.g. a 20 m x 20 m target at 0.05 m, depth 6: 7 * 465 * 465 = 1.5 MB.
+    """
+
+    origin_xy: np.ndarray      # (2,) [m] lower-left corner of base cell (0, 0), in the target frame
+    cell_size_m: float
+    shape: tuple[int, int]     # (ny, nx) of the base grid
+    levels: np.ndarray         # (depth + 1, ny + pad + 1, nx + pad + 1) uint8, values 0..SCORE_MAX
+
+    @property
+    def depth(self) -> int:
+        return int(self.levels.shape[0]) - 1
+
+    @property
+    def pad(self) -> int:
+        return 1 << self.depth
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.levels.nbytes)
+
+    def values(self) -> np.ndarray:
+        """(ny, nx) float base grid in [0, 1] (row = y index)."""
+        ny, nx = self.shape
+        p = self.pad
+        return self.levels[0, p:p + ny, p:p + nx].astype(float) / SCORE_MAX
+
+    def lookup(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) base values in [0, 1] at (N, 2) points of the target frame (0 outside the grid)."""
+        u = np.floor((np.asarray(xy, dtype=float) - self.origin_xy) / self.cell_size_m).astype(np.int64)
+        _, nr, nc = self.levels.shape
+        r = np.clip(u[:, 1] + self.pad, 0, nr - 1)
+        c = np.clip(u[:, 0] + self.pad, 0, nc - 1)
+        return self.levels[0][r, c].astype(float) / SCORE_MAX
+
+
+@dataclass(frozen=True)
+class LatticeMatch:
+    """The best pose on the search lattice."""
+
+    pose: np.ndarray          # (3,) target_T_source [x m, y m, yaw rad]
+    score: float              # mean base value at the transformed source points, in [0, 1]
+    cell_size_m: float        # lattice translation step [m]
+    yaw_step_rad: float       # lattice yaw step [rad]
+    evaluations: int          # nodes (candidates of any level) scored
+    lattice_size: int         # lattice poses in the window (what an exhaustive search scores)
+    offset: tuple[int, int, int]   # (k, dx, dy): yaw steps and cells from the guess
+
+
+def grid_stack_from_values(values: np.ndarray, origin_xy: np.ndarray, cell_size_m: float, depth: int = 6,
+                           max_filter_cells: int = 1) -> GridStack:
+    """A stack from a ready base grid ``values`` (ny, nx) in [0, 1] (row = y index, e.g. an occupancy
+    probability with free and unknown cells set to 0), whose cell (0, 0) has its lower-left corner at
+    ``origin_xy`` (2,) [m]. ``max_filter_cells`` (odd, >= 1) max-filters it first (1 = as given)."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim != 2 or v.shape[0] < 1 or v.shape[1] < 1:
+        raise RegistrationError(f"values must be a non-empty (ny, nx) array, got shape {v.shape}")
+    if not np.all(np.isfinite(v)) or v.min() < 0 or v.max() > 1:
+        raise RegistrationError("values must be finite and in [0, 1]")
+    origin = np.asarray(origin_xy, dtype=float).reshape(-1)
+    if origin.shape != (2,) or not np.all(np.isfinite(origin)):
+        raise RegistrationError(f"origin_xy must be a finite (2,) array [m], got {origin_xy}")
+    if not (np.isfinite(cell_size_m) and cell_size_m > 0):
+        raise RegistrationError(f"cell_size_m must be > 0, got {cell_size_m}")
+    if not (isinstance(depth, (int, np.integer)) and 0 <= depth <= 12):
+        raise RegistrationError(f"depth must be an integer in [0, 12], got {depth}")
+    if not (isinstance(max_filter_cells, (int, np.integer)) and max_filter_cells >= 1 and max_filter_cells % 2):
+        raise RegistrationError(f"max_filter_cells must be an odd integer >= 1, got {max_filter_cells}")
+    if max_filter_cells > 1:
+        v = ndimage.maximum_filter(v, size=int(max_filter_cells), mode="constant", cval=0.0)
+    ny, nx = v.shape
+    pad = 1 << int(depth)
+    levels = np.zeros((int(depth) + 1, ny + pad + 1, nx + pad + 1), dtype=np.uint8)
+    levels[0, pad:pad + ny, pad:pad + nx] = np.rint(v * SCORE_MAX).astype(np.uint8)
+    for h in range(1, int(depth) + 1):
+        w = 1 << (h - 1)
+        cur = levels[h]
+        cur[...] = levels[h - 1]
+        # box of 2w columns anchored at s = box of w at s and box of w at s + w; then the same in rows
+        np.maximum(cur[:, :-w], levels[h - 1][:, w:], out=cur[:, :-w])
+        np.maximum(cur[:-w, :], cur[w:, :].copy(), out=cur[:-w, :])
+    return GridStack(origin, float(cell_size_m), (int(ny), int(nx)), levels)
+
+
+def build_grid_stack(points: np.ndarray, cell_size_m: float, depth: int = 6, max_filter_cells: int = 3,
+                     sigma_m: float | None = None, margin_m: float = 0.0) -> GridStack:
+    """The stack of a target given by its occupied points (N, 2) [m] in the target frame.
+
+    Base value of a cell: 1 if a point falls in it (``sigma_m`` None), else exp(-d^2 / 2 sigma^2) with d
+    the distance from the cell centre to the nearest point; then max-filtered over
+    ``max_filter_cells`` x ``max_filter_cells`` cells (3: a point one cell off still scores, as in
+    sparse-gslam). The grid covers the points plus ``margin_m`` and the filter's reach.
+    """
+    pts = check_points("points", points)
+    if len(pts) == 0:
+        raise RegistrationError("points must hold at least one point")
+    if not (np.isfinite(cell_size_m) and cell_size_m > 0):
+        raise RegistrationError(f"cell_size_m must be > 0, got {cell_size_m}")
+    if not (np.isfinite(margin_m) and margin_m >= 0):
+        raise RegistrationError(f"margin_m must be >= 0, got {margin_m}")
+    if sigma_m is not None and not (np.isfinite(sigma_m) and sigma_m > 0):
+        raise RegistrationError(f"sigma_m must be None or > 0, got {sigma_m}")
+    c = float(cell_size_m)
+    reach = margin_m + (max_filter_cells // 2 + 1) * c + (4.0 * sigma_m if sigma_m is not None else 0.0)
+    lo = np.floor((pts.min(axis=0) - reach) / c) * c
+    n = np.ceil((pts.max(axis=0) + reach - lo) / c).astype(np.int64) + 1
+    nx, ny = int(n[0]), int(n[1])
+    if sigma_m is None:
+        u = np.floor((pts - lo) / c).astype(np.int64)
+        v = np.zeros((ny, nx))
+        v[u[:, 1], u[:, 0]] = 1.0
+    else:
+        cx = lo[0] + (np.arange(nx) + 0.5) * c
+        cy = lo[1] + (np.arange(ny) + 0.5) * c
+        centres = np.stack(np.meshgrid(cx, cy, indexing="xy"), axis=-1).reshape(-1, 2)
+        d, _ = cKDTree(pts).query(centres, k=1, distance_upper_bound=4.0 * sigma_m)
+        v = np.exp(-0.5 * (np.minimum(d, 4.0 * sigma_m) / sigma_m) ** 2).reshape(ny, nx)
+        v[v < np.exp(-8.0) + 1e-12] = 0.0
+    return grid_stack_from_values(v, lo, c, depth, max_filter_cells)
+
+
+def angular_step_rad(source: np.ndarray, cell_size_m: float) -> float:
+    """Cartographer's yaw step: the rotation that moves the farthest source point by one cell,
+    arccos(1 - c^2 / (2 d_max^2)) (capped at pi for points closer than half a cell)."""
+    src = check_points("source", source)
+    d = float(np.max(np.hypot(src[:, 0], src[:, 1]))) if len(src) else 0.0
+    if d <= 0.5 * cell_size_m:
+        return float(np.pi)
+    return float(np.arccos(1.0 - cell_size_m ** 2 / (2.0 * d * d)))
+
+
+@dataclass
+class _Lattice:
+    rows: np.ndarray      # (n_yaw, N) int64 padded row of each rotated source point (offset 0)
+    cols: np.ndarray      # (n_yaw, N) int64
+    yaws: np.ndarray      # (n_yaw,)
+    k_max: int
+    wx: int
+    wy: int
+    n_points: int
+
+
+def _prepare(stack: GridStack, source: np.ndarray, guess: np.ndarray, window_x_m: float, window_y_m: float,
+             window_yaw_rad: float, min_score: float, yaw_step_rad: float | None) -> tuple[_Lattice, float]:
+    if not isinstance(stack, GridStack):
+        raise RegistrationError(f"stack must be a GridStack, got {type(stack).__name__}")
+    src = check_points("source", source)
+    if len(src) == 0:
+        raise RegistrationError("source must hold at least one point")
+    guess = check_pose("guess", guess)
+    for name, v in (("window_x_m", window_x_m), ("window_y_m", window_y_m), ("window_yaw_rad", window_yaw_rad)):
+        if not (np.isfinite(v) and v >= 0):
+            raise RegistrationError(f"{name} must be finite and >= 0, got {v}")
+    if not (np.isfinite(min_score) and 0 <= min_score <= 1):
+        raise RegistrationError(f"min_score must be in [0, 1], got {min_score}")
+    c = stack.cell_size_m
+    step = angular_step_rad(src, c) if yaw_step_rad is None else float(yaw_step_rad)
+    if not (np.isfinite(step) and step > 0):
+        raise RegistrationError(f"yaw_step_rad must be > 0, got {yaw_step_rad}")
+    k_max = int(np.ceil(window_yaw_rad / step - 1e-9))
+    wx = int(np.ceil(window_x_m / c - 1e-9))
+    wy = int(np.ceil(window_y_m / c - 1e-9))
+    yaws = guess[2] + np.arange(-k_max, k_max + 1) * step
+    cs, sn = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
+    px = cs * src[None, :, 0] - sn * src[None, :, 1] + guess[0]
+    py = sn * src[None, :, 0] + cs * src[None, :, 1] + guess[1]
+    cols = np.floor((px - stack.origin_xy[0]) / c).astype(np.int64) + stack.pad
+    rows = np.floor((py - stack.origin_xy[1]) / c).astype(np.int64) + stack.pad
+    return _Lattice(rows, cols, yaws, k_max, wx, wy, len(src)), step
+
+
+def _score(stack: GridStack, lat: _Lattice, h: np.ndarray, k: np.ndarray, dx: np.ndarray,
+           dy: np.ndarray) -> np.ndarray:
+    """(B,) int64 summed level-``h`` values of the source at nodes (yaw index k, offset dx, dy)."""
+    nl, nr, nc = stack.levels.shape
+    flat = stack.levels.reshape(-1)
+    out = np.empty(len(k), dtype=np.int64)
+    step = max(1, _CHUNK_ELEMENTS // max(lat.n_points, 1))
+    for a in range(0, len(k), step):
+        b = slice(a, a + step)
+        r = lat.rows[k[b] + lat.k_max] + dy[b, None]
+        np.clip(r, 0, nr - 1, out=r)
+        s = lat.cols[k[b] + lat.k_max] + dx[b, None]
+        np.clip(s, 0, nc - 1, out=s)
+        r *= nc
+        r += s
+        r += (h[b] * (nr * nc))[:, None]
+        out[b] = flat[r].sum(axis=1, dtype=np.int64)
+    return out
+
+
+class _Order:
+    """Integer tie key of a lattice pose (smaller wins at equal score) and its lower bound over a node."""
+
+    def __init__(self, lat: _Lattice):
+        self.ny_off = 2 * lat.wy + 1
+        self.c = (2 * lat.wx + 1) * self.ny_off
+        self.b = (2 * lat.k_max + 1) * self.c
+        self.a = (lat.wx * lat.wx + lat.wy * lat.wy + 1) * self.b
+        self.lat = lat
+
+    def leaf(self, k, dx, dy):
+        lat = self.lat
+        return (np.abs(k) * self.a + (dx * dx + dy * dy) * self.b + (k + lat.k_max) * self.c
+                + (dx + lat.wx) * self.ny_off + (dy + lat.wy))
+
+    def node(self, h, k, dx, dy):
+        """Lower bound of ``leaf`` over the node's block dx..dx+2^h-1, dy..dy+2^h-1 (clipped to the window)."""
+        w = np.left_shift(1, h) - 1
+        hx = np.minimum(dx + w, self.lat.wx)
+        hy = np.minimum(dy + w, self.lat.wy)
+        mx = np.where((dx <= 0) & (hx >= 0), 0, np.minimum(dx * dx, hx * hx))
+        my = np.where((dy <= 0) & (hy >= 0), 0, np.minimum(dy * dy, hy * hy))
+        return np.abs(k) * self.a + (mx + my) * self.b
+
+
+def _result(lat: _Lattice, stack: GridStack, guess: np.ndarray, step: float, best_s: int, key: int,
+            order: _Order, evaluations: int) -> LatticeMatch:
+    rest = key % order.b
+    k = rest // order.c - lat.k_max
+    rest = rest % order.c
+    dx = rest // order.ny_off - lat.wx
+    dy = rest % order.ny_off - lat.wy
+    c = stack.cell_size_m
+    pose = np.array([guess[0] + dx * c, guess[1] + dy * c, lat.yaws[k + lat.k_max]])
+    size = (2 * lat.k_max + 1) * (2 * lat.wx + 1) * (2 * lat.wy + 1)
+    return LatticeMatch(pose, best_s / (SCORE_MAX * lat.n_points), c, step, int(evaluations), int(size),
+                        (int(k), int(dx), int(dy)))
+
+
+def _threshold(min_score: float, n: int) -> int:
+    """Smallest integer sum whose mean score is >= min_score (up to rounding of min_score itself)."""
+    return int(np.ceil(min_score * SCORE_MAX * n - 1e-6))
+
+
+def match_branch_bound(stack: GridStack, source: np.ndarray, guess: np.ndarray, window_x_m: float,
+                       window_y_m: float, window_yaw_rad: float, min_score: float = 0.55,
+                       yaw_step_rad: float | None = None, batch: int = 64,
+                       stats: dict | None = None) -> LatticeMatch | None:
+    """Best lattice pose of ``source`` (N, 2) [m, source frame] in the target of ``stack`` within
+    +-``window_x_m``, +-``window_y_m`` and +-``window_yaw_rad`` about ``guess`` = target_T_source (3,),
+    or None if no lattice pose scores >= ``min_score`` (in [0, 1]).
+
+    ``yaw_step_rad`` None: ``angular_step_rad(source, stack.cell_size_m)``. ``batch``: nodes expanded
+    per vectorised round (does not change the result). ``stats``, if given, receives
+    ``evaluations`` and ``lattice_size`` (also when None is returned).
+    """
+    lat, step = _prepare(stack, source, guess, window_x_m, window_y_m, window_yaw_rad, min_score, yaw_step_rad)
+    guess = check_pose("guess", guess)
+    if not (isinstance(batch, (int, np.integer)) and batch >= 1):
+        raise RegistrationError(f"batch must be an integer >= 1, got {batch}")
+    order = _Order(lat)
+    span = 2 * max(lat.wx, lat.wy) + 1
+    h0 = min(stack.depth, int(np.ceil(np.log2(span))) if span > 1 else 0)
+    w0 = 1 << h0
+    ks = np.arange(-lat.k_max, lat.k_max + 1)
+    xs = np.arange(-lat.wx, lat.wx + 1, w0)
+    ys = np.arange(-lat.wy, lat.wy + 1, w0)
+    k, dx, dy = (a.reshape(-1) for a in np.meshgrid(ks, xs, ys, indexing="ij"))
+    h = np.full(len(k), h0, dtype=np.int64)
+    best_s = _threshold(min_score, lat.n_points) - 1          # an incumbent must beat this
+    best_key = np.iinfo(np.int64).max
+    evaluations = 0
+    # frontier of unexpanded nodes of level >= 1
+    fh = np.empty(0, np.int64)
+    fk = fdx = fdy = fs = fkey = fh
+    while True:
+        s = _score(stack, lat, h, k, dx, dy)
+        evaluations += len(k)
+        leaf = h == 0
+        if np.any(leaf):
+            key = order.leaf(k[leaf], dx[leaf], dy[leaf])
+            sl = s[leaf]
+            top = sl.max()
+            kk = int(key[sl == top].min())
+            if top > best_s or (top == best_s and kk < best_key):
+                best_s, best_key = int(top), kk
+        inner = ~leaf
+        fh = np.concatenate([fh, h[inner]])
+        fk = np.concatenate([fk, k[inner]])
+        fdx = np.concatenate([fdx, dx[inner]])
+        fdy = np.concatenate([fdy, dy[inner]])
+        fs = np.concatenate([fs, s[inner]])
+        fkey = np.concatenate([fkey, order.node(h[inner], k[inner], dx[inner], dy[inner])])
+        keep = (fs > best_s) | ((fs == best_s) & (fkey <= best_key))
+        if not np.all(keep):
+            fh, fk, fdx, fdy, fs, fkey = fh[keep], fk[keep], fdx[keep], fdy[keep], fs[keep], fkey[keep]
+        if len(fh) == 0:
+            break
+        if len(fh) > batch:
+            sel = np.lexsort((fkey, -fs))[:batch]
+            rest = np.ones(len(fh), bool)
+            rest[sel] = False
+        else:
+            sel = np.arange(len(fh))
+            rest = np.zeros(len(fh), bool)
+        ph, pk, pdx, pdy = fh[sel], fk[sel], fdx[sel], fdy[sel]
+        fh, fk, fdx, fdy, fs, fkey = fh[rest], fk[rest], fdx[rest], fdy[rest], fs[rest], fkey[rest]
+        # four children per node, dropping those that start outside the window
+        half = np.left_shift(1, ph - 1)
+        cdx = (pdx[:, None] + np.array([0, 1, 0, 1])[None, :] * half[:, None]).reshape(-1)
+        cdy = (pdy[:, None] + np.array([0, 0, 1, 1])[None, :] * half[:, None]).reshape(-1)
+        ch = np.repeat(ph - 1, 4)
+        ck = np.repeat(pk, 4)
+        ok = (cdx <= lat.wx) & (cdy <= lat.wy)
+        h, k, dx, dy = ch[ok], ck[ok], cdx[ok], cdy[ok]
+    size = (2 * lat.k_max + 1) * (2 * lat.wx + 1) * (2 * lat.wy + 1)
+    if stats is not None:
+        stats["evaluations"] = int(evaluations)
+        stats["lattice_size"] = int(size)
+    if best_key == np.iinfo(np.int64).max:
+        return None
+    return _result(lat, stack, guess, step, best_s, best_key, order, evaluations)
+
+
+def match_exhaustive(stack: GridStack, source: np.ndarray, guess: np.ndarray, window_x_m: float,
+                     window_y_m: float, window_yaw_rad: float, min_score: float = 0.55,
+                     yaw_step_rad: float | None = None, stats: dict | None = None) -> LatticeMatch | None:
+    """``match_branch_bound``'s answer by scoring every lattice pose on the base grid (the reference;
+    same arguments, same lattice, same tie order)."""
+    lat, step = _prepare(stack, source, guess, window_x_m, window_y_m, window_yaw_rad, min_score, yaw_step_rad)
+    guess = check_pose("guess", guess)
+    order = _Order(lat)
+    xs = np.arange(-lat.wx, lat.wx + 1)
+    ys = np.arange(-lat.wy, lat.wy + 1)
+    gx, gy = (a.reshape(-1) for a in np.meshgrid(xs, ys, indexing="ij"))
+    best_s = _threshold(min_score, lat.n_points) - 1
+    best_key = np.iinfo(np.int64).max
+    for kk in range(-lat.k_max, lat.k_max + 1):
+        k = np.full(len(gx), kk, dtype=np.int64)
+        s = _score(stack, lat, np.zeros(len(gx), np.int64), k, gx, gy)
+        top = s.max()
+        key = int(order.leaf(k[s == top], gx[s == top], gy[s == top]).min())
+        if top > best_s or (top == best_s and key < best_key):
+            best_s, best_key = int(top), key
+    size = (2 * lat.k_max + 1) * len(gx)
+    if stats is not None:
+        stats["evaluations"] = int(size)
+        stats["lattice_size"] = int(size)
+    if best_key == np.iinfo(np.int64).max:
+        return None
+    return _result(lat, stack, guess, step, best_s, best_key, order, size)
+
+
+def refine_match(match: LatticeMatch, source: np.ndarray, target: np.ndarray, params: MatchParams,
+                 source_weights: np.ndarray | None = None, field=None, window_cells: int = 3,
+                 window_steps: int = 4) -> RegistrationResult:
+    """Refine a lattice optimum with ``registration_correlative.match_correlative`` on the likelihood
+    field of ``target`` (N, 2) at ``params.cell_size_m`` (finer than the stack, e.g. 0.05 m under a
+    0.1 m stack), searching +-``window_cells`` lattice cells and +-``window_steps`` lattice yaw steps
+    about ``match.pose``: fine lattice, sub-cell Nelder-Mead, inlier fraction, score-surface covariance.
+
+    Why a window of several lattice steps: the lattice optimum is not the lattice pose nearest the
+    truth. A max-filtered grid scores a plateau of poses alike (ties go to the guess), and a yaw step
+    sized for the farthest point leaves yaw and translation trading off for the nearer ones. Measured on
+    the room of tests/test_branch_bound.py (12 random offsets up to 1.5 m / 0.4 rad, 3x3 filter): the
+    lattice optimum was up to 1.3 cells / 2.2 steps from the truth at 0.05 m and 2.4 cells / 3.6 steps
+    at 0.1 m.
+
+    Returns its RegistrationResult (``ok`` False with a reason when the match fails its checks), with
+    ``info["bnb_score"]``, ``info["bnb_pose"]`` and ``info["bnb_evaluations"]`` added. ``field`` may be a
+    prebuilt ``covariance.build_likelihood_field(target, params, margin)`` reused across queries.
+    """
+    from .registration_correlative import match_correlative
+
+    if not (isinstance(window_cells, (int, np.integer)) and window_cells >= 0
+            and isinstance(window_steps, (int, np.integer)) and window_steps >= 0):
+        raise RegistrationError(f"window_cells and window_steps must be integers >= 0, got {window_cells}, "
+                                f"{window_steps}")
+    p = dataclasses.replace(params, window_xy_m=window_cells * match.cell_size_m,
+                            window_yaw_rad=window_steps * match.yaw_step_rad, coarse_cells=1)
+    r = match_correlative(source, target, match.pose, p, source_weights=source_weights, field=field)
+    r.info.update(bnb_score=match.score, bnb_pose=match.pose.copy(), bnb_evaluations=match.evaluations)
+    return r
