@@ -55,7 +55,7 @@ class GridStack:
     [iy + pad, ix + pad]; ``levels[h][r, s]`` = max of level 0 over rows r..r+2^h-1, columns s..s+2^h-1.
     The first row and column and the last row and column are zero at every level, so a look-up clipped
     to the array scores 0 outside the target. Memory: (depth + 1) * (ny + pad + 1) * (nx + pad + 1)
-    bytes (``nbytes``); e.g. a 20 m x 20 m target at 0.05 m, depth 6: 7 * 465 * 465 = 1.5 MB.
+    bytes (``nbytes``); e.g. a 20 m x 20 m target at 0.05 m, depth 7: 8 * 529 * 529 = 2.2 MB.
     """
 
     origin_xy: np.ndarray      # (2,) [m] lower-left corner of base cell (0, 0), in the target frame
@@ -103,7 +103,7 @@ class LatticeMatch:
     offset: tuple[int, int, int]   # (k, dx, dy): yaw steps and cells from the guess
 
 
-def grid_stack_from_values(values: np.ndarray, origin_xy: np.ndarray, cell_size_m: float, depth: int = 6,
+def grid_stack_from_values(values: np.ndarray, origin_xy: np.ndarray, cell_size_m: float, depth: int = 7,
                            max_filter_cells: int = 1) -> GridStack:
     """A stack from a ready base grid ``values`` (ny, nx) in [0, 1] (row = y index, e.g. an occupancy
     probability with free and unknown cells set to 0), whose cell (0, 0) has its lower-left corner at
@@ -138,7 +138,7 @@ def grid_stack_from_values(values: np.ndarray, origin_xy: np.ndarray, cell_size_
     return GridStack(origin, float(cell_size_m), (int(ny), int(nx)), levels)
 
 
-def build_grid_stack(points: np.ndarray, cell_size_m: float, depth: int = 6, max_filter_cells: int = 3,
+def build_grid_stack(points: np.ndarray, cell_size_m: float, depth: int = 7, max_filter_cells: int = 3,
                      sigma_m: float | None = None, margin_m: float = 0.0) -> GridStack:
     """The stack of a target given by its occupied points (N, 2) [m] in the target frame.
 
@@ -187,8 +187,10 @@ def angular_step_rad(source: np.ndarray, cell_size_m: float) -> float:
 
 @dataclass
 class _Lattice:
-    rows: np.ndarray      # (n_yaw, N) int64 padded row of each rotated source point (offset 0)
-    cols: np.ndarray      # (n_yaw, N) int64
+    flat: np.ndarray      # levels of the stack, zero-padded for this query, flattened (uint8)
+    base: np.ndarray      # (n_yaw, N) flat index (level 0, offset 0) of each rotated source point
+    plane: int            # elements per level
+    ncols: int            # elements per row
     yaws: np.ndarray      # (n_yaw,)
     k_max: int
     wx: int
@@ -222,26 +224,33 @@ def _prepare(stack: GridStack, source: np.ndarray, guess: np.ndarray, window_x_m
     py = sn * src[None, :, 0] + cs * src[None, :, 1] + guess[1]
     cols = np.floor((px - stack.origin_xy[0]) / c).astype(np.int64) + stack.pad
     rows = np.floor((py - stack.origin_xy[1]) / c).astype(np.int64) + stack.pad
-    return _Lattice(rows, cols, yaws, k_max, wx, wy, len(src)), step
+    # Every look-up (point cell + offset within the window) must fall inside the array: pad with zeros
+    # (the stack scores 0 outside the target) where the query reaches past the stack.
+    nl, nr, nc = stack.levels.shape
+    lo_r = max(0, wy - int(rows.min()))
+    hi_r = max(0, int(rows.max()) + wy - (nr - 1))
+    lo_c = max(0, wx - int(cols.min()))
+    hi_c = max(0, int(cols.max()) + wx - (nc - 1))
+    levels = stack.levels
+    if lo_r or hi_r or lo_c or hi_c:
+        levels = np.pad(levels, ((0, 0), (lo_r, hi_r), (lo_c, hi_c)))
+    _, nr, nc = levels.shape
+    itype = np.int32 if levels.size < 2 ** 31 else np.int64
+    base = ((rows + lo_r) * nc + (cols + lo_c)).astype(itype)
+    return _Lattice(levels.reshape(-1), base, nr * nc, nc, yaws, k_max, wx, wy, len(src)), step
 
 
 def _score(stack: GridStack, lat: _Lattice, h: np.ndarray, k: np.ndarray, dx: np.ndarray,
            dy: np.ndarray) -> np.ndarray:
     """(B,) int64 summed level-``h`` values of the source at nodes (yaw index k, offset dx, dy)."""
-    nl, nr, nc = stack.levels.shape
-    flat = stack.levels.reshape(-1)
     out = np.empty(len(k), dtype=np.int64)
+    off = (h * lat.plane + dy * lat.ncols + dx).astype(lat.base.dtype)
     step = max(1, _CHUNK_ELEMENTS // max(lat.n_points, 1))
     for a in range(0, len(k), step):
         b = slice(a, a + step)
-        r = lat.rows[k[b] + lat.k_max] + dy[b, None]
-        np.clip(r, 0, nr - 1, out=r)
-        s = lat.cols[k[b] + lat.k_max] + dx[b, None]
-        np.clip(s, 0, nc - 1, out=s)
-        r *= nc
-        r += s
-        r += (h[b] * (nr * nc))[:, None]
-        out[b] = flat[r].sum(axis=1, dtype=np.int64)
+        idx = lat.base[k[b] + lat.k_max]
+        idx += off[b, None]
+        out[b] = lat.flat[idx].sum(axis=1, dtype=np.int64)
     return out
 
 
@@ -289,22 +298,38 @@ def _threshold(min_score: float, n: int) -> int:
     return int(np.ceil(min_score * SCORE_MAX * n - 1e-6))
 
 
+def _children(h: np.ndarray, k: np.ndarray, dx: np.ndarray, dy: np.ndarray, lat: _Lattice):
+    """The four children (level h - 1) of each node, those starting outside the window dropped;
+    also returns the index of each child's parent."""
+    half = np.left_shift(1, h - 1)
+    cdx = (dx[:, None] + np.array([0, 1, 0, 1])[None, :] * half[:, None]).reshape(-1)
+    cdy = (dy[:, None] + np.array([0, 0, 1, 1])[None, :] * half[:, None]).reshape(-1)
+    parent = np.repeat(np.arange(len(h)), 4)
+    ok = (cdx <= lat.wx) & (cdy <= lat.wy)
+    return np.repeat(h - 1, 4)[ok], np.repeat(k, 4)[ok], cdx[ok], cdy[ok], parent[ok]
+
+
 def match_branch_bound(stack: GridStack, source: np.ndarray, guess: np.ndarray, window_x_m: float,
                        window_y_m: float, window_yaw_rad: float, min_score: float = 0.55,
-                       yaw_step_rad: float | None = None, batch: int = 64,
+                       yaw_step_rad: float | None = None, tau_step: float = 0.02,
                        stats: dict | None = None) -> LatticeMatch | None:
     """Best lattice pose of ``source`` (N, 2) [m, source frame] in the target of ``stack`` within
     +-``window_x_m``, +-``window_y_m`` and +-``window_yaw_rad`` about ``guess`` = target_T_source (3,),
     or None if no lattice pose scores >= ``min_score`` (in [0, 1]).
 
-    ``yaw_step_rad`` None: ``angular_step_rad(source, stack.cell_size_m)``. ``batch``: nodes expanded
-    per vectorised round (does not change the result). ``stats``, if given, receives
-    ``evaluations`` and ``lattice_size`` (also when None is returned).
+    ``yaw_step_rad`` None: ``angular_step_rad(source, stack.cell_size_m)``. ``stats``, if given,
+    receives ``evaluations`` (nodes scored) and ``lattice_size`` (also when None is returned).
+
+    Search: the roots (every yaw x blocks of 2^h0 cells, h0 the smallest level whose block spans the
+    window, at most the stack's depth) are scored; then passes of a decreasing threshold expand, level
+    by level and in one gather per level, every node whose bound reaches the threshold and can still
+    beat the best pose found. Passes lower the threshold by ``tau_step`` (score units) each: it changes
+    the work (smaller: fewer wasted nodes, more numpy calls), not the result.
     """
     lat, step = _prepare(stack, source, guess, window_x_m, window_y_m, window_yaw_rad, min_score, yaw_step_rad)
     guess = check_pose("guess", guess)
-    if not (isinstance(batch, (int, np.integer)) and batch >= 1):
-        raise RegistrationError(f"batch must be an integer >= 1, got {batch}")
+    if not (np.isfinite(tau_step) and tau_step > 0):
+        raise RegistrationError(f"tau_step must be > 0, got {tau_step}")
     order = _Order(lat)
     span = 2 * max(lat.wx, lat.wy) + 1
     h0 = min(stack.depth, int(np.ceil(np.log2(span))) if span > 1 else 0)
@@ -314,52 +339,66 @@ def match_branch_bound(stack: GridStack, source: np.ndarray, guess: np.ndarray, 
     ys = np.arange(-lat.wy, lat.wy + 1, w0)
     k, dx, dy = (a.reshape(-1) for a in np.meshgrid(ks, xs, ys, indexing="ij"))
     h = np.full(len(k), h0, dtype=np.int64)
-    best_s = _threshold(min_score, lat.n_points) - 1          # an incumbent must beat this
-    best_key = np.iinfo(np.int64).max
+    best = [_threshold(min_score, lat.n_points) - 1, np.iinfo(np.int64).max]   # incumbent (sum, tie key)
     evaluations = 0
-    # frontier of unexpanded nodes of level >= 1
-    fh = np.empty(0, np.int64)
-    fk = fdx = fdy = fs = fkey = fh
-    while True:
-        s = _score(stack, lat, h, k, dx, dy)
+
+    def score(h, k, dx, dy):
+        nonlocal evaluations
         evaluations += len(k)
-        leaf = h == 0
-        if np.any(leaf):
-            key = order.leaf(k[leaf], dx[leaf], dy[leaf])
-            sl = s[leaf]
-            top = sl.max()
-            kk = int(key[sl == top].min())
-            if top > best_s or (top == best_s and kk < best_key):
-                best_s, best_key = int(top), kk
-        inner = ~leaf
-        fh = np.concatenate([fh, h[inner]])
-        fk = np.concatenate([fk, k[inner]])
-        fdx = np.concatenate([fdx, dx[inner]])
-        fdy = np.concatenate([fdy, dy[inner]])
-        fs = np.concatenate([fs, s[inner]])
-        fkey = np.concatenate([fkey, order.node(h[inner], k[inner], dx[inner], dy[inner])])
-        keep = (fs > best_s) | ((fs == best_s) & (fkey <= best_key))
-        if not np.all(keep):
-            fh, fk, fdx, fdy, fs, fkey = fh[keep], fk[keep], fdx[keep], fdy[keep], fs[keep], fkey[keep]
-        if len(fh) == 0:
-            break
-        if len(fh) > batch:
-            sel = np.lexsort((fkey, -fs))[:batch]
-            rest = np.ones(len(fh), bool)
-            rest[sel] = False
-        else:
-            sel = np.arange(len(fh))
-            rest = np.zeros(len(fh), bool)
-        ph, pk, pdx, pdy = fh[sel], fk[sel], fdx[sel], fdy[sel]
-        fh, fk, fdx, fdy, fs, fkey = fh[rest], fk[rest], fdx[rest], fdy[rest], fs[rest], fkey[rest]
-        # four children per node, dropping those that start outside the window
-        half = np.left_shift(1, ph - 1)
-        cdx = (pdx[:, None] + np.array([0, 1, 0, 1])[None, :] * half[:, None]).reshape(-1)
-        cdy = (pdy[:, None] + np.array([0, 0, 1, 1])[None, :] * half[:, None]).reshape(-1)
-        ch = np.repeat(ph - 1, 4)
-        ck = np.repeat(pk, 4)
-        ok = (cdx <= lat.wx) & (cdy <= lat.wy)
-        h, k, dx, dy = ch[ok], ck[ok], cdx[ok], cdy[ok]
+        return _score(stack, lat, h, k, dx, dy)
+
+    def absorb_leaves(s, k, dx, dy):
+        if len(s) == 0:
+            return
+        top = s.max()
+        key = int(order.leaf(k[s == top], dx[s == top], dy[s == top]).min())
+        if top > best[0] or (top == best[0] and key < best[1]):
+            best[0], best[1] = int(top), key
+
+    def alive(s, h, k, dx, dy):
+        nkey = order.node(h, k, dx, dy)
+        return (s > best[0]) | ((s == best[0]) & (nkey <= best[1])), nkey
+
+    s = score(h, k, dx, dy)
+    if h0 == 0:
+        absorb_leaves(s, k, dx, dy)
+    else:
+        # Passes of decreasing threshold tau: a pass expands, level by level, every node whose bound is
+        # >= tau (and can still beat the incumbent); nodes below tau wait for a later pass. Every node
+        # expanded before the pass that finds the optimum s* has a bound > s*, which any exact search
+        # must expand too; the last pass also expands nodes with bounds in [tau, s*).
+        delta = max(1, int(round(tau_step * SCORE_MAX * lat.n_points)))
+        wait = (h, k, dx, dy, s)
+        tau = int(s.max())
+        while True:
+            keep, _ = alive(wait[4], wait[0], wait[1], wait[2], wait[3])
+            wait = tuple(a[keep] for a in wait)
+            if len(wait[0]) == 0:
+                break
+            tau = min(tau, int(wait[4].max()))
+            now = wait[4] >= tau
+            act = tuple(a[now] for a in wait)
+            wait = tuple(a[~now] for a in wait)
+            while len(act[0]):
+                top = act[0].max()
+                lv = act[0] == top
+                parents = tuple(a[lv] for a in act)
+                act = tuple(a[~lv] for a in act)
+                keep, _ = alive(parents[4], *parents[:4])
+                ch, ck, cdx, cdy, _ = _children(*(a[keep] for a in parents[:4]), lat)
+                if len(ch) == 0:
+                    continue
+                cs = score(ch, ck, cdx, cdy)
+                if top == 1:
+                    absorb_leaves(cs, ck, cdx, cdy)
+                    continue
+                keep, _ = alive(cs, ch, ck, cdx, cdy)
+                hi = keep & (cs >= tau)
+                lo = keep & (cs < tau)
+                act = tuple(np.concatenate([a, b[hi]]) for a, b in zip(act, (ch, ck, cdx, cdy, cs)))
+                wait = tuple(np.concatenate([a, b[lo]]) for a, b in zip(wait, (ch, ck, cdx, cdy, cs)))
+            tau -= delta
+    best_s, best_key = best
     size = (2 * lat.k_max + 1) * (2 * lat.wx + 1) * (2 * lat.wy + 1)
     if stats is not None:
         stats["evaluations"] = int(evaluations)

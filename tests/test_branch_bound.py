@@ -85,8 +85,8 @@ def test_branch_bound_equals_exhaustive_on_random_grids(seed):
     win = (rng.uniform(0, 1.2), rng.uniform(0, 1.2), rng.uniform(0, 0.6))
     min_score = float(rng.choice([0.0, 0.2, 0.5]))
     ref = match_exhaustive(st, src, guess, *win, min_score=min_score, yaw_step_rad=0.05)
-    for batch in (1, 7, 64):
-        got = match_branch_bound(st, src, guess, *win, min_score=min_score, yaw_step_rad=0.05, batch=batch)
+    for tau_step in (0.001, 0.02, 0.3):
+        got = match_branch_bound(st, src, guess, *win, min_score=min_score, yaw_step_rad=0.05, tau_step=tau_step)
         if ref is None:
             assert got is None
             continue
@@ -192,7 +192,7 @@ def test_bad_source_raises(bad):
 
 @pytest.mark.parametrize("kwargs", [dict(guess=np.array([0.0, np.nan, 0.0])), dict(guess=np.zeros(2)),
                                     dict(window_x_m=-0.1), dict(window_yaw_rad=np.inf), dict(min_score=1.5),
-                                    dict(min_score=np.nan), dict(yaw_step_rad=0.0), dict(batch=0)])
+                                    dict(min_score=np.nan), dict(yaw_step_rad=0.0), dict(tau_step=0.0)])
 def test_bad_arguments_raise(kwargs):
     st = grid_stack_from_values(np.ones((4, 4)), np.zeros(2), 0.1, depth=2)
     args = dict(stack=st, source=np.ones((3, 2)), guess=np.zeros(3), window_x_m=0.1, window_y_m=0.1,
