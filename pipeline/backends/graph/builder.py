@@ -21,14 +21,17 @@ import time
 from collections import Counter
 from typing import Optional
 
+import gtsam
 import numpy as np
 
+from sonarslam.factors.consistency import CHI2_3DOF_99, OdometryChain, select_consistent
 from sonarslam.factors.graph import FactorRecord, Isam2Session, PoseGraph
 from sonarslam.factors.lines import match_lines
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import to_between_covariance, transform_points
 
 from ...recording import between, compose
+from .loops import LoopCandidate, LoopSearch, chain_covariance
 from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
                        odometry_disagreement, reframe)
 from .submaps import Submap
@@ -78,6 +81,11 @@ class GraphBuilder:
         self.injected_records: list[FactorRecord] = []
         self.timings = {"sequential": 0.0, "loop": 0.0, "reoptimize": 0.0}
         self._last_good_loop_path = -np.inf      # path length at the last loop the optimiser kept
+        self._last_tie = 0                       # the latest node whose loop the optimiser kept
+        self.loop_search = LoopSearch(cfg, self.c, self.noise, self.loop_params)
+        self.candidates: list[LoopCandidate] = []          # every loop the front-end found (bnb search)
+        self._cand_rec: dict[int, FactorRecord] = {}        # candidate index -> its factor, once in the graph
+        self.loops_pruned = 0
 
     # --- the interface ---------------------------------------------------------------------------
     @property
@@ -115,6 +123,7 @@ class GraphBuilder:
         self._reoptimise(new_loop)
         if real_loop is not None and self.graph.factor_weight(real_loop, self.estimate) >= self.cfg.loops.accept_weight:
             self._last_good_loop_path = sm.path_m
+            self._last_tie = k
         self.timings["reoptimize"] += time.perf_counter() - t0
 
     # --- the steps ---------------------------------------------------------------------------------
@@ -209,10 +218,56 @@ class GraphBuilder:
         return z_step
 
     def _add_loop(self, k: int, sm: Submap) -> tuple[bool, Optional[FactorRecord]]:
-        """A match against a local map of the old submaps near the current estimate."""
+        """Loop factors for submap k from the configured search (``loops.search``)."""
         lc = self.cfg.loops
         if not lc.enabled or lc.max_per_submap <= 0:
             return False, None
+        if lc.search == "local_map":
+            return self._add_loop_local_map(k, sm)
+        est = self.estimate
+        cands = self.loop_search.candidates(self.submaps, est, k, self._last_tie, self.reasons)
+        for cand in cands:
+            if lc.odometry_gate_chi2 is not None:
+                cov_chain = chain_covariance(self.submaps, max(cand.i, self._last_tie), k, self.noise)
+                if odometry_disagreement(between(est[cand.i], est[k]), cov_chain, cand.z, cand.cov) > lc.odometry_gate_chi2:
+                    self.reasons["loop_disagrees_with_odometry"] += 1
+                    continue
+            self.candidates.append(cand)
+        if not cands:
+            return False, None
+        # Only loops of the largest mutually consistent set enter the graph (and only once that set holds
+        # loops.min_consistent): a corridor's look-alike place cannot agree with the true loops around it.
+        rec = None
+        for q in self.consistent_set():
+            if q not in self._cand_rec:
+                c = self.candidates[q]
+                rec = self._cand_rec[q] = self.graph.add("loop", c.i, c.k, c.z, c.cov)
+                self.loop_records.append(rec)
+                self.loops_added += 1
+        return rec is not None, rec
+
+    def _odometry_chain(self) -> OdometryChain:
+        """The anchors as the odometry places them, with each step's noise: what loops are judged against."""
+        sm = self.submaps
+        return OdometryChain.from_noise(np.array([s.anchor_odom for s in sm]), self.noise,
+                                        np.array([s.distance_m for s in sm]), np.array([s.rotation_rad for s in sm]))
+
+    def consistent_set(self) -> list[int]:
+        """Indices into ``candidates`` of the largest pairwise-consistent set (PCM, factors.consistency);
+        empty while it is smaller than ``loops.min_consistent``."""
+        lc = self.cfg.loops
+        if len(self.candidates) < max(lc.min_consistent, 1):
+            return []
+        cs = self.candidates
+        sel = select_consistent(np.array([c.i for c in cs]), np.array([c.k for c in cs]),
+                                np.array([c.z for c in cs]), np.array([c.cov for c in cs]),
+                                self._odometry_chain(), chi2_threshold=lc.consistency_chi2)
+        idx = [int(q) for q in sel.indices]
+        return idx if len(idx) >= lc.min_consistent else []
+
+    def _add_loop_local_map(self, k: int, sm: Submap) -> tuple[bool, Optional[FactorRecord]]:
+        """First generation: a match against a local map of the old submaps near the current estimate."""
+        lc = self.cfg.loops
         est = self.estimate
         end_path = np.array([s.end_path_m for s in self.submaps[:k]])
         older = np.flatnonzero(end_path <= sm.path_m - lc.min_separation_m)
@@ -251,12 +306,50 @@ class GraphBuilder:
         """The optimised anchors: LM (or GNC) over the whole graph from the running estimate, or in online
         mode the last ISAM2 estimate."""
         pg, s = self.graph, self.cfg.solver
+        if self.isam is None and self.candidates:
+            # Batch: the loops in the graph become exactly the final consistent set.
+            self._rebuild_loops(set(self.consistent_set()))
+            pg = self.graph
         if self.isam is not None:
             poses = self.estimate
             return Solution(poses, self.isam.updates, float(pg.graph.error(pg.initial)),
                             float(pg.graph.error(self.isam.estimate)), pg.loop_weights(poses))
         res = pg.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate)
+        if self.candidates and self.cfg.loops.prune_chi2 is not None:
+            # A last check at the solution: a loop whose residual is beyond prune_chi2 is dropped and the
+            # graph solved again (sparse-gslam's final pass).
+            keep = {q for q, rec in self._cand_rec.items() if _chi2(rec, res.poses) <= self.cfg.loops.prune_chi2}
+            if len(keep) < len(self._cand_rec):
+                self.loops_pruned += len(self._cand_rec) - len(keep)
+                self._rebuild_loops(keep)
+                res = self.graph.optimize(s.max_iterations, s.relative_error_tol, initial=res.poses)
         return Solution(res.poses, res.iterations, res.initial_error, res.final_error, res.loop_weights)
+
+    def _rebuild_loops(self, keep: set[int]) -> None:
+        """The graph again with the loop candidates ``keep`` as its searched loops (injected ones stay)."""
+        if keep == set(self._cand_rec):
+            return
+        old = self.graph
+        pg = PoseGraph(self.cfg.loops.kernel, self.cfg.loops.kernel_scale, old.robust_kinds)
+        for k in range(old.n_nodes):
+            pg.add_node(self._est[k])
+        cand_of = {id(r): q for q, r in self._cand_rec.items()}
+        new_rec: dict[int, FactorRecord] = {}
+        moved: dict[int, FactorRecord] = {}
+        for r in old.records:
+            q = cand_of.get(id(r))
+            if q is not None and q not in keep:
+                continue
+            moved[id(r)] = nr = pg.add(r.kind, r.i, r.j, r.measured, r.covariance)
+            if q is not None:
+                new_rec[q] = nr
+        for q in sorted(keep - set(new_rec)):
+            c = self.candidates[q]
+            new_rec[q] = pg.add("loop", c.i, c.k, c.z, c.cov)
+        self._cand_rec = new_rec
+        self.injected_records = [moved[id(r)] for r in self.injected_records]
+        self.loop_records = [new_rec[q] for q in sorted(new_rec)]
+        self.graph = pg
 
     def details(self, solution: "Solution") -> dict:
         """The back-end's entries of summary.json: graph size, loop closures, registration failures."""
@@ -273,11 +366,16 @@ class GraphBuilder:
         return {
             "nodes": int(pg.n_nodes),
             "factors": pg.counts(),
-            "loop_closures_tried": int(self.loops_tried),
+            "loop_closures_tried": int(self.loops_tried + self.loop_search.tried),
             "loop_closures_injected": int(self.loops_injected),
             "loop_closures_accepted": accepted,
             # rejected = matches that failed a test (no factor) + factors the robust kernel switched off
-            "loop_closures_rejected": int(self.loops_tried - self.loops_added + (n_loops - accepted)),
+            "loop_closures_rejected": int(self.loops_tried + self.loop_search.tried - self.loops_added
+                                          + (n_loops - accepted)),
+            "loop_candidates": len(self.candidates),
+            "loop_closures_pruned": int(self.loops_pruned),
+            "loop_search": {"target_searches": self.loop_search.queries,
+                            "nodes_scored": self.loop_search.evaluations, "time_s": self.timings["loop"]},
             "loop_closures_downweighted": int(n_loops - accepted),
             "loop_weights": [float(w) for w in solution.loop_weights],
             "injected_loop_weights": [float(pg.factor_weight(r, solution.poses)) for r in self.injected_records],
@@ -293,6 +391,13 @@ class GraphBuilder:
         re-optimise with its own kernel), information = covariance^-1."""
         return [(r.i, r.j, tuple(float(v) for v in r.measured), np.linalg.inv(r.covariance))
                 for r in self.graph.records if r.kind != "prior"]
+
+
+def _chi2(rec: FactorRecord, poses: np.ndarray) -> float:
+    """Squared whitened residual of a between factor at ``poses``."""
+    z = between(poses[rec.i], poses[rec.j])
+    e = np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*rec.measured).between(gtsam.Pose2(*z))))
+    return float(e @ np.linalg.solve(rec.covariance, e))
 
 
 @dataclasses.dataclass

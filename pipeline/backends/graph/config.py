@@ -130,8 +130,32 @@ class InjectedLoop(_Section):
 
 
 class LoopsConfig(_Section):
-    """Loop closures (``graph.loops``)."""
+    """Loop closures (``graph.loops``): ``search`` picks the front-end (``graph.loops`` module docstring)."""
     enabled: bool = True
+    # bnb: the last query_distance_m of submaps against every old submap in reach, branch and bound over
+    # grid stacks, window from the odometry uncertainty; local_map: the first generation's search.
+    search: Literal["bnb", "local_map"] = "bnb"
+    query_distance_m: float = Field(5.0, gt=0.0)
+    target_span_m: float = Field(2.5, ge=0.0)                  # neighbours of a target submap within this path
+    grid_cell_m: float = Field(0.1, gt=0.0)                    # branch-and-bound lattice cell
+    bnb_depth: int = Field(7, ge=0, le=12)
+    max_filter_cells: int = Field(3, ge=1)
+    min_score: float = Field(0.6, gt=0.0, le=1.0)              # lattice score in [0, 1]
+    window_sigmas: float = Field(3.0, gt=0.0)                  # window = this many odometry sigmas
+    min_window_xy_m: float = Field(0.3, ge=0.0)
+    max_window_xy_m: float = Field(5.0, gt=0.0)
+    min_window_yaw_rad: float = Field(0.06, ge=0.0)
+    max_window_yaw_rad: float = Field(1.0, gt=0.0)
+    # A candidate whose chi-square distance from the odometry chain's prediction (both covariances) exceeds
+    # this is not added (None = no gate).
+    odometry_gate_chi2: Optional[float] = Field(11.34, gt=0.0)
+    # Pairwise consistency (PCM): two loops agree when their cycle through the odometry is within this
+    # chi-square (3 dof); only the largest agreeing set enters the graph, once it holds min_consistent.
+    consistency_chi2: float = Field(11.34, gt=0.0)
+    min_consistent: int = Field(2, ge=1)
+    # At the solution, loops whose squared whitened residual exceeds this are dropped, solve again (None = no).
+    prune_chi2: Optional[float] = Field(11.34, gt=0.0)
+    # --- local_map search (first generation) ---
     search_radius_m: float = Field(4.0, ge=0.0)                # old submaps within this of the estimate
     min_separation_m: float = Field(8.0, ge=0.0)               # ... and at least this much path ago
     window_xy_m: float = Field(2.0, ge=0.0)                    # largest search window
