@@ -143,12 +143,72 @@ def inspect(log: Path = typer.Argument(..., help="Any supported log."),
 
 @app.command()
 def evaluate(output: Path = typer.Argument(..., help="A folder written by `sonarslam map`."),
-             truth: Path = typer.Option(..., "--truth", help="The recording with ground truth (simulated .mcap).")):
-    """Score a mapping output against ground truth: writes OUTPUT/metrics.json."""
+             truth: Optional[Path] = typer.Option(None, "--truth",
+                                                  help="The recording with ground truth (simulated .mcap)."),
+             relations: Optional[Path] = typer.Option(
+                 None, "--relations", help="A Kuemmerle relation file (t1 t2 dx dy dz droll dpitch dyaw per line): "
+                 "mean translational / rotational relation error. For a graph run (summary.json with anchors) "
+                 "also the per-submap yaw error, and loop precision / recall whenever summary.json lists its "
+                 "loops, against the reference solved from the same file."),
+             log: Optional[Path] = typer.Option(
+                 None, "--log", help="With --relations: the log the map was made from; its odometry links the "
+                 "reference's components into one frame (else each component is its own frame and loops "
+                 "across two are unscored) and gives the raw odometry's per-submap yaw error."),
+             as_json: bool = typer.Option(False, "--json", help="Print the metrics as JSON instead of a table.")):
+    """Score a mapping output against ground truth and / or a relation file: writes OUTPUT/metrics.json."""
     with _errors():
+        if truth is None and relations is None:
+            raise CliError("evaluate needs --truth RECORDING or --relations FILE (or both)")
+        if log is not None and relations is None:
+            raise CliError("--log is used with --relations only")
         from sonarslam.pipeline.evaluate import evaluate_output
-        m = evaluate_output(output, truth)
-    console.print_json(data=m)
+        from sonarslam.pipeline.outputs import json_text
+        m = evaluate_output(output, truth, relations, log)
+    if as_json:
+        typer.echo(json_text(m), nl=False)
+        return
+    Console().print(_metrics_table(m, output))
+
+
+def _metrics_table(m: dict, output: Path) -> Table:
+    """The headline figures of metrics.json as a two-column table."""
+    from rich.markup import escape
+    table = Table(title=escape(f"sonarslam evaluate: {output}"))
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+
+    def row(name: str, v, fmt: str = "{:.4f}") -> None:
+        table.add_row(escape(name), "-" if v is None or (isinstance(v, float) and v != v) else fmt.format(v))
+    if "ate_rmse_m" in m:
+        row("ATE RMSE [m]", m["ate_rmse_m"])
+        row("RPE 1 m, translation [m]", m.get("rpe_1m", {}).get("trans_rmse_m"))
+        if "f1" in m:
+            row("map F1", m["f1"], "{:.3f}")
+    if "relations" in m:
+        r = m["relations"]
+        row("relation error, translation mean [m]", r["trans_mean_m"])
+        row("relation error, translation std [m]", r["trans_std_m"])
+        row("relation error, rotation mean [deg]", r["rot_mean_deg"], "{:.3f}")
+        row("relation error, rotation std [deg]", r["rot_std_deg"], "{:.3f}")
+        table.add_row("relations scored / outside the trajectory", f"{r['n']} / {r['n_outside']}")
+    if "reference" in m:
+        ref = m["reference"]
+        table.add_row("reference: components / bridges", f"{ref['components']} / {ref['bridges']}")
+        row("reference: own relation error [m]", ref["self_relation_error"]["trans_mean_m"])
+    if "submap_yaw" in m:
+        y = m["submap_yaw"]
+        row("per-submap yaw error, optimised, median [deg]", y["optimised"]["median_deg"], "{:.2f}")
+        row("per-submap yaw error, optimised, p90 [deg]", y["optimised"]["p90_deg"], "{:.2f}")
+        if "odometry" in y:
+            row("per-submap yaw error, odometry, median [deg]", y["odometry"]["median_deg"], "{:.2f}")
+            row("per-submap yaw error, odometry, p90 [deg]", y["odometry"]["p90_deg"], "{:.2f}")
+    if "loops" in m:
+        lp = m["loops"]
+        table.add_row("loops: built / accepted / unscored", f"{lp['loops']} / {lp['accepted']} / {lp['unscored']}")
+        row("loop precision (true accepted / scored accepted)", lp["precision"], "{:.3f}")
+        row("loop recall (overlapping pairs found)", lp["recall"], "{:.3f}")
+        table.add_row("overlapping submap pairs", str(lp["overlapping_pairs"]))
+    return table
 
 
 @app.command()

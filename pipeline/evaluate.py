@@ -1,5 +1,7 @@
 """Score a mapping result against ground truth: trajectory (ATE after SE(2) alignment, RPE) and,
-for simulated runs whose recording carries its world, the map against the ground-truth raster."""
+for simulated runs whose recording carries its world, the map against the ground-truth raster; and / or
+against a Kuemmerle relation file: the relation error, and for graph back-end runs the per-submap yaw
+error and loop precision / recall against the reference solved from the relations."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -41,18 +43,70 @@ def evaluate_arrays(truth: Recording, t: np.ndarray, poses: np.ndarray, occ: Opt
     return out
 
 
-def evaluate_output(out_dir: str | Path, truth_path: str | Path) -> dict[str, Any]:
-    """Read OUT/trajectory.tum and OUT/map.yaml, score them against the recording, write OUT/metrics.json."""
+def evaluate_relations(t: np.ndarray, poses: np.ndarray, relations_path: str | Path,
+                       summary: Optional[dict] = None, log_path: Optional[str | Path] = None,
+                       source: str = "summary.json") -> dict[str, Any]:
+    """Relation error (Kuemmerle) of a trajectory against a relation file and, when the run's summary holds
+    the graph back-end's anchors (and loops), the per-submap yaw error (and loop precision / recall)
+    against the reference solved from the same file (``evaluation.reference``; ``log_path``: the recording
+    whose odometry links the reference's components). Keys: ``relations``, and ``reference``,
+    ``submap_yaw``, ``loops`` where they apply."""
+    from sonarslam.evaluation.relations import load_relations, relation_errors
+    rel = load_relations(relations_path)
+    out: dict[str, Any] = {"relations": relation_errors(rel, t, poses).as_dict()}
+    details = (summary or {}).get("backend_details")
+    if not (isinstance(details, dict) and "anchor_t" in details) and log_path is None:
+        return out
+    from sonarslam.evaluation.loops import score_loops, submap_yaw_errors
+    from sonarslam.evaluation.reference import reference_summary, solve_reference
+    odo = load_recording(log_path) if log_path is not None else None
+    ref = solve_reference(rel, odo.odom_t if odo else None, odo.odom_pose if odo else None)
+    out["reference"] = reference_summary(ref, rel)
+    if isinstance(details, dict) and "anchor_t" in details:
+        out["submap_yaw"] = submap_yaw_errors(details, ref, source)
+        if "loops" in details:
+            out["loops"] = score_loops(details, ref, source=source)
+    return out
+
+
+def evaluate_output(out_dir: str | Path, truth_path: Optional[str | Path] = None,
+                    relations_path: Optional[str | Path] = None,
+                    log_path: Optional[str | Path] = None) -> dict[str, Any]:
+    """Score OUT/trajectory.tum (and OUT/map.yaml) against a recording with ground truth (``truth_path``)
+    and / or a relation file (``relations_path``, see ``evaluate_relations``); write OUT/metrics.json."""
     out = Path(out_dir)
+    if truth_path is None and relations_path is None:
+        raise RecordingError("evaluate needs ground truth (--truth) or a relation file (--relations), or both")
+    if not out.is_dir():
+        raise RecordingError(f"{out}: not a folder (give the output folder of `sonarslam map`)")
     if not (out / "trajectory.tum").exists():
         raise RecordingError(f"{out}: no trajectory.tum (is this a folder written by `sonarslam map`?)")
     t, poses = read_tum(out / "trajectory.tum")
-    truth = load_recording(truth_path)
-    occ = off = cell = None
-    if (out / "map.yaml").exists():
-        occ, cell, origin = load_map_server(out / "map.yaml")
-        off = (int(round(origin[0] / cell)), int(round(origin[1] / cell)))
-    m = evaluate_arrays(truth, t, poses, occ, off, cell)
-    m["truth"] = str(truth_path)
+    m: dict[str, Any] = {}
+    if truth_path is not None:
+        truth = load_recording(truth_path)
+        occ = off = cell = None
+        if (out / "map.yaml").exists():
+            occ, cell, origin = load_map_server(out / "map.yaml")
+            off = (int(round(origin[0] / cell)), int(round(origin[1] / cell)))
+        m.update(evaluate_arrays(truth, t, poses, occ, off, cell))
+        m["truth"] = str(truth_path)
+    if relations_path is not None:
+        summary = _read_summary(out / "summary.json")
+        m.update(evaluate_relations(t, poses, relations_path, summary, log_path, str(out / "summary.json")))
     write_json(out / "metrics.json", m)
     return m
+
+
+def _read_summary(path: Path) -> Optional[dict]:
+    """OUT/summary.json, or None when there is none (a trajectory alone can still be scored)."""
+    import json
+    if not path.exists():
+        return None
+    try:
+        s = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RecordingError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(s, dict):
+        raise RecordingError(f"{path}: must hold a JSON object, got {type(s).__name__}")
+    return s

@@ -105,3 +105,105 @@ def test_real_intel_relations_parse():
     rel = load_relations(dataset_path("freiburg", "intel", "intel.relations"))
     assert len(rel) == 2984                  # README.txt of the Freiburg folder
     assert int(np.sum(rel.t2 < rel.t1)) == 6
+
+
+# --- `sonarslam evaluate OUT --relations FILE` on hand-made output folders -----------------------------
+
+def _output_folder(tmp_path, t, poses, details=None):
+    import json
+    from sonarslam.pipeline.outputs import write_tum
+    out = tmp_path / "out"
+    out.mkdir()
+    write_tum(out / "trajectory.tum", t, poses)
+    summary = {"backend": "graph" if details else "odometry", **({"backend_details": details} if details else {})}
+    (out / "summary.json").write_text(json.dumps(summary))
+    return out
+
+
+def test_cli_evaluate_relations_hand_computed(tmp_path):
+    import json
+    from typer.testing import CliRunner
+    from sonarslam.pipeline.cli import app
+    # the estimate is the hand-made T_EST / P_EST; relation A as in test_relation_error_hand_computed
+    # (0.1 m, 0.1 rad off), relation B exact: mean 0.05 m, 2.8648 deg
+    out = _output_folder(tmp_path, T_EST, P_EST)
+    rel = tmp_path / "hand.relations"
+    rel.write_text(f"0.5 1.5 {math.sqrt(0.5)!r} 0.1 0 0 0 {math.pi / 2 - 0.1!r}\n0 2 1 1 0 0 0 {math.pi!r}\n")
+    r = CliRunner().invoke(app, ["evaluate", str(out), "--relations", str(rel)])
+    assert r.exit_code == 0, r.output
+    assert "relation error, translation mean [m]" in r.output and "0.0500" in r.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["relations"]["trans_mean_m"] == pytest.approx(0.05, abs=1e-9)
+    assert m["relations"]["rot_mean_deg"] == pytest.approx(math.degrees(0.05), abs=1e-6)
+    assert m["relations"]["n"] == 2 and "loops" not in m and "reference" not in m
+    r = CliRunner().invoke(app, ["evaluate", str(out), "--relations", str(rel), "--json"])
+    assert r.exit_code == 0 and json.loads(r.output)["relations"]["n"] == 2
+
+
+def test_cli_evaluate_relations_with_graph_extras(tmp_path):
+    """A summary with anchors and loops gets the per-submap yaw error and loop precision / recall."""
+    import json
+    from typer.testing import CliRunner
+    from sonarslam.pipeline.cli import app
+    from sonarslam.pipeline.recording import between
+    t = np.arange(0.0, 20.01, 0.5)
+    poses = np.c_[0.2 * t, np.zeros_like(t), np.zeros_like(t)]       # straight line at 0.2 m/s
+    lines = [f"{float(t[k])!r} {float(t[k + 1])!r} 0.1 0 0 0 0 0" for k in range(len(t) - 1)]
+    rel = tmp_path / "line.relations"
+    rel.write_text("\n".join(lines) + "\n")
+    at = np.array([0.0, 5.0, 10.0, 15.0])
+    ap = np.c_[0.2 * at, np.zeros(4), np.zeros(4)]
+    loops = [{"i": 0, "j": 3, "t_i": 0.0, "t_j": 15.0, "measured": between(ap[0], ap[3]).tolist(),
+              "accepted": True, "weight": 1.0}]
+    out = _output_folder(tmp_path, t, poses,
+                         {"anchor_t": at.tolist(), "anchor_poses": ap.tolist(), "loops": loops})
+    r = CliRunner().invoke(app, ["evaluate", str(out), "--relations", str(rel)])
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["relations"]["trans_mean_m"] == pytest.approx(0.0, abs=1e-9)
+    assert m["reference"]["components"] == 1 and m["submap_yaw"]["optimised"]["median_deg"] == pytest.approx(0.0)
+    assert m["loops"]["precision"] == 1.0 and m["loops"]["true_accepted"] == 1
+    # a line never revisits a place: no overlapping pair, recall undefined (null in JSON)
+    assert m["loops"]["overlapping_pairs"] == 0 and m["loops"]["recall"] is None
+
+
+@pytest.mark.parametrize("args, needle", [
+    ([], "evaluate needs --truth RECORDING or --relations FILE"),
+    (["--relations", "{bad}"], "line 1 of {bad}: a relation needs 8 columns"),
+    (["--relations", "{missing}"], "relation file {missing} does not exist"),
+    (["--truth", "{bad}", "--log", "{bad}"], "--log is used with --relations only"),
+])
+def test_cli_evaluate_bad_input_one_line_exit_2(tmp_path, args, needle):
+    from typer.testing import CliRunner
+    from sonarslam.pipeline.cli import app
+    out = _output_folder(tmp_path, T_EST, P_EST)
+    bad, missing = tmp_path / "bad.relations", tmp_path / "nope.relations"
+    bad.write_text("1 2 3\n")
+    fill = {"bad": str(bad), "missing": str(missing)}
+    r = CliRunner().invoke(app, ["evaluate", str(out)] + [a.format(**fill) for a in args])
+    assert r.exit_code == 2
+    text = " ".join(r.output.split())
+    assert needle.format(**fill) in text and "Traceback" not in r.output
+    assert not (out / "metrics.json").exists()
+
+
+def test_cli_evaluate_truth_and_relations_together(tmp_path, small_recording):
+    import json
+    from typer.testing import CliRunner
+    from sonarslam.pipeline.cli import app
+    from sonarslam.pipeline.mcap_io import write_recording
+    from sonarslam.pipeline.recording import between
+    rec = small_recording
+    write_recording(rec, tmp_path / "run.mcap")
+    out = _output_folder(tmp_path, rec.odom_t, rec.odom_pose)
+    k = np.arange(0, len(rec.truth_t) - 20, 20)
+    z = between(rec.truth_pose[k], rec.truth_pose[k + 20])
+    rel = tmp_path / "truth.relations"
+    rows = np.c_[rec.truth_t[k], rec.truth_t[k + 20], z[:, :2], np.zeros((len(k), 3)), z[:, 2]]
+    rel.write_text("".join(" ".join(repr(float(v)) for v in row) + "\n" for row in rows))
+    r = CliRunner().invoke(app, ["evaluate", str(out), "--truth", str(tmp_path / "run.mcap"),
+                                 "--relations", str(rel)])
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "metrics.json").read_text())
+    # odometry = truth + a constant offset (conftest): ATE about 0 after alignment, relation error about 0
+    assert m["ate_rmse_m"] < 1e-3 and m["relations"]["trans_mean_m"] < 1e-3 and m["relations"]["n"] == len(k)
