@@ -117,6 +117,14 @@ def test_relation_samples_from_odometry_and_path_limit():
     assert s.path_m[0] == pytest.approx(2.0) and s.rot_rad[0] == pytest.approx(0.0)
 
 
-def test_freiburg_leave_one_out_runs():
+def test_freiburg_leave_one_out_runs(capsys):
+    import json
     root = dataset_path("freiburg").parent
-    assert main(["--datasets", str(root)]) == 0
+    assert main(["--datasets", str(root), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert [f["held_out"] for f in rep["folds"]] == ["intel", "aces", "fr079"]
+    # measured 2026-12-16: the fold fits hold 87-98 % of the held-out relations within the 95 % bound,
+    # today's defaults 23-43 %
+    for f in rep["folds"]:
+        assert f["scores"]["fold_fit"]["within_95"] > 0.8 and f["scores"]["defaults"]["within_95"] < 0.6, f
+    assert main(["--datasets", str(root), "--max-path-m", "0"]) == 2
