@@ -19,7 +19,10 @@ floors >= 1e-5 (m, rad).
 Leave one log out: for each log, the model is fitted on the others and scored on it by the normalised
 error NEES = e^T Sigma^-1 e (3 degrees of freedom; mean 3 and 95 % within 7.815 when the model is right),
 next to the fit on all logs (in-sample for the held-out log), the current defaults (``OdometryNoise()``) and
-the values fitted on intel in evaluation/suites/real.yaml.
+the values fitted on intel in evaluation/suites/real.yaml. Beside it, the systematic heading drift
+(``yaw_drift``, deg per metre of path) of each log and the one fitted on the others: the noise model takes
+errors as zero-mean, so a drift shows up as variance there. ``folds`` is the generic leave-one-out loop
+(any fit, any score) for other numbers fitted to logs.
 
 ``python -m sonarslam.evaluation.loo`` prints the table for the Freiburg logs (intel, aces, fr079 under
 the datasets root: ``--datasets``, ``$SONARSLAM_DATASETS`` or ../shared/datasets).
@@ -162,27 +165,49 @@ def nees_stats(samples: OdometrySamples, noise: OdometryNoise) -> dict:
             "nll_mean": float(nll.mean())}
 
 
+def yaw_drift(samples: OdometrySamples | Sequence[OdometrySamples]) -> float:
+    """The systematic heading drift [rad per metre of path] of the odometry: the least-squares slope
+    through 0 of the yaw error (odometry minus relation) against the path. Not part of the noise model
+    (which takes every error as zero-mean); reported so a drift that differs per log is seen."""
+    s = _concat([samples] if isinstance(samples, OdometrySamples) else list(samples))
+    d = s.path_m
+    if not np.any(d > 0):
+        return float("nan")
+    return float(np.sum(wrap_angle(s.error[:, 2]) * d) / np.sum(d * d))
+
+
+def folds(items: Sequence, fit, score, baselines: Optional[dict] = None) -> list[dict]:
+    """Generic leave-one-out over ``items`` (one per log): for each, ``fit(the others)`` and
+    ``score(item, model)`` for that fold's model, the model fitted on all items, and each baseline model.
+    Returns one dict per item: ``{"held_out": index, "fit": model, "scores": {name: score}}``."""
+    if len(items) < 2:
+        raise LooError(f"leave-one-out needs at least 2 logs, got {len(items)}")
+    all_fit = fit(list(items))
+    out = []
+    for k, held in enumerate(items):
+        model = fit([x for i, x in enumerate(items) if i != k])
+        scores = {"fold_fit": score(held, model), "all_logs_fit": score(held, all_fit)}
+        scores.update({name: score(held, m) for name, m in (baselines or {}).items()})
+        out.append({"held_out": k, "fit": model, "scores": scores})
+    return out
+
+
 def leave_one_out(logs: Sequence[OdometrySamples]) -> dict:
     """Per held-out log: the fit on the others and the NEES statistics on it of that fit, the fit on all
     logs, the defaults and real.yaml's intel fit; plus each log's own fit."""
-    if len(logs) < 2:
-        raise LooError(f"leave-one-out needs at least 2 logs, got {len(logs)}")
     names = [s.name for s in logs]
     if len(set(names)) != len(names):
         raise LooError(f"log names must be unique, got {names}")
-    all_fit = fit_noise(logs)
-    folds = []
-    for k, held in enumerate(logs):
-        fold_fit = fit_noise([s for i, s in enumerate(logs) if i != k])
-        folds.append({
-            "held_out": held.name, "n": len(held),
-            "fit": asdict(fold_fit),
-            "scores": {"fold_fit": nees_stats(held, fold_fit), "all_logs_fit": nees_stats(held, all_fit),
-                       "defaults": nees_stats(held, OdometryNoise()),
-                       "real_yaml_intel": nees_stats(held, REAL_YAML_INTEL)},
-        })
-    return {"all_logs_fit": asdict(all_fit),
-            "own_fit": {s.name: asdict(fit_noise(s)) for s in logs}, "folds": folds,
+    base = {"defaults": OdometryNoise(), "real_yaml_intel": REAL_YAML_INTEL}
+    noise = folds(logs, fit_noise, nees_stats, base)
+    drift = folds(logs, yaw_drift, lambda held, b: {"own": yaw_drift(held), "model": b})
+    out_folds = [{"held_out": logs[f["held_out"]].name, "n": len(logs[f["held_out"]]), "fit": asdict(f["fit"]),
+                  "scores": f["scores"],
+                  "yaw_drift_rad_per_m": {"held_out_own": d["scores"]["fold_fit"]["own"],
+                                          "fitted_on_others": d["fit"]}}
+                 for f, d in zip(noise, drift)]
+    return {"all_logs_fit": asdict(fit_noise(logs)),
+            "own_fit": {s.name: asdict(fit_noise(s)) for s in logs}, "folds": out_folds,
             "defaults": asdict(OdometryNoise()), "real_yaml_intel": asdict(REAL_YAML_INTEL)}
 
 
@@ -232,6 +257,12 @@ def format_report(rep: dict) -> str:
             s = f["scores"][key]
             cells.append(f"{s['nees_mean']:.2f} / {s['within_95']:.3f} / {s['nll_mean']:.2f}")
         lines.append(f"{f['held_out']:<10}{f['n']:>6}" + "".join(f"{c:>28}" for c in cells))
+    lines += ["", "systematic heading drift (odometry minus relation, LS slope on path) [deg/m]: not in the model",
+              f"{'log':<10}{'own':>10}{'fitted on the others':>24}"]
+    for f in rep["folds"]:
+        d = f["yaw_drift_rad_per_m"]
+        lines.append(f"{f['held_out']:<10}{math.degrees(d['held_out_own']):>10.3f}"
+                     f"{math.degrees(d['fitted_on_others']):>24.3f}")
     return "\n".join(lines) + "\n"
 
 
@@ -262,5 +293,5 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["LooError", "OdometrySamples", "fit_noise", "format_report", "freiburg_samples", "leave_one_out",
-           "nees_stats", "relation_samples"]
+__all__ = ["LooError", "OdometrySamples", "fit_noise", "folds", "format_report", "freiburg_samples",
+           "leave_one_out", "nees_stats", "relation_samples", "yaw_drift"]

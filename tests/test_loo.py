@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from sonarslam.evaluation.loo import (CHI2_95_3DOF, LooError, OdometrySamples, fit_noise, format_report,
-                                      leave_one_out, main, nees_stats, relation_samples)
+from sonarslam.evaluation.loo import (CHI2_95_3DOF, LooError, OdometrySamples, fit_noise, folds, format_report,
+                                      leave_one_out, main, nees_stats, relation_samples, yaw_drift)
 from sonarslam.evaluation.relations import Relations
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.pipeline.recording import between, compose
@@ -102,6 +102,26 @@ def test_leave_one_out_report_on_simulated_logs():
     assert "without a" in text and "all logs" in text and "held out" in text
     with pytest.raises(LooError, match="at least 2 logs"):
         leave_one_out(logs[:1])
+
+
+def test_yaw_drift_recovers_an_injected_drift(sim):
+    # 2 deg per metre of path added to every yaw error; the zero-mean noise leaves the slope within 0.1 deg/m
+    drift = math.radians(2.0)
+    e = sim.error.copy()
+    e[:, 2] += drift * sim.path_m
+    got = yaw_drift(OdometrySamples("drift", e, sim.path_m, sim.rot_rad))
+    assert math.degrees(got) == pytest.approx(2.0, abs=0.1)
+    assert abs(math.degrees(yaw_drift(sim))) < 0.1
+
+
+def test_generic_folds_hand_made():
+    # fit = mean of the others' numbers, score = held-out minus model: hand-computable
+    items = [1.0, 2.0, 6.0]
+    f = folds(items, lambda xs: sum(xs) / len(xs), lambda x, m: x - m, {"zero": 0.0})
+    assert [r["fit"] for r in f] == [4.0, 3.5, 1.5]
+    assert [r["scores"]["fold_fit"] for r in f] == [-3.0, -1.5, 4.5]
+    assert [r["scores"]["all_logs_fit"] for r in f] == [-2.0, -1.0, 3.0]
+    assert [r["scores"]["zero"] for r in f] == items
 
 
 def test_relation_samples_from_odometry_and_path_limit():
