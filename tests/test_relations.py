@@ -207,3 +207,23 @@ def test_cli_evaluate_truth_and_relations_together(tmp_path, small_recording):
     m = json.loads((out / "metrics.json").read_text())
     # odometry = truth + a constant offset (conftest): ATE about 0 after alignment, relation error about 0
     assert m["ate_rmse_m"] < 1e-3 and m["relations"]["trans_mean_m"] < 1e-3 and m["relations"]["n"] == len(k)
+
+
+def test_cli_evaluate_broken_summary_contract_exit_2(tmp_path):
+    from typer.testing import CliRunner
+    from sonarslam.pipeline.cli import app
+    t = np.arange(0.0, 10.01, 0.5)
+    poses = np.c_[0.2 * t, np.zeros_like(t), np.zeros_like(t)]
+    rel = tmp_path / "line.relations"
+    rel.write_text("".join(f"{float(t[k])!r} {float(t[k + 1])!r} 0.1 0 0 0 0 0\n" for k in range(len(t) - 1)))
+    loops = [{"i": 0, "j": 1, "t_i": 0.0, "t_j": 5.0, "measured": [1.0, 0.0, 0.0], "accepted": True}]  # no weight
+    out = _output_folder(tmp_path, t, poses, {"anchor_t": [0.0, 5.0], "anchor_poses": [[0, 0, 0], [1, 0, 0]],
+                                              "loops": loops})
+    r = CliRunner().invoke(app, ["evaluate", str(out), "--relations", str(rel)])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    assert "summary.json: backend_details.loops[0] has no weight" in " ".join(r.output.split())
+    (out / "summary.json").write_text("{not json")
+    r = CliRunner().invoke(app, ["evaluate", str(out), "--relations", str(rel)])
+    assert r.exit_code == 2 and "summary.json: not valid JSON" in " ".join(r.output.split())
+    r = CliRunner().invoke(app, ["evaluate", str(tmp_path / "nope"), "--relations", str(rel)])
+    assert r.exit_code == 2 and "not a folder" in r.output
