@@ -54,7 +54,8 @@ def evaluate_relations(t: np.ndarray, poses: np.ndarray, relations_path: str | P
     from sonarslam.evaluation.relations import load_relations, relation_errors
     rel = load_relations(relations_path)
     out: dict[str, Any] = {"relations": relation_errors(rel, t, poses).as_dict()}
-    details = (summary or {}).get("backend_details")
+    summary = summary or {}
+    details = summary.get("backend_details", summary.get("backend"))   # see evaluation.loops.backend_details
     if not (isinstance(details, dict) and "anchor_t" in details) and log_path is None:
         return out
     from sonarslam.evaluation.loops import score_loops, submap_yaw_errors

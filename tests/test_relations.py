@@ -207,6 +207,13 @@ def test_cli_evaluate_truth_and_relations_together(tmp_path, small_recording):
     m = json.loads((out / "metrics.json").read_text())
     # odometry = truth + a constant offset (conftest): ATE about 0 after alignment, relation error about 0
     assert m["ate_rmse_m"] < 1e-3 and m["relations"]["trans_mean_m"] < 1e-3 and m["relations"]["n"] == len(k)
+    assert "reference" not in m            # no anchors in the summary and no --log: no reference solved
+    # --log: the reference is solved with the log's odometry (one component here: nothing to bridge)
+    r = CliRunner().invoke(app, ["evaluate", str(out), "--relations", str(rel), "--log", str(tmp_path / "run.mcap")])
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert "ate_rmse_m" not in m and m["reference"]["components"] == 1 and m["reference"]["bridges"] == 0
+    assert m["reference"]["self_relation_error"]["trans_mean_m"] < 1e-6
 
 
 def test_cli_evaluate_broken_summary_contract_exit_2(tmp_path):
