@@ -9,6 +9,12 @@ Kinds (``KINDS``): prior, odometry, sequential (scan-to-map), line, loop, and sp
 submap matched to the submap that holds the same isolated objects; robust in the graph back-end).
 A prior holds the first node (GTSAM needs a gauge; without it the system is singular).
 
+Odometry calibration (``factors.calibration``, optional): ``enable_calibration`` adds one calibration
+Vector c = (heading drift [rad/m], distance scale, rotation scale) with its weak prior, and
+``add_calibrated_odometry`` an odometry factor (kind ``odometry``) whose measurement is the segment's
+odometry under c, so that c is estimated jointly with the poses (``OptimizeResult.calibration``).
+Without ``enable_calibration`` nothing changes.
+
 Two ways to optimise:
 - ``optimize()``: batch Levenberg-Marquardt (or GNC-LM) over the whole graph;
 - ``Isam2Session``: incremental, factors and nodes added in time order, one ISAM2 update per node.
@@ -20,6 +26,9 @@ from typing import Literal, Optional
 
 import gtsam
 import numpy as np
+
+from .calibration import (CALIBRATION_DIM, CalibrationPrior, OdometrySegments, calibrated_increments,
+                          calibrated_odometry_factor, calibration_key, calibration_prior_factor)
 
 KINDS = ("prior", "odometry", "sequential", "line", "loop", "sparse")
 
@@ -33,6 +42,7 @@ class FactorRecord:
     covariance: np.ndarray      # (3, 3) in GTSAM's tangent space of the measurement
     robust: bool = False
     index: int = -1             # index in the gtsam.NonlinearFactorGraph
+    segment: Optional[OdometrySegments] = None   # calibrated odometry: the segment (batch of one)
 
 
 @dataclass
@@ -43,6 +53,7 @@ class OptimizeResult:
     final_error: float
     loop_weights: np.ndarray            # (L,) robust weight of each loop factor at the solution, in [0, 1]
     info: dict = field(default_factory=dict)
+    calibration: Optional[np.ndarray] = None   # (3,) optimised c when calibration is enabled
 
 
 def _pose2(p: np.ndarray) -> gtsam.Pose2:
@@ -73,6 +84,62 @@ class PoseGraph:
         self.initial = gtsam.Values()
         self.records: list[FactorRecord] = []
         self.n_nodes = 0
+        self.calibration_prior: Optional[CalibrationPrior] = None
+        self.calibration_prior_index = -1       # index of the calibration prior in ``graph``
+
+    @property
+    def calibrated(self) -> bool:
+        return self.calibration_prior is not None
+
+    @staticmethod
+    def calibration_key() -> int:
+        return calibration_key(0)
+
+    def enable_calibration(self, prior: CalibrationPrior = CalibrationPrior(),
+                           initial: Optional[np.ndarray] = None) -> int:
+        """Add the calibration variable (initial value ``initial`` (3,), default zero) and its zero-mean
+        prior ``prior``; returns its key. Once per graph."""
+        if self.calibrated:
+            raise ValueError("calibration is already enabled on this graph")
+        c0 = np.zeros(CALIBRATION_DIM) if initial is None else np.asarray(initial, dtype=float).reshape(-1)
+        if c0.shape != (CALIBRATION_DIM,) or not np.all(np.isfinite(c0)):
+            raise ValueError(f"initial calibration must be {CALIBRATION_DIM} finite numbers, got {c0}")
+        self.calibration_prior = prior
+        self.initial.insert(self.calibration_key(), c0)
+        self.calibration_prior_index = int(self.graph.size())
+        self.graph.add(self.calibration_prior_factor())
+        return self.calibration_key()
+
+    def calibration_prior_factor(self):
+        return calibration_prior_factor(self.calibration_key(), self.calibration_prior)
+
+    def add_calibrated_odometry(self, i: int, j: int, segment: OdometrySegments,
+                                covariance: np.ndarray) -> FactorRecord:
+        """An ``odometry`` factor between nodes i and j whose measurement is ``segment`` (a batch of one,
+        ``segments[k]``) under the calibration variable; ``measured`` holds the raw increment."""
+        if not self.calibrated:
+            raise ValueError("add_calibrated_odometry needs enable_calibration() first")
+        if len(segment) != 1:
+            raise ValueError(f"add_calibrated_odometry takes one segment, got {len(segment)}")
+        for n in (i, j):
+            if not 0 <= n < self.n_nodes:
+                raise ValueError(f"factor odometry refers to node {n}, but the graph has {self.n_nodes} nodes")
+        rec = FactorRecord("odometry", int(i), int(j), segment.z[0].copy(),
+                           np.asarray(covariance, dtype=float).copy(), robust=("odometry" in self.robust_kinds),
+                           segment=segment)
+        rec.index = int(self.graph.size())
+        self.graph.add(self.make_factor(rec))
+        self.records.append(rec)
+        return rec
+
+    def measured_at(self, rec: FactorRecord, calibration: Optional[np.ndarray]) -> np.ndarray:
+        """The relative pose (3,) factor ``rec`` measures: for a calibrated odometry factor, its segment
+        under ``calibration`` (yaw wrapped), else ``rec.measured`` (e.g. for a g2o export)."""
+        if rec.segment is None or calibration is None:
+            return rec.measured.copy()
+        z = calibrated_increments(rec.segment, calibration)[0]
+        z[2] = (z[2] + np.pi) % (2 * np.pi) - np.pi
+        return z
 
     @staticmethod
     def key(k: int) -> int:
@@ -98,6 +165,10 @@ class PoseGraph:
         return base
 
     def make_factor(self, rec: FactorRecord):
+        if rec.segment is not None:
+            return calibrated_odometry_factor(self.key(rec.i), self.key(rec.j), self.calibration_key(),
+                                              rec.segment, rec.covariance,
+                                              noise_model=self._noise(rec.covariance, rec.robust))
         if rec.kind == "prior":
             return gtsam.PriorFactorPose2(self.key(rec.i), _pose2(rec.measured), self._noise(rec.covariance, False))
         return gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j), _pose2(rec.measured),
@@ -136,10 +207,16 @@ class PoseGraph:
     def values_to_array(self, values: gtsam.Values) -> np.ndarray:
         return np.array([_arr(values.atPose2(self.key(k))) for k in range(self.n_nodes)])
 
+    def calibration_from(self, values: gtsam.Values) -> Optional[np.ndarray]:
+        """The calibration (3,) in ``values``, or None when calibration is not enabled."""
+        return np.asarray(values.atVector(self.calibration_key()), dtype=float).copy() if self.calibrated else None
+
     def optimize(self, max_iterations: int = 100, relative_error_tol: float = 1e-6,
-                 initial: Optional[np.ndarray] = None) -> OptimizeResult:
+                 initial: Optional[np.ndarray] = None,
+                 initial_calibration: Optional[np.ndarray] = None) -> OptimizeResult:
         """Batch Levenberg-Marquardt (GNC-LM when the loop kernel is ``gnc``) from the initial values
-        given to ``add_node`` or, if given, from ``initial`` (n_nodes, 3)."""
+        given to ``add_node`` or, if given, from ``initial`` (n_nodes, 3) (and ``initial_calibration``
+        (3,) when calibration is enabled; default: the value given to ``enable_calibration``)."""
         if self.n_nodes == 0:
             raise ValueError("cannot optimise an empty graph")
         start = self.initial
@@ -150,14 +227,26 @@ class PoseGraph:
             start = gtsam.Values()
             for k in range(self.n_nodes):
                 start.insert(self.key(k), _pose2(initial[k]))
+            if self.calibrated:
+                start.insert(self.calibration_key(), self.initial.atVector(self.calibration_key()))
+        if initial_calibration is not None:
+            if not self.calibrated:
+                raise ValueError("initial_calibration given but calibration is not enabled")
+            start = gtsam.Values(start)
+            start.update(self.calibration_key(), np.asarray(initial_calibration, dtype=float).reshape(-1))
         initial_error = float(self.graph.error(start))
-        if self.loop_kernel == "gnc":
+        if self.loop_kernel == "gnc" and self.calibrated:
+            values, info = self._gnc_calibrated(start, max_iterations, relative_error_tol)
+            iterations = -1
+        elif self.loop_kernel == "gnc":
             lm = gtsam.LevenbergMarquardtParams()
             lm.setMaxIterations(max_iterations)
             lm.setRelativeErrorTol(relative_error_tol)
             params = gtsam.GncLMParams(lm)
             params.setLossType(gtsam.GncLossType.TLS)
             known = [r.index for r in self.records if not r.robust]     # loops and lines are weighed
+            if self.calibrated:
+                known.append(self.calibration_prior_index)
             params.setKnownInliers(known)
             opt = gtsam.GncLMOptimizer(self.graph, start, params)
             values = opt.optimize()
@@ -175,7 +264,66 @@ class PoseGraph:
             info = {}
         poses = self.values_to_array(values)
         return OptimizeResult(poses, iterations, initial_error, float(self.graph.error(values)),
-                              self.loop_weights(poses), info)
+                              self.loop_weights(poses), info, self.calibration_from(values))
+
+    def _gnc_calibrated(self, start: gtsam.Values, max_iterations: int, relative_error_tol: float,
+                        rounds: int = 2) -> tuple[gtsam.Values, dict]:
+        """GNC with calibration. GTSAM's GNC clones factors and a Python CustomFactor cannot be cloned, so:
+        (0) a joint Levenberg-Marquardt with a Cauchy kernel (scale ``loop_kernel_scale``) on the robust
+        factors estimates the calibration (held at its initial value, GNC would see every loop of a
+        drifting odometry as an outlier: measured, 3 deg/m on the test course rejects all of them); then
+        ``rounds`` times: GNC-TLS over the graph with the calibration held fixed (calibrated odometry as
+        plain between factors of their segments under it), and a joint LM over the factors GNC kept
+        (robust ones of weight >= 0.5) that re-estimates the calibration."""
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setMaxIterations(max_iterations)
+        lm.setRelativeErrorTol(relative_error_tol)
+        cauchy = gtsam.NonlinearFactorGraph()
+        cauchy.add(self.calibration_prior_factor())
+        kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(self.loop_kernel_scale)
+        for rec in self.records:
+            f = self.make_factor(rec)
+            if rec.robust:
+                f = f.cloneWithNewNoiseModel(gtsam.noiseModel.Robust.Create(kernel, f.noiseModel())) \
+                    if rec.segment is None else self._robust_calibrated(rec, kernel)
+            cauchy.add(f)
+        values = gtsam.LevenbergMarquardtOptimizer(cauchy, start, lm).optimize()
+        known = [n for n, r in enumerate(self.records) if not r.robust]
+        weights = np.ones(len(self.records))
+        for _ in range(rounds):
+            c = values.atVector(self.calibration_key())
+            fixed = gtsam.NonlinearFactorGraph()
+            for rec in self.records:
+                if rec.segment is not None:
+                    fixed.add(gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j),
+                                                       _pose2(self.measured_at(rec, c)),
+                                                       self._noise(rec.covariance, rec.robust)))
+                else:
+                    fixed.add(self.make_factor(rec))
+            poses = gtsam.Values()
+            for k in range(self.n_nodes):
+                poses.insert(self.key(k), values.atPose2(self.key(k)))
+            params = gtsam.GncLMParams(lm)
+            params.setLossType(gtsam.GncLossType.TLS)
+            params.setKnownInliers(known)
+            opt = gtsam.GncLMOptimizer(fixed, poses, params)
+            solved = opt.optimize()
+            weights = np.asarray(opt.getWeights())
+            joint = gtsam.NonlinearFactorGraph()
+            joint.add(self.calibration_prior_factor())
+            for n, rec in enumerate(self.records):
+                if not rec.robust or weights[n] >= 0.5:
+                    joint.add(self.make_factor(rec))
+            solved.insert(self.calibration_key(), c)
+            values = gtsam.LevenbergMarquardtOptimizer(joint, solved, lm).optimize()
+        info = {"gnc_weights_loops": [float(weights[n]) for n, r in enumerate(self.records) if r.kind == "loop"],
+                "gnc_calibration_rounds": rounds}
+        return values, info
+
+    def _robust_calibrated(self, rec: FactorRecord, kernel):
+        base = gtsam.noiseModel.Gaussian.Covariance(0.5 * (rec.covariance + rec.covariance.T))
+        return calibrated_odometry_factor(self.key(rec.i), self.key(rec.j), self.calibration_key(), rec.segment,
+                                          rec.covariance, noise_model=gtsam.noiseModel.Robust.Create(kernel, base))
 
 
 class Isam2Session:
@@ -195,14 +343,19 @@ class Isam2Session:
         self._sent_nodes = 0
         self.updates = 0
         self.estimate: Optional[gtsam.Values] = None
+        self._sent_calibration = False
 
     def step(self, extra_updates: int = 0) -> np.ndarray:
         """Send the factors and nodes added since the last step; returns the current estimate (K, 3)."""
         pg = self.pg
         new_f = gtsam.NonlinearFactorGraph()
+        new_v = gtsam.Values()
+        if pg.calibrated and not self._sent_calibration:
+            new_f.add(pg.calibration_prior_factor())
+            new_v.insert(pg.calibration_key(), pg.initial.atVector(pg.calibration_key()))
+            self._sent_calibration = True
         for rec in pg.records[self._sent_factors:]:
             new_f.add(pg.make_factor(rec))
-        new_v = gtsam.Values()
         for k in range(self._sent_nodes, pg.n_nodes):
             # New nodes start where the latest estimate and the initial relative pose put them.
             new_v.insert(pg.key(k), pg.initial.atPose2(pg.key(k)))
@@ -214,3 +367,8 @@ class Isam2Session:
         self._sent_nodes = pg.n_nodes
         self.estimate = self.isam.calculateEstimate()
         return pg.values_to_array(self.estimate)
+
+    @property
+    def calibration(self) -> Optional[np.ndarray]:
+        """The current calibration estimate (3,), or None (not enabled, or no step yet)."""
+        return None if self.estimate is None else self.pg.calibration_from(self.estimate)
