@@ -28,7 +28,8 @@ import gtsam
 import numpy as np
 
 from .calibration import (CALIBRATION_DIM, CalibrationPrior, OdometrySegments, calibrated_increments,
-                          calibrated_odometry_factor, calibration_key, calibration_prior_factor)
+                          calibrated_odometry_factor, calibration_key, calibration_prior_factor,
+                          concatenate_segments, fit_calibration_relative)
 
 KINDS = ("prior", "odometry", "sequential", "line", "loop", "sparse")
 
@@ -213,10 +214,22 @@ class PoseGraph:
 
     def optimize(self, max_iterations: int = 100, relative_error_tol: float = 1e-6,
                  initial: Optional[np.ndarray] = None,
-                 initial_calibration: Optional[np.ndarray] = None) -> OptimizeResult:
+                 initial_calibration: Optional[np.ndarray] = None,
+                 calibration_solver: Literal["joint", "alternating", "reduced"] = "joint",
+                 max_calibration_rounds: int = 20, calibration_tol: float = 1e-3) -> OptimizeResult:
         """Batch Levenberg-Marquardt (GNC-LM when the loop kernel is ``gnc``) from the initial values
         given to ``add_node`` or, if given, from ``initial`` (n_nodes, 3) (and ``initial_calibration``
-        (3,) when calibration is enabled; default: the value given to ``enable_calibration``)."""
+        (3,) when calibration is enabled; default: the value given to ``enable_calibration``).
+
+        With calibration, ``calibration_solver``: ``joint`` optimises poses and calibration together
+        (calibrated odometry factors, Python callbacks); ``alternating`` repeats an LM over the poses with
+        the calibration fixed (plain C++ between factors) and ``fit_calibration_relative`` from the solved
+        poses (held fixed), until the calibration moves less than ``calibration_tol`` prior sigmas or
+        ``max_calibration_rounds``: the same optimum, cheaper per round, but linear convergence (poses and
+        calibration are strongly coupled); ``reduced``: the same pose solve, then one Gauss-Newton step of
+        the joint graph linearised at the solved poses, of which the calibration part is kept (at a pose
+        optimum it is the Newton step of the cost reduced to the calibration, the poses' response
+        included), rounds as ``alternating``. Ignored by GNC (see ``_gnc_calibrated``)."""
         if self.n_nodes == 0:
             raise ValueError("cannot optimise an empty graph")
         start = self.initial
@@ -235,9 +248,15 @@ class PoseGraph:
             start = gtsam.Values(start)
             start.update(self.calibration_key(), np.asarray(initial_calibration, dtype=float).reshape(-1))
         initial_error = float(self.graph.error(start))
+        if calibration_solver not in ("joint", "alternating", "reduced"):
+            raise ValueError(f"calibration_solver must be joint, alternating or reduced, got {calibration_solver!r}")
         if self.loop_kernel == "gnc" and self.calibrated:
             values, info = self._gnc_calibrated(start, max_iterations, relative_error_tol)
             iterations = -1
+        elif self.calibrated and calibration_solver != "joint":
+            values, iterations, info = self._alternating(start, max_iterations, relative_error_tol,
+                                                         max_calibration_rounds, calibration_tol,
+                                                         reduced=(calibration_solver == "reduced"))
         elif self.loop_kernel == "gnc":
             lm = gtsam.LevenbergMarquardtParams()
             lm.setMaxIterations(max_iterations)
@@ -266,6 +285,61 @@ class PoseGraph:
         return OptimizeResult(poses, iterations, initial_error, float(self.graph.error(values)),
                               self.loop_weights(poses), info, self.calibration_from(values))
 
+    def _fixed_calibration_graph(self, c: np.ndarray) -> gtsam.NonlinearFactorGraph:
+        """The factors of ``records`` (same order) with every calibrated odometry factor replaced by a
+        BetweenFactorPose2 of its segment under calibration ``c``."""
+        fixed = gtsam.NonlinearFactorGraph()
+        for rec in self.records:
+            if rec.segment is not None:
+                fixed.add(gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j), _pose2(self.measured_at(rec, c)),
+                                                   self._noise(rec.covariance, rec.robust)))
+            else:
+                fixed.add(self.make_factor(rec))
+        return fixed
+
+    def _poses_only(self, values: gtsam.Values) -> gtsam.Values:
+        out = gtsam.Values()
+        for k in range(self.n_nodes):
+            out.insert(self.key(k), values.atPose2(self.key(k)))
+        return out
+
+    def _alternating(self, start: gtsam.Values, max_iterations: int, relative_error_tol: float,
+                     max_rounds: int, tol: float, reduced: bool) -> tuple[gtsam.Values, int, dict]:
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setMaxIterations(max_iterations)
+        lm.setRelativeErrorTol(relative_error_tol)
+        cal_recs = [r for r in self.records if r.segment is not None]
+        segs = concatenate_segments([r.segment for r in cal_recs]) if cal_recs else None
+        covs = np.array([r.covariance for r in cal_recs])
+        sig = self.calibration_prior.sigmas()
+        c = np.asarray(start.atVector(self.calibration_key()), dtype=float)
+        poses = self._poses_only(start)
+        iterations, rounds, moved = 0, 0, np.inf
+        while rounds < max(1, max_rounds):
+            opt = gtsam.LevenbergMarquardtOptimizer(self._fixed_calibration_graph(c), poses, lm)
+            poses = opt.optimize()
+            iterations += int(opt.iterations())
+            rounds += 1
+            if segs is None:
+                break
+            if reduced:
+                joint = gtsam.Values(poses)
+                joint.insert(self.calibration_key(), c)
+                delta = self.graph.linearize(joint).optimize()
+                c_new = c + np.asarray(delta.at(self.calibration_key()))
+            else:
+                arr = self.values_to_array(poses)
+                rel = np.array([_arr(_pose2(arr[r.i]).between(_pose2(arr[r.j]))) for r in cal_recs])
+                c_new, _ = fit_calibration_relative(rel, segs, covs, self.calibration_prior, c0=c)
+            moved = float(np.max(np.abs(c_new - c) / sig))
+            c = c_new
+            if moved < tol:
+                break
+        # (the poses are those solved at the calibration before the last fit, which moved < tol sigmas)
+        values = gtsam.Values(poses)
+        values.insert(self.calibration_key(), c)
+        return values, iterations, {"calibration_rounds": rounds, "calibration_last_step_sigmas": moved}
+
     def _gnc_calibrated(self, start: gtsam.Values, max_iterations: int, relative_error_tol: float,
                         rounds: int = 2) -> tuple[gtsam.Values, dict]:
         """GNC with calibration. GTSAM's GNC clones factors and a Python CustomFactor cannot be cloned, so:
@@ -292,17 +366,8 @@ class PoseGraph:
         weights = np.ones(len(self.records))
         for _ in range(rounds):
             c = values.atVector(self.calibration_key())
-            fixed = gtsam.NonlinearFactorGraph()
-            for rec in self.records:
-                if rec.segment is not None:
-                    fixed.add(gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j),
-                                                       _pose2(self.measured_at(rec, c)),
-                                                       self._noise(rec.covariance, rec.robust)))
-                else:
-                    fixed.add(self.make_factor(rec))
-            poses = gtsam.Values()
-            for k in range(self.n_nodes):
-                poses.insert(self.key(k), values.atPose2(self.key(k)))
+            fixed = self._fixed_calibration_graph(c)
+            poses = self._poses_only(values)
             params = gtsam.GncLMParams(lm)
             params.setLossType(gtsam.GncLossType.TLS)
             params.setKnownInliers(known)

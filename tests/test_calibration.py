@@ -362,3 +362,23 @@ def test_fit_calibration_from_solved_anchors():
     # from the odometry's own anchors: the prior (nothing to explain)
     c0, _ = cal.fit_calibration(oa, segs, covs)
     assert np.abs(c0).max() < 1e-9
+
+
+@pytest.mark.parametrize("solver", ["reduced", "alternating"])
+def test_cheaper_solvers_reach_the_joint_optimum(solver):
+    # From a warm start (c 20 % short of the joint solution, poses chained from the odometry calibrated
+    # with it: what a back-end re-optimising after new loops has), both reach the joint optimum.
+    c_true = np.array([3 * DEG, 0.02, -0.03])
+    pg, ta, oa, segs, odom, truth, ai = build(c_true)
+    joint = pg.optimize()
+    c0 = 0.8 * joint.calibration
+    init = cal.correct_odometry(odom, c0)[ai]
+    init = compose(ta[0], between(init[0], init))
+    r = pg.optimize(initial=init, initial_calibration=c0, calibration_solver=solver, max_calibration_rounds=40,
+                    calibration_tol=1e-4)
+    sig = cal.CalibrationPrior().sigmas()
+    assert np.max(np.abs(r.calibration - joint.calibration) / sig) < 2e-3, (r.calibration, joint.calibration)
+    assert abs(ate(r.poses, ta) - ate(joint.poses, ta)) < 1e-3
+    assert 1 <= r.info["calibration_rounds"] <= 40
+    with pytest.raises(ValueError, match="calibration_solver"):
+        pg.optimize(calibration_solver="magic")
