@@ -13,6 +13,8 @@ default). Compared, median wall time of ``--repeats`` runs:
 - joint LM: calibrated odometry factors (CustomFactor) and the calibration variable, batch LM from the
   raw odometry;
 - ISAM2: the same graph fed in time order, one update per node (plain vs calibrated);
+- E: the graph grown in time order and re-optimised (warm) whenever loops arrived, at most every
+  ``--every`` nodes: how a batch back-end that closes loops as it goes would use each solver;
 - a warm re-optimisation after new nodes (how a back-end that re-optimises when loops arrive runs):
   plain with c fixed, and ``PoseGraph.optimize`` with each ``calibration_solver`` (joint, reduced,
   alternating).
@@ -167,11 +169,60 @@ def prefix_graph(odom, ai, ta, segs, loops, n, mode, c_fixed=None):
     return build(odom, ai[:n], ta[:n], segs[:n - 1], keep, mode, c_fixed)
 
 
+def time_ordered(odom, ai, ta, segs, loops, mode, solver, every):
+    """Grow the graph node by node; re-optimise from the last estimate (new nodes chained by the
+    odometry calibrated with the last c) when a loop arrived and ``every`` nodes passed. Returns the final
+    estimate, c, the number of solves and the total LM iterations."""
+    noise = OdometryNoise()
+    c_fixed = C_TRUE if mode == "fixed" else None
+    zc = cal.calibrated_increments(segs, c_fixed) if c_fixed is not None else segs.z
+    by_j = {}
+    for i, j, z in loops:
+        by_j.setdefault(j, []).append((i, z))
+    pg = PoseGraph("cauchy")
+    if mode == "calibrated":
+        pg.enable_calibration()
+    est = np.zeros((0, 3))
+    c = np.zeros(3)
+    pending, since, n_solves, its = False, 0, 0, 0
+    for k in range(len(ai)):
+        if k == 0:
+            p = ta[0]
+        else:
+            step = cal.calibrated_increments(segs[k - 1], c)[0] if mode == "calibrated" else zc[k - 1]
+            last = est[-1]
+            p = np.r_[last[:2] + rot(last[2]) @ step[:2], wrap(last[2] + step[2])]
+        pg.add_node(p)
+        est = np.vstack([est, p])
+        if k == 0:
+            pg.add("prior", 0, 0, ta[0], np.eye(3) * 1e-6)
+        else:
+            cov = noise.covariance(segs.distance_m[k - 1], segs.rotation_rad[k - 1])
+            if mode == "calibrated":
+                pg.add_calibrated_odometry(k - 1, k, segs[k - 1], cov)
+            else:
+                pg.add("odometry", k - 1, k, zc[k - 1], cov)
+        for i, z in by_j.get(k, []):
+            pg.add("loop", i, k, z, np.diag(LOOP_SIGMA ** 2))
+            pending = True
+        since += 1
+        if (pending and since >= every) or k == len(ai) - 1:
+            kw = {"calibration_solver": solver, "initial_calibration": c} if mode == "calibrated" else {}
+            r = pg.optimize(initial=est, **kw)
+            est, its, n_solves = r.poses, its + r.iterations, n_solves + 1
+            if r.calibration is not None:
+                c = r.calibration
+            pending, since = False, 0
+    return est, (c if mode == "calibrated" else None), n_solves, its
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--laps", type=int, default=15)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--new-nodes", type=int, default=15, help="nodes added before the warm re-optimisation")
+    ap.add_argument("--every", type=int, default=10, help="E: nodes between re-optimisations at least")
+    ap.add_argument("--only", default="ABCDE", help="sections to run")
     a = ap.parse_args()
     odom, ai, ta, segs, loops = world(a.laps)
     print(f"course: {a.laps} laps, {len(ai)} nodes, {len(loops)} loop factors, {len(odom)} odometry samples; "
@@ -195,6 +246,19 @@ def main() -> None:
         _, te = timed(lambda: pg.graph.error(pg.initial), 5)
         print(f"one {name} graph: linearise {1e3 * tl:.2f} ms, error {1e3 * te:.2f} ms, linear solve {1e3 * ts:.2f} ms")
 
+    if "A" in a.only:
+        section_a(a, odom, ai, ta, segs, loops, pgc, pgp, fmt, cstr)
+    if "B" in a.only or "C" in a.only:
+        isam_c, isam_est = section_b(a, odom, ai, ta, segs, loops, fmt, cstr)
+    if "C" in a.only:
+        section_c(a, odom, ai, ta, segs, loops, pgc, isam_c, isam_est, fmt, cstr)
+    if "E" in a.only:
+        section_e(a, odom, ai, ta, segs, loops, fmt, cstr)
+    if "D" in a.only:
+        section_d(a, ta, segs, cstr)
+
+
+def section_a(a, odom, ai, ta, segs, loops, pgc, pgp, fmt, cstr):
     print("A. batch LM from the odometry (cold)")
     rows = [("plain, raw odometry", build(odom, ai, ta, segs, loops, "plain"), {}),
             ("plain, odometry corrected by the true c (floor)", pgp, {}),
@@ -203,6 +267,9 @@ def main() -> None:
         r, t = timed(lambda: pg.optimize(**kw), a.repeats)
         print(fmt.format(name, t, r.iterations, ate(r.poses, ta), cstr(r.calibration)))
 
+
+
+def section_b(a, odom, ai, ta, segs, loops, fmt, cstr):
     print("B. ISAM2, one update per node in time order (whole course)")
     isam_c = None
     for name, mode, c in (("plain, raw odometry", "plain", None),
@@ -213,20 +280,17 @@ def main() -> None:
         print(fmt.format(name, t, pg.n_nodes, ate(est, ta), cstr(cc)))
         if cc is not None:
             isam_c, isam_est = cc, est
+    return isam_c, isam_est
 
+
+def section_c(a, odom, ai, ta, segs, loops, pgc, isam_c, isam_est, fmt, cstr):
     n0 = len(ai) - a.new_nodes
     print(f"C. re-optimisation after {a.new_nodes} new nodes: the first {n0} solved (from ISAM2's estimate, "
           f"joint LM), the new ones chained by the odometry calibrated with that solution's c")
     pre = prefix_graph(odom, ai, ta, segs, loops, n0, "calibrated")
     rp = pre.optimize(initial=isam_est[:n0], initial_calibration=isam_c)
     c_prev = rp.calibration
-    cor = cal.correct_odometry(odom, c_prev)[ai]
-    warm = np.vstack([rp.poses] + [None] * 0)
-    for k in range(n0, len(ai)):
-        rel = between(cor[k - 1], cor[k])
-        last = warm[-1]
-        nxt = np.r_[last[:2] + rot(last[2]) @ rel[:2], wrap(last[2] + rel[2])]
-        warm = np.vstack([warm, nxt])
+    warm = np.vstack([rp.poses, cal.chain_increments(rp.poses[-1], segs[n0 - 1:], c_prev)[1:]])
     print(f"  previous solution: c = {cstr(c_prev)}")
     pg_fixed = build(odom, ai, ta, segs, loops, "fixed", c_prev)
     r, t = timed(lambda: pg_fixed.optimize(initial=warm), a.repeats)
@@ -237,6 +301,20 @@ def main() -> None:
         rounds = r.info.get("calibration_rounds", "")
         print(fmt.format(f"calibrated, {solver}" + (f" ({rounds} rounds)" if rounds else ""), t, r.iterations,
                          ate(r.poses, ta), cstr(r.calibration)))
+
+
+def section_e(a, odom, ai, ta, segs, loops, fmt, cstr):
+    print("E. time-ordered batch: nodes added in time order, re-optimised (warm) when loops arrived and at least"
+          f" {a.every} nodes since the last solve; total time")
+    for name, mode, solver in (("plain, raw odometry", "plain", None), ("plain, true c", "fixed", None),
+                               ("calibrated, reduced", "calibrated", "reduced"),
+                               ("calibrated, alternating", "calibrated", "alternating"),
+                               ("calibrated, joint", "calibrated", "joint")):
+        (est, cc, n_solves, its), t = timed(lambda: time_ordered(odom, ai, ta, segs, loops, mode, solver, a.every), 1)
+        print(fmt.format(f"{name} ({n_solves} solves)", t, its, ate(est, ta), cstr(cc)))
+
+
+def section_d(a, ta, segs, cstr):
     print("D. fit_calibration from the true anchors (poses held fixed)")
     noise = OdometryNoise()
     covs = np.array([noise.covariance(d, r) for d, r in zip(segs.distance_m, segs.rotation_rad)])

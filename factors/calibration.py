@@ -371,6 +371,22 @@ def correct_odometry(odom_pose: np.ndarray, c, unwrapped: bool = False) -> np.nd
     return out
 
 
+def chain_increments(start: np.ndarray, segments: OdometrySegments, c) -> np.ndarray:
+    """(K+1, 3) poses: ``start`` (3,) composed with the K segments' calibrated increments in turn (the
+    initial values of new anchors, from the last solved one and the current calibration)."""
+    start = np.asarray(start, dtype=float).reshape(3)
+    z = calibrated_increments(segments, c)
+    out = np.empty((len(z) + 1, 3))
+    out[0] = start
+    # compose in sequence, vectorised: headings are cumulative sums, translations rotated by them
+    phi = start[2] + np.r_[0.0, np.cumsum(z[:, 2])]
+    cp, sp = np.cos(phi[:-1]), np.sin(phi[:-1])
+    out[1:, 0] = start[0] + np.cumsum(cp * z[:, 0] - sp * z[:, 1])
+    out[1:, 1] = start[1] + np.cumsum(sp * z[:, 0] + cp * z[:, 1])
+    out[:, 2] = _wrap(phi)
+    return out
+
+
 # --------------------------------------------------------------------------------------------------
 # Factor
 

@@ -215,7 +215,7 @@ class PoseGraph:
     def optimize(self, max_iterations: int = 100, relative_error_tol: float = 1e-6,
                  initial: Optional[np.ndarray] = None,
                  initial_calibration: Optional[np.ndarray] = None,
-                 calibration_solver: Literal["joint", "alternating", "reduced"] = "joint",
+                 calibration_solver: Literal["joint", "alternating", "reduced"] = "reduced",
                  max_calibration_rounds: int = 20, calibration_tol: float = 1e-3) -> OptimizeResult:
         """Batch Levenberg-Marquardt (GNC-LM when the loop kernel is ``gnc``) from the initial values
         given to ``add_node`` or, if given, from ``initial`` (n_nodes, 3) (and ``initial_calibration``
@@ -229,7 +229,9 @@ class PoseGraph:
         calibration are strongly coupled); ``reduced``: the same pose solve, then one Gauss-Newton step of
         the joint graph linearised at the solved poses, of which the calibration part is kept (at a pose
         optimum it is the Newton step of the cost reduced to the calibration, the poses' response
-        included), rounds as ``alternating``. Ignored by GNC (see ``_gnc_calibrated``)."""
+        included; a step that raises the cost is halved), rounds as ``alternating``. The default: on the
+        300-node benchmark a warm re-optimisation costs 1.5x the plain graph's, against 9x for ``joint``
+        (benchmarks/bench_calibration.py). Ignored by GNC (see ``_gnc_calibrated``)."""
         if self.n_nodes == 0:
             raise ValueError("cannot optimise an empty graph")
         start = self.initial
@@ -314,7 +316,8 @@ class PoseGraph:
         sig = self.calibration_prior.sigmas()
         c = np.asarray(start.atVector(self.calibration_key()), dtype=float)
         poses = self._poses_only(start)
-        iterations, rounds, moved = 0, 0, np.inf
+        iterations, rounds, moved, backtracks = 0, 0, np.inf, 0
+        c_acc, f_acc, poses_acc = None, np.inf, None
         while rounds < max(1, max_rounds):
             opt = gtsam.LevenbergMarquardtOptimizer(self._fixed_calibration_graph(c), poses, lm)
             poses = opt.optimize()
@@ -322,9 +325,21 @@ class PoseGraph:
             rounds += 1
             if segs is None:
                 break
+            joint = gtsam.Values(poses)
+            joint.insert(self.calibration_key(), c)
+            f = float(self.graph.error(joint))
+            if reduced and c_acc is not None and f > f_acc * (1.0 + 1e-9):
+                # The Gauss-Newton step raised the cost (poses re-solved): halve it from the last accepted c.
+                backtracks += 1
+                c = c_acc + 0.5 * (c - c_acc)
+                poses = poses_acc
+                moved = float(np.max(np.abs(c - c_acc) / sig))
+                if moved < tol:
+                    c = c_acc
+                    break
+                continue
+            c_acc, f_acc, poses_acc = c, f, poses
             if reduced:
-                joint = gtsam.Values(poses)
-                joint.insert(self.calibration_key(), c)
                 delta = self.graph.linearize(joint).optimize()
                 c_new = c + np.asarray(delta.at(self.calibration_key()))
             else:
@@ -338,7 +353,8 @@ class PoseGraph:
         # (the poses are those solved at the calibration before the last fit, which moved < tol sigmas)
         values = gtsam.Values(poses)
         values.insert(self.calibration_key(), c)
-        return values, iterations, {"calibration_rounds": rounds, "calibration_last_step_sigmas": moved}
+        return values, iterations, {"calibration_rounds": rounds, "calibration_last_step_sigmas": moved,
+                                    "calibration_backtracks": backtracks}
 
     def _gnc_calibrated(self, start: gtsam.Values, max_iterations: int, relative_error_tol: float,
                         rounds: int = 2) -> tuple[gtsam.Values, dict]:

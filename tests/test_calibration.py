@@ -255,13 +255,15 @@ def test_segments_from_odometry_interpolates_the_anchors():
 
 
 # --- in the graph ------------------------------------------------------------------------------------------
-def test_graph_recovers_injected_drift_and_scales():
+@pytest.mark.parametrize("solver", ["joint", "reduced"])
+def test_graph_recovers_injected_drift_and_scales(solver):
     """Odometry with a heading drift of -3 deg/m (so b = +3 deg/m corrects it), +2 % distance and -3 %
     rotation scale errors: the joint solve recovers c within 0.1 deg/m and 0.5 % and the trajectory
-    error falls to the noise level (the same course's graph with error-free odometry), from 5-8 m."""
+    error falls to the noise level (the same course's graph with error-free odometry), from 5-8 m
+    (measured: c = 2.9988 deg/m, +1.99 %, -3.02 %; ATE 7.26 -> 0.0247 m, noise level 0.0287 m)."""
     c_true = np.array([3 * DEG, 0.02, -0.03])
     pg, ta, oa, *_ = build(c_true)
-    r = pg.optimize()
+    r = pg.optimize(calibration_solver=solver)
     c = r.calibration
     assert abs(c[0] - c_true[0]) < 0.1 * DEG and abs(c[1] - c_true[1]) < 0.005 and abs(c[2] - c_true[2]) < 0.005, c
     ref, ta0, *_ = build(np.zeros(3), calibrate=False)
@@ -283,7 +285,8 @@ def wrap_pose(p):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_calibration_is_harmless_on_good_odometry(seed):
     """No systematic error: c stays within 0.1 deg/m and 0.6 %, and the trajectory error within 10 % + 2 mm
-    of the plain graph's (measured: 0.0209/0.0214, 0.0234/0.0220, 0.0323/0.0315 m, seeds 0-2)."""
+    of the plain graph's (measured: 0.0284/0.0287, 0.0268/0.0261, 0.0343/0.0349 m, seeds 0-2; c at most
+    0.03 deg/m, 0.43 %, 0.07 %)."""
     pg, ta, *_ = build(np.zeros(3), seed=seed)
     r = pg.optimize()
     plain, *_ = build(np.zeros(3), seed=seed, calibrate=False)
@@ -304,7 +307,7 @@ def test_without_loops_the_calibration_stays_at_its_prior():
 def test_isam2_and_gnc_with_calibration():
     c_true = np.array([3 * DEG, 0.02, -0.03])
     pg, ta, *_ = build(c_true)
-    batch = pg.optimize()
+    batch = pg.optimize(calibration_solver="joint")
     # ISAM2 in time order: nodes, then every factor whose later node is the new one
     pg2 = PoseGraph("cauchy")
     pg2.enable_calibration()
@@ -370,7 +373,7 @@ def test_cheaper_solvers_reach_the_joint_optimum(solver):
     # with it: what a back-end re-optimising after new loops has), both reach the joint optimum.
     c_true = np.array([3 * DEG, 0.02, -0.03])
     pg, ta, oa, segs, odom, truth, ai = build(c_true)
-    joint = pg.optimize()
+    joint = pg.optimize(calibration_solver="joint")
     c0 = 0.8 * joint.calibration
     init = cal.correct_odometry(odom, c0)[ai]
     init = compose(ta[0], between(init[0], init))
@@ -382,3 +385,22 @@ def test_cheaper_solvers_reach_the_joint_optimum(solver):
     assert 1 <= r.info["calibration_rounds"] <= 40
     with pytest.raises(ValueError, match="calibration_solver"):
         pg.optimize(calibration_solver="magic")
+
+
+def test_chain_increments_is_the_calibrated_odometry_at_the_anchors():
+    c = np.array([3 * DEG, 0.02, -0.03])
+    truth, odom = simulate(c, seed=4, laps=1)
+    ai = anchor_indices(odom)
+    segs = cal.segments_from_samples([odom[ai[k]:ai[k + 1] + 1] for k in range(len(ai) - 1)])
+    start = np.array([1.0, 2.0, 0.5])
+    chain = cal.chain_increments(start, segs, c)
+    cor = cal.correct_odometry(odom, c)[ai]
+    ref = compose(start, between(cor[0], cor))
+    assert np.allclose(chain[:, :2], ref[:, :2], atol=1e-5) and np.allclose(wrap_angle(chain[:, 2] - ref[:, 2]), 0, atol=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["reduced", "alternating"])
+def test_cheaper_solvers_without_loops_stay_at_the_prior(solver):
+    pg, ta, oa, *_ = build(np.array([3 * DEG, 0.02, 0.0]), loops=False)
+    r = pg.optimize(calibration_solver=solver)
+    assert np.abs(r.calibration).max() < 1e-9 and r.info["calibration_rounds"] == 1
