@@ -404,3 +404,30 @@ def test_cheaper_solvers_without_loops_stay_at_the_prior(solver):
     pg, ta, oa, *_ = build(np.array([3 * DEG, 0.02, 0.0]), loops=False)
     r = pg.optimize(calibration_solver=solver)
     assert np.abs(r.calibration).max() < 1e-9 and r.info["calibration_rounds"] == 1
+
+
+def test_correct_poses_with_the_calibrated_odometry():
+    # The back-end's correct_poses composes each anchor with "the odometry since the anchor": with a
+    # calibration that odometry must be the calibrated one (correct_odometry), the anchors' odometry poses
+    # taken from it too. Every sample's pose is then within the anchors' error of the truth; composing the
+    # raw odometry instead adds the drift within a segment (3 deg/m over up to 2.5 m). Measured: anchors
+    # 0.0247 m, every sample 0.0252 m calibrated, 0.0420 m raw.
+    from sonarslam.pipeline.backends.graph import correct_poses
+    c_true = np.array([3 * DEG, 0.02, -0.03])
+    pg, ta, oa, segs, odom, truth, ai = build(c_true)
+    r = pg.optimize()
+    t = np.arange(len(odom)) * 0.1
+    odom_cal = cal.correct_odometry(odom, r.calibration)
+    fixed = correct_poses(t, odom_cal, t[ai], odom_cal[ai], r.poses)
+    raw = correct_poses(t, odom, t[ai], odom[ai], r.poses)
+    assert np.allclose(fixed[ai], r.poses, atol=1e-9)
+    err_anchor, err_fixed, err_raw = ate(r.poses, ta), ate(fixed, truth), ate(raw, truth)
+    assert err_fixed < 1.3 * err_anchor and err_raw > err_fixed + 0.005, (err_anchor, err_fixed, err_raw)
+
+
+def test_vectorised_logmap_is_gtsams():
+    rng = np.random.default_rng(5)
+    p = np.c_[rng.normal(0, 2, (50, 2)), rng.uniform(-3, 3, 50)]
+    p[0, 2] = 0.0
+    ref = np.array([gtsam.Pose2.Logmap(gtsam.Pose2(*q)) for q in p])
+    assert np.allclose(cal._se2_log(p), ref, atol=1e-12)
