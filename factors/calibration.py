@@ -233,7 +233,7 @@ def segments_from_samples(samples: Sequence[np.ndarray], order: int = DEFAULT_OR
         s = np.r_[0.0, np.cumsum(d)]
         w = np.exp(1j * th[:-1]) * (u[:, 0] + 1j * u[:, 1])      # steps in the earlier anchor's frame
         th0, s0 = th[:-1] + 0.5 * u[:, 2], s[:-1] + 0.5 * d      # the step's midpoint (module docstring)
-        coeffs[k] = coef * np.array([np.sum(th0 ** pp * s0 ** qq * w) for pp, qq in zip(p, q)])
+        coeffs[k] = coef * ((th0[:, None] ** p * s0[:, None] ** q) * w[:, None]).sum(axis=0)
         tz = np.sum(w)
         z[k] = (tz.real, tz.imag, th[-1])
         dist[k] = s[-1]
