@@ -7,7 +7,8 @@ truth by (0.7 m, -0.4 m, 0.2 rad); ``no match``: a query cast in the ``thesis-ha
 geometry) with the same guess, the case most loop-search queries are in. Windows +-2 m / +-0.5 rad and +-5 m / +-1 rad,
 0.05 m and 0.1 m cells, yaw step arccos(1 - c^2 / 2 d_max^2), min_score 0.55, stack depth 7.
 
-Branch and bound: median of ``--repeats`` runs. Exhaustive: one run, scored on every yaw when the
+Branch and bound: median of ``--repeats`` runs, numpy search and (if numba is installed) the compiled
+depth-first search; the compiled one's first call in a process (compile or cache load) is timed apart. Exhaustive: one run, scored on every yaw when the
 lattice has at most ``--max-exhaustive`` poses, otherwise timed on 9 yaws spread over the window and
 scaled by (yaws in window / 9) -- its cost is the same for every yaw -- and marked "extrapolated".
 
@@ -21,8 +22,8 @@ import time
 import numpy as np
 
 from sonarslam.evaluation.sim.scenarios import scenario_world
-from sonarslam.factors.branch_bound import (angular_step_rad, build_grid_stack, match_branch_bound,
-                                            match_exhaustive, refine_match)
+from sonarslam.factors.branch_bound import (HAVE_NUMBA, angular_step_rad, build_grid_stack, grid_stack_from_values,
+                                            match_branch_bound, match_exhaustive, refine_match)
 from sonarslam.factors.registration import MatchParams, transform_points
 from sonarslam.pipeline.recording import inverse, wrap_angle
 
@@ -79,7 +80,12 @@ def main() -> None:
     guess_none = guess_match
     print(f"query: {len(src_match)} points (match), {len(src_none)} points (no match); "
           f"max range {np.max(np.hypot(*src_match.T)):.2f} m")
-    rows = []
+    kernels = ["numpy"] + (["numba"] if HAVE_NUMBA else [])
+    if HAVE_NUMBA:
+        t = time.perf_counter()
+        match_branch_bound(grid_stack_from_values(np.ones((4, 4)), np.zeros(2), 0.1, depth=1), np.ones((2, 2)),
+                           np.zeros(3), 0.1, 0.1, 0.1, kernel="numba")
+        print(f"numba kernel: first call (compile, or load from numba's cache) {time.perf_counter() - t:.2f} s")
     for cell in (0.05, 0.1):
         tgt = wall_points(loop, cell / 2)
         tgt = tgt[np.all(np.abs(tgt - centre) <= 8.0, axis=1)]
@@ -88,16 +94,22 @@ def main() -> None:
               f"cells, depth {stack.depth}, {stack.nbytes / 1e6:.2f} MB, built in {t_build * 1e3:.1f} ms")
         for wxy, wyaw in ((2.0, 0.5), (5.0, 1.0)):
             for case, src, guess in (("match", src_match, guess_match), ("no match", src_none, guess_none)):
-                t_bb, m = timed(lambda: match_branch_bound(stack, src, guess, wxy, wxy, wyaw, 0.55), args.repeats)
-                st = {}
-                match_branch_bound(stack, src, guess, wxy, wxy, wyaw, 0.55, stats=st)
+                per, found = {}, {}
+                for kern in kernels:
+                    t_bb, m = timed(lambda: match_branch_bound(stack, src, guess, wxy, wxy, wyaw, 0.55, kernel=kern),
+                                    args.repeats)
+                    st = {}
+                    match_branch_bound(stack, src, guess, wxy, wxy, wyaw, 0.55, stats=st, kernel=kern)
+                    per[kern] = (t_bb, st["evaluations"])
+                    found[kern] = m
                 step = angular_step_rad(src, cell)
                 k_max = int(np.ceil(wyaw / step - 1e-9))
                 n_yaw = 2 * k_max + 1
                 if st["lattice_size"] <= args.max_exhaustive:
                     t_ex, ref = timed(lambda: match_exhaustive(stack, src, guess, wxy, wxy, wyaw, 0.55), 1)
                     how = "measured"
-                    same = (ref is None and m is None) or (ref is not None and m is not None and ref.offset == m.offset)
+                    same = all((ref is None and f is None) or (ref is not None and f is not None and ref.offset == f.offset)
+                               for f in found.values())
                 else:
                     ks = np.unique(np.linspace(-k_max, k_max, 9).round().astype(int))
                     t0 = time.perf_counter()
@@ -106,17 +118,17 @@ def main() -> None:
                                          yaw_step_rad=step)
                     t_ex = (time.perf_counter() - t0) * n_yaw / len(ks)
                     how = f"extrapolated from {len(ks)} yaws"
-                    same = None
+                    same = None if len(found) == 1 else all(
+                        (a is None and b is None) or (a is not None and b is not None and a.offset == b.offset)
+                        for a, b in zip(found.values(), list(found.values())[1:]))
                 err = ""
                 if m is not None and case == "match":
                     e = np.abs(m.pose[:2] - truth[:2]).max()
                     err = f" err {e:.3f} m {abs(wrap_angle(m.pose[2] - truth[2])):.4f} rad"
                 res = "None" if m is None else f"score {m.score:.3f}{err}"
-                rows.append((cell, wxy, wyaw, case, n_yaw, st["evaluations"], st["lattice_size"], t_bb, t_ex, how,
-                             same, res))
+                bb = "; ".join(f"{kern} {t * 1e3:.1f} ms ({ev} nodes, x{t_ex / t:.0f})" for kern, (t, ev) in per.items())
                 print(f"  +-{wxy} m +-{wyaw} rad {case:8s}: {n_yaw} yaws x {(2 * int(np.ceil(wxy / cell - 1e-9)) + 1) ** 2} "
-                      f"translations = {st['lattice_size']} poses; bnb scored {st['evaluations']} nodes "
-                      f"in {t_bb * 1e3:.1f} ms; exhaustive {t_ex:.2f} s ({how}); x{t_ex / t_bb:.0f}; "
+                      f"translations = {st['lattice_size']} poses; exhaustive {t_ex:.2f} s ({how}); {bb}; "
                       f"same optimum: {same}; {res}", flush=True)
         m = match_branch_bound(stack, src_match, guess_match, 2.0, 2.0, 0.5, 0.55)
         params = MatchParams(cell_size_m=cell / 2 if cell > 0.05 else 0.035)

@@ -309,10 +309,152 @@ def _children(h: np.ndarray, k: np.ndarray, dx: np.ndarray, dy: np.ndarray, lat:
     return np.repeat(h - 1, 4)[ok], np.repeat(k, 4)[ok], cdx[ok], cdy[ok], parent[ok]
 
 
+# --- compiled depth-first search (optional: numba) ----------------------------------------------------
+def _dfs(flat, base, plane, ncols, k_max, wx, wy, h0, thr, ka, kb, kc, kny):
+    """Depth-first branch and bound (Cartographer's order: roots and each node's children visited best
+    bound first), on the same lattice, scores and tie keys as the numpy search. Returns (best sum,
+    best tie key, nodes scored); best tie key = int64 max when nothing reaches ``thr``."""
+    n_yaw, n = base.shape
+    w0 = 1 << h0
+    nxr = (2 * wx) // w0 + 1
+    nyr = (2 * wy) // w0 + 1
+    nroots = n_yaw * nxr * nyr
+    big = np.iinfo(np.int64).max
+    cap = nroots + 4 * (h0 + 1)
+    sh = np.empty(cap, np.int64)
+    sk = np.empty(cap, np.int64)
+    sx = np.empty(cap, np.int64)
+    sy = np.empty(cap, np.int64)
+    ss = np.empty(cap, np.int64)
+    sq = np.empty(cap, np.int64)
+    rs = np.empty(nroots, np.int64)
+    rq = np.empty(nroots, np.int64)
+    rk = np.empty(nroots, np.int64)
+    rx = np.empty(nroots, np.int64)
+    ry = np.empty(nroots, np.int64)
+    evals = 0
+    r = 0
+    for kk in range(n_yaw):
+        for a in range(nxr):
+            for b in range(nyr):
+                dx = -wx + a * w0
+                dy = -wy + b * w0
+                off = h0 * plane + dy * ncols + dx
+                acc = 0
+                for i in range(n):
+                    acc += flat[base[kk, i] + off]
+                k = kk - k_max
+                hx = min(dx + w0 - 1, wx)
+                hy = min(dy + w0 - 1, wy)
+                mx = 0 if (dx <= 0 and hx >= 0) else min(dx * dx, hx * hx)
+                my = 0 if (dy <= 0 and hy >= 0) else min(dy * dy, hy * hy)
+                rs[r] = acc
+                rq[r] = abs(k) * ka + (mx + my) * kb
+                rk[r] = k
+                rx[r] = dx
+                ry[r] = dy
+                r += 1
+    evals += nroots
+    best_s = thr - 1
+    best_q = big
+    if h0 == 0:
+        for r in range(nroots):
+            q = abs(rk[r]) * ka + (rx[r] * rx[r] + ry[r] * ry[r]) * kb + (rk[r] + k_max) * kc \
+                + (rx[r] + wx) * kny + (ry[r] + wy)
+            if rs[r] > best_s or (rs[r] == best_s and q < best_q):
+                best_s = rs[r]
+                best_q = q
+        return best_s, best_q, evals
+    # roots sorted best first: by score descending, then tie key ascending (stable sorts)
+    o1 = np.argsort(rq, kind="mergesort")
+    o2 = np.argsort(-rs[o1], kind="mergesort")
+    order = o1[o2]
+    top = 0
+    for t in range(nroots - 1, -1, -1):        # worst pushed first, best on top
+        r = order[t]
+        sh[top] = h0
+        sk[top] = rk[r]
+        sx[top] = rx[r]
+        sy[top] = ry[r]
+        ss[top] = rs[r]
+        sq[top] = rq[r]
+        top += 1
+    cs = np.empty(4, np.int64)
+    cq = np.empty(4, np.int64)
+    cx = np.empty(4, np.int64)
+    cy = np.empty(4, np.int64)
+    while top > 0:
+        top -= 1
+        h = sh[top]
+        k = sk[top]
+        if not (ss[top] > best_s or (ss[top] == best_s and sq[top] <= best_q)):
+            continue
+        w = 1 << (h - 1)
+        nc = 0
+        for c in range(4):
+            dx = sx[top] + (c & 1) * w
+            dy = sy[top] + (c >> 1) * w
+            if dx > wx or dy > wy:
+                continue
+            off = (h - 1) * plane + dy * ncols + dx
+            acc = 0
+            kk = k + k_max
+            for i in range(n):
+                acc += flat[base[kk, i] + off]
+            cs[nc] = acc
+            cx[nc] = dx
+            cy[nc] = dy
+            nc += 1
+        evals += nc
+        if h == 1:
+            for c in range(nc):
+                q = abs(k) * ka + (cx[c] * cx[c] + cy[c] * cy[c]) * kb + (k + k_max) * kc \
+                    + (cx[c] + wx) * kny + (cy[c] + wy)
+                if cs[c] > best_s or (cs[c] == best_s and q < best_q):
+                    best_s = cs[c]
+                    best_q = q
+            continue
+        for c in range(nc):
+            ww = w - 1
+            hx = min(cx[c] + ww, wx)
+            hy = min(cy[c] + ww, wy)
+            mx = 0 if (cx[c] <= 0 and hx >= 0) else min(cx[c] * cx[c], hx * hx)
+            my = 0 if (cy[c] <= 0 and hy >= 0) else min(cy[c] * cy[c], hy * hy)
+            cq[c] = abs(k) * ka + (mx + my) * kb
+        # push children worst first (insertion order by (score desc, key asc) reversed)
+        for t in range(nc):
+            bi = -1
+            for c in range(nc):
+                if cs[c] < 0:
+                    continue
+                if bi < 0 or cs[c] < cs[bi] or (cs[c] == cs[bi] and cq[c] > cq[bi]):
+                    bi = c
+            if cs[bi] > best_s or (cs[bi] == best_s and cq[bi] <= best_q):
+                sh[top] = h - 1
+                sk[top] = k
+                sx[top] = cx[bi]
+                sy[top] = cy[bi]
+                ss[top] = cs[bi]
+                sq[top] = cq[bi]
+                top += 1
+            cs[bi] = -1
+    return best_s, best_q, evals
+
+
+try:                                   # the compiled search when numba is installed
+    import numba as _numba
+    _dfs_compiled = _numba.njit(cache=True, nogil=True)(_dfs)
+except ImportError:                    # pragma: no cover - exercised where numba is absent
+    _dfs_compiled = None
+
+HAVE_NUMBA = _dfs_compiled is not None
+
+
+
 def match_branch_bound(stack: GridStack, source: np.ndarray, guess: np.ndarray, window_x_m: float,
                        window_y_m: float, window_yaw_rad: float, min_score: float = 0.55,
                        yaw_step_rad: float | None = None, tau_step: float = 0.02,
-                       stats: dict | None = None) -> LatticeMatch | None:
+                       stats: dict | None = None, kernel: str = "auto") -> LatticeMatch | None:
     """Best lattice pose of ``source`` (N, 2) [m, source frame] in the target of ``stack`` within
     +-``window_x_m``, +-``window_y_m`` and +-``window_yaw_rad`` about ``guess`` = target_T_source (3,),
     or None if no lattice pose scores >= ``min_score`` (in [0, 1]).
@@ -325,14 +467,33 @@ def match_branch_bound(stack: GridStack, source: np.ndarray, guess: np.ndarray, 
     by level and in one gather per level, every node whose bound reaches the threshold and can still
     beat the best pose found. Passes lower the threshold by ``tau_step`` (score units) each: it changes
     the work (smaller: fewer wasted nodes, more numpy calls), not the result.
+
+    ``kernel``: "numpy" (the search above), "numba" (a compiled depth-first search, Cartographer's
+    order; needs numba; compiled on the first call of a process) or "auto" (numba when installed).
+    Both return the same pose and score; ``evaluations`` differs (the orders differ).
     """
     lat, step = _prepare(stack, source, guess, window_x_m, window_y_m, window_yaw_rad, min_score, yaw_step_rad)
     guess = check_pose("guess", guess)
     if not (np.isfinite(tau_step) and tau_step > 0):
         raise RegistrationError(f"tau_step must be > 0, got {tau_step}")
+    if kernel not in ("auto", "numpy", "numba"):
+        raise RegistrationError(f"kernel must be 'auto', 'numpy' or 'numba', got {kernel!r}")
+    if kernel == "numba" and not HAVE_NUMBA:
+        raise RegistrationError("kernel='numba' needs the numba package")
     order = _Order(lat)
     span = 2 * max(lat.wx, lat.wy) + 1
     h0 = min(stack.depth, int(np.ceil(np.log2(span))) if span > 1 else 0)
+    size = (2 * lat.k_max + 1) * (2 * lat.wx + 1) * (2 * lat.wy + 1)
+    if kernel == "numba" or (kernel == "auto" and HAVE_NUMBA):
+        best_s, best_key, evaluations = _dfs_compiled(
+            lat.flat, lat.base.astype(np.int64), lat.plane, lat.ncols, lat.k_max, lat.wx, lat.wy, h0,
+            _threshold(min_score, lat.n_points), order.a, order.b, order.c, order.ny_off)
+        if stats is not None:
+            stats["evaluations"] = int(evaluations)
+            stats["lattice_size"] = int(size)
+        if best_key == np.iinfo(np.int64).max:
+            return None
+        return _result(lat, stack, guess, step, int(best_s), int(best_key), order, int(evaluations))
     w0 = 1 << h0
     ks = np.arange(-lat.k_max, lat.k_max + 1)
     xs = np.arange(-lat.wx, lat.wx + 1, w0)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sonarslam.factors.branch_bound import (SCORE_MAX, GridStack, angular_step_rad, build_grid_stack,
+from sonarslam.factors.branch_bound import (HAVE_NUMBA, SCORE_MAX, GridStack, angular_step_rad, build_grid_stack,
                                             grid_stack_from_values, match_branch_bound, match_exhaustive,
                                             refine_match)
 from sonarslam.factors.registration import MatchParams, RegistrationError, transform_points
@@ -85,8 +85,11 @@ def test_branch_bound_equals_exhaustive_on_random_grids(seed):
     win = (rng.uniform(0, 1.2), rng.uniform(0, 1.2), rng.uniform(0, 0.6))
     min_score = float(rng.choice([0.0, 0.2, 0.5]))
     ref = match_exhaustive(st, src, guess, *win, min_score=min_score, yaw_step_rad=0.05)
-    for tau_step in (0.001, 0.02, 0.3):
-        got = match_branch_bound(st, src, guess, *win, min_score=min_score, yaw_step_rad=0.05, tau_step=tau_step)
+    runs = [dict(kernel="numpy", tau_step=t) for t in (0.001, 0.02, 0.3)]
+    if HAVE_NUMBA:
+        runs.append(dict(kernel="numba"))
+    for kw in runs:
+        got = match_branch_bound(st, src, guess, *win, min_score=min_score, yaw_step_rad=0.05, **kw)
         if ref is None:
             assert got is None
             continue
@@ -108,9 +111,13 @@ def test_ties_go_to_the_pose_nearest_the_guess():
     assert np.array_equal(m.pose, guess)
 
 
+KERNELS = ["numpy", pytest.param("numba", marks=pytest.mark.skipif(not HAVE_NUMBA, reason="numba absent"))]
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("cell", [0.05, 0.1])
 @pytest.mark.parametrize("offset", [(17, -8, 5), (-11, 13, -19)])
-def test_recovers_a_known_lattice_offset_exactly(cell, offset):
+def test_recovers_a_known_lattice_offset_exactly(cell, offset, kernel):
     # the truth on the lattice (k yaw steps, dx, dy cells from the guess) and an unfiltered binary grid;
     # the room is moved off the cell edges (its walls are at multiples of 0.05 m) so that rounding
     # cannot push a point into the next cell: at the truth every source point lands in its own target
@@ -125,7 +132,7 @@ def test_recovers_a_known_lattice_offset_exactly(cell, offset):
     true_pose = guess + np.array([dx * cell, dy * cell, k * step])
     source = transform_points(inverse(true_pose), sample)
     st = build_grid_stack(target, cell, max_filter_cells=1)
-    m = match_branch_bound(st, source, guess, 2.0, 2.0, 0.5, min_score=0.55, yaw_step_rad=step)
+    m = match_branch_bound(st, source, guess, 2.0, 2.0, 0.5, min_score=0.55, yaw_step_rad=step, kernel=kernel)
     assert m is not None and m.offset == offset and m.score == 1.0
     assert np.allclose(m.pose, true_pose, atol=1e-12)
     assert m.evaluations < m.lattice_size / 20    # the bound prunes most of the lattice
@@ -150,19 +157,22 @@ def test_recovers_known_offset_off_the_lattice(cell, true_pose):
     assert abs(r.pose[2] - true_pose[2]) < 0.006
 
 
-def test_window_without_the_match_returns_none():
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_window_without_the_match_returns_none(kernel):
     true_pose = np.array([1.5, 0.9, 0.3])
     source, target = room_query(true_pose)
     st = build_grid_stack(target, 0.05)
     # the true pose is 1.5 m / 0.9 m away: a +-0.3 m, +-0.05 rad window about the origin misses it
     stats = {}
-    assert match_branch_bound(st, source, np.zeros(3), 0.3, 0.3, 0.05, min_score=0.55, stats=stats) is None
+    assert match_branch_bound(st, source, np.zeros(3), 0.3, 0.3, 0.05, min_score=0.55, stats=stats,
+                              kernel=kernel) is None
     assert match_exhaustive(st, source, np.zeros(3), 0.3, 0.3, 0.05, min_score=0.55) is None
     assert 0 < stats["evaluations"] < stats["lattice_size"]
     # far outside the target every point scores 0
-    assert match_branch_bound(st, source, np.array([50.0, 50.0, 0.0]), 1.0, 1.0, 0.1, min_score=0.01) is None
+    assert match_branch_bound(st, source, np.array([50.0, 50.0, 0.0]), 1.0, 1.0, 0.1, min_score=0.01,
+                              kernel=kernel) is None
     # and the same window about the truth finds it
-    assert match_branch_bound(st, source, true_pose + [0.1, -0.1, 0.02], 0.3, 0.3, 0.05) is not None
+    assert match_branch_bound(st, source, true_pose + [0.1, -0.1, 0.02], 0.3, 0.3, 0.05, kernel=kernel) is not None
 
 
 def test_refine_match_reaches_sub_cell_with_a_covariance():
@@ -192,7 +202,8 @@ def test_bad_source_raises(bad):
 
 @pytest.mark.parametrize("kwargs", [dict(guess=np.array([0.0, np.nan, 0.0])), dict(guess=np.zeros(2)),
                                     dict(window_x_m=-0.1), dict(window_yaw_rad=np.inf), dict(min_score=1.5),
-                                    dict(min_score=np.nan), dict(yaw_step_rad=0.0), dict(tau_step=0.0)])
+                                    dict(min_score=np.nan), dict(yaw_step_rad=0.0), dict(tau_step=0.0),
+                                    dict(kernel="fortran")])
 def test_bad_arguments_raise(kwargs):
     st = grid_stack_from_values(np.ones((4, 4)), np.zeros(2), 0.1, depth=2)
     args = dict(stack=st, source=np.ones((3, 2)), guess=np.zeros(3), window_x_m=0.1, window_y_m=0.1,
