@@ -12,6 +12,10 @@ depth-first search; the compiled one's first call in a process (compile or cache
 lattice has at most ``--max-exhaustive`` poses, otherwise timed on 9 yaws spread over the window and
 scaled by (yaws in window / 9) -- its cost is the same for every yaw -- and marked "extrapolated".
 
+Then the consistent-set selection (factors/consistency.py, PCM) on a 40 m out-and-back corridor with
+nodes every 0.5 m (163 nodes, 1 % odometry scale error): K candidates of which 20 % are aliased by one
+5 m door period; time per ``select_consistent`` call (median of ``--repeats``), loops kept / refused.
+
     nice .venv/bin/python benchmarks/bench_loop_search.py
 """
 from __future__ import annotations
@@ -24,8 +28,10 @@ import numpy as np
 from sonarslam.evaluation.sim.scenarios import scenario_world
 from sonarslam.factors.branch_bound import (HAVE_NUMBA, angular_step_rad, build_grid_stack, grid_stack_from_values,
                                             match_branch_bound, match_exhaustive, refine_match)
+from sonarslam.factors.consistency import OdometryChain, select_consistent
+from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import MatchParams, transform_points
-from sonarslam.pipeline.recording import inverse, wrap_angle
+from sonarslam.pipeline.recording import between, compose, inverse, wrap_angle
 
 
 def wall_points(world, step: float) -> np.ndarray:
@@ -136,6 +142,35 @@ def main() -> None:
         print(f"  refine_match at {params.cell_size_m} m: {t_ref * 1e3:.0f} ms, ok {r.ok}, "
               f"err {np.abs(r.pose[:2] - truth[:2]).max():.4f} m {abs(wrap_angle(r.pose[2] - truth[2])):.4f} rad, "
               f"sigma xy {np.sqrt(np.diag(r.covariance_target)[:2]).round(4).tolist()} m")
+
+    bench_pcm(args.repeats)
+
+
+def bench_pcm(repeats: int) -> None:
+    rng = np.random.default_rng(0)
+    out = np.c_[np.arange(0, 40.01, 0.5), np.zeros(81), np.zeros(81)]
+    back = np.c_[np.arange(40, -0.01, -0.5), np.full(81, 0.3), np.full(81, np.pi)]
+    truth = np.vstack([out, [[40.3, 0.15, np.pi / 2]], back])
+    odo = np.zeros_like(truth)
+    for k in range(1, len(truth)):
+        st = between(truth[k - 1], truth[k]) * np.array([1.01, 1.0, 1.0])
+        odo[k] = compose(odo[k - 1], st + np.array([0.0, 0.0, 0.0005]) + rng.normal(0, [0.005, 0.005, 0.002]))
+    chain = OdometryChain.from_noise(odo, OdometryNoise())
+    sig = np.array([0.05, 0.03, 0.01])
+    print(f"\nPCM: corridor of {len(truth)} nodes")
+    for k_total in (20, 50, 100, 200):
+        n_false = k_total // 5
+        xs = rng.uniform(1.0, 34.0, k_total)
+        i = np.round(xs / 0.5).astype(int)
+        shift = np.r_[np.zeros(k_total - n_false), np.full(n_false, 5.0)]
+        j = 82 + np.round((40 - (xs + shift)) / 0.5).astype(int)
+        z = between(truth[i], truth[j]) - np.c_[shift, np.zeros((k_total, 2))] + rng.normal(0, sig, (k_total, 3))
+        cov = np.repeat(np.diag(sig ** 2)[None], k_total, axis=0)
+        t, r = timed(lambda: select_consistent(i, j, z, cov, chain), repeats)
+        kept = r.indices
+        print(f"  {k_total:3d} candidates ({n_false} aliased): {t * 1e3:.0f} ms; kept {np.sum(kept < k_total - n_false)}"
+              f"/{k_total - n_false} true, {np.sum(kept >= k_total - n_false)}/{n_false} aliased; exact {r.exact}",
+              flush=True)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Branch-and-bound correlative matching over a multi-resolution, max-filtered grid stack.
 
 After Cartographer's ``FastCorrelativeScanMatcher2D`` (Hess et al., ICRA 2016) and its use for loop
-closure with sparse sensors in sparse-gslam (max-filtered 3x3 grids), written for numpy.
+closure with sparse sensors in sparse-gslam (max-filtered 3x3 grids): numpy, with an optional
+compiled (numba) search that returns the same optimum.
 
 1. ``build_grid_stack`` (once per target: a finished submap or a local map): a grid of values in [0, 1]
    (1 where the target has a point, optionally a Gaussian of the distance to the nearest one),
@@ -16,17 +17,18 @@ closure with sparse sensors in sparse-gslam (max-filtered 3x3 grids), written fo
    bounds the score of every lattice pose inside it, so a node whose bound cannot beat the best pose
    found so far is pruned with its whole block.
 3. ``refine_match``: the lattice optimum refined by the project's correlative matcher on a finer
-   likelihood field (one lattice step of window), with the covariance from its score surface.
+   likelihood field (a few lattice steps of window), with the covariance from its score surface.
 
 Scores are integer sums of 0..255 values, so bounds and comparisons are exact and the result does not
 depend on the order in which nodes are visited. Ties between lattice poses of equal score are broken
 towards the guess: smaller |yaw offset|, then smaller squared translation offset, then smaller
 (k, dx, dy); ``match_exhaustive`` applies the same order to every lattice pose and returns the same pose.
 
-The search is best-first in batches rather than Cartographer's depth-first recursion: each round
-expands the ``batch`` most promising nodes (highest bound first) with one vectorised gather, because a
-numpy call per node costs more than the look-ups it does. The optimum is the same (exact search); the
-number of nodes scored is reported in ``LatticeMatch.evaluations``.
+Two searches, one answer. The compiled one is Cartographer's depth-first recursion (children visited
+best bound first). The numpy one cannot afford a numpy call per node (it costs more than the node's
+look-ups), so it works in passes of a decreasing threshold, each expanding level by level, in one
+gather per level, every node whose bound reaches the threshold. Both are exact; the number of nodes
+each scored is in ``LatticeMatch.evaluations``.
 """
 from __future__ import annotations
 
@@ -42,7 +44,7 @@ from .registration import (MatchParams, RegistrationError, RegistrationResult, c
 # Grid values are stored as round(value * SCORE_MAX), value in [0, 1].
 SCORE_MAX = 255
 # Elements of one gathered (nodes x points) block; bounds the temporary memory of one scoring call
-# (int64 indices: 8 bytes per element, a few such arrays at once).
+# (a few arrays of this many 4- or 8-byte indices at once).
 _CHUNK_ELEMENTS = 1 << 21
 
 

@@ -240,3 +240,19 @@ def test_score_is_the_mean_grid_value():
     m = match_branch_bound(st, src, np.zeros(3), 0.0, 0.0, 0.0, min_score=0.0, yaw_step_rad=0.1)
     assert m.score == pytest.approx((SCORE_MAX + 51) / (2 * SCORE_MAX))
     assert m.lattice_size == 1 and isinstance(st, GridStack)
+
+
+def test_stack_from_an_occupancy_grid_keeps_its_lattice():
+    # the occupied cells of an OccupancyGrid (probability, free and unknown set to 0) on the grid's own
+    # lattice: a look-up at a cell centre returns that cell's probability
+    from sonarslam.gridmap import OccupancyGrid
+    g = OccupancyGrid(cell_size_m=0.1)
+    i = np.array([-3, -3, 4, 10])
+    j = np.array([2, 2, -5, 7])
+    g.add(i, j, np.array([1.0, 1.0, 3.0, -2.0]))          # (-3, 2) gets 2.0 in log-odds, (10, 7) is free
+    p = g.probability()
+    occ = g.thresholded(0.65, 0.196) == 100
+    st = grid_stack_from_values(np.where(occ, p, 0.0), np.array(g.origin_xy), g.cell_size_m)
+    centres = (np.c_[i, j] + 0.5) * 0.1
+    expect = [1 / (1 + np.exp(-2.0)), 1 / (1 + np.exp(-2.0)), 1 / (1 + np.exp(-3.0)), 0.0]
+    assert np.allclose(st.lookup(centres), np.rint(np.array(expect) * SCORE_MAX) / SCORE_MAX)
