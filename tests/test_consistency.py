@@ -308,3 +308,21 @@ def test_bad_chain_raises():
         OdometryChain.from_noise(np.zeros((3, 3)), NOISE, step_distance_m=np.zeros(2))
     with pytest.raises(ConsistencyError):
         max_clique(np.array([[False, True], [False, False]]))
+
+
+def test_distances_do_not_depend_on_candidate_order_or_direction():
+    # the same loops listed in reverse order, or each stated the other way round (j -> i, z^-1, its
+    # covariance moved to the other end: Ad(z) C Ad(z)^T), give the same d^2 to first order
+    truth, odo = corridor()
+    chain = OdometryChain.from_noise(odo, OdometryNoise())
+    i, j, z, cov = corridor_candidates(truth, true_at=(8, 14, 20, 26, 32), false_at=((20, 25), (10, 15)))
+    d = pairwise_consistency(i, j, z, cov, chain)
+    r = np.arange(len(i))[::-1]
+    back = np.argsort(r)
+    d_rev = pairwise_consistency(i[r], j[r], z[r], cov[r], chain)[np.ix_(back, back)]
+    assert np.allclose(d_rev, d, rtol=0.01, atol=1e-3)
+    zi = inverse(z)
+    ci = adjoint(z) @ cov @ np.swapaxes(adjoint(z), -1, -2)
+    assert np.allclose(pairwise_consistency(j, i, zi, ci, chain), d, rtol=0.01, atol=1e-3)
+    assert np.allclose(odometry_consistency(j, i, zi, ci, chain), odometry_consistency(i, j, z, cov, chain),
+                       rtol=0.01, atol=1e-3)
