@@ -16,7 +16,15 @@ Then the consistent-set selection (factors/consistency.py, PCM) on a 40 m out-an
 nodes every 0.5 m (163 nodes, 1 % odometry scale error): K candidates of which 20 % are aliased by one
 5 m door period; time per ``select_consistent`` call (median of ``--repeats``), loops kept / refused.
 
-    nice .venv/bin/python benchmarks/bench_loop_search.py
+With ``--sim``: loop search on simulated sonar (the ``loop`` scenario, seed 0, pioneer-front8 ring,
+driven twice round the loop). Readings are placed on the beam axis through odometry; lap 1 gives 6 m
+submaps, lap 2 a query every 1 m (the last 5 m of readings in the current odometry frame); both thinned
+to one point per 0.05 m cell. Every (query, submap) pair whose true poses are within 10 m is searched
++-5 m / +-1 rad about the odometry guess; a match is true when within 0.3 m and 5 deg of the truth.
+Precision and recall per min_score, then the matches above ``--sim-min-score`` at 0.1 m refined
+(refine_match at 0.05 m) and passed through select_consistent on an odometry chain of their nodes.
+
+    nice .venv/bin/python benchmarks/bench_loop_search.py [--sim]
 """
 from __future__ import annotations
 
@@ -26,12 +34,15 @@ import time
 import numpy as np
 
 from sonarslam.evaluation.sim.scenarios import scenario_world
+from scipy.spatial import cKDTree
+
+from sonarslam.evaluation.sim.scenarios import simulate
 from sonarslam.factors.branch_bound import (HAVE_NUMBA, angular_step_rad, build_grid_stack, grid_stack_from_values,
-                                            match_branch_bound, match_exhaustive, refine_match)
-from sonarslam.factors.consistency import OdometryChain, select_consistent
+                                            match_branch_bound, match_exhaustive, refine_match, thin_points)
+from sonarslam.factors.consistency import CHI2_3DOF_99, OdometryChain, select_consistent
 from sonarslam.factors.odometry import OdometryNoise
-from sonarslam.factors.registration import MatchParams, transform_points
-from sonarslam.pipeline.recording import between, compose, inverse, wrap_angle
+from sonarslam.factors.registration import MatchParams, to_between_covariance, transform_points
+from sonarslam.pipeline.recording import between, compose, interpolate_poses, inverse, wrap_angle
 
 
 def wall_points(world, step: float) -> np.ndarray:
@@ -75,6 +86,8 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=300)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--max-exhaustive", type=int, default=1_500_000)
+    ap.add_argument("--sim", action="store_true", help="also the simulated-sonar precision study (~2 min)")
+    ap.add_argument("--sim-min-score", type=float, default=0.55)
     args = ap.parse_args()
 
     loop = scenario_world("loop")
@@ -144,6 +157,8 @@ def main() -> None:
               f"sigma xy {np.sqrt(np.diag(r.covariance_target)[:2]).round(4).tolist()} m")
 
     bench_pcm(args.repeats)
+    if args.sim:
+        sim_study(args.sim_min_score)
 
 
 def bench_pcm(repeats: int) -> None:
@@ -171,6 +186,93 @@ def bench_pcm(repeats: int) -> None:
         print(f"  {k_total:3d} candidates ({n_false} aliased): {t * 1e3:.0f} ms; kept {np.sum(kept < k_total - n_false)}"
               f"/{k_total - n_false} true, {np.sum(kept >= k_total - n_false)}/{n_false} aliased; exact {r.exact}",
               flush=True)
+
+
+def sim_study(min_score_pcm: float) -> None:
+    rec = simulate("loop", seed=0)
+    ok = np.isfinite(rec.range_m)
+    sens = np.array([[s.x_m, s.y_m, s.yaw_rad] for s in rec.ring.sensors])
+    maxr = np.array([s.max_range_m for s in rec.ring.sensors])
+    ok &= rec.range_m < 0.98 * maxr[rec.range_sensor]
+    t, sid, r = rec.range_t[ok], rec.range_sensor[ok], rec.range_m[ok]
+    odo = interpolate_poses(t, rec.odom_t, rec.odom_pose)
+    tru = interpolate_poses(t, rec.truth_t, rec.truth_pose)
+    sp = compose(odo, sens[sid])
+    pts = sp[:, :2] + r[:, None] * np.c_[np.cos(sp[:, 2]), np.sin(sp[:, 2])]      # odometry frame
+    s_tru = np.r_[0, np.cumsum(np.hypot(*np.diff(tru[:, :2], axis=0).T))]
+    half, total = s_tru[-1] / 2, s_tru[-1]
+
+    def local(anchor: int, a: int, b: int) -> np.ndarray:
+        return thin_points(transform_points(inverse(odo[anchor]), pts[a:b]), 0.05)
+
+    subs = []
+    for e in np.arange(0, half - 3, 6.0):
+        a, b, mid = np.searchsorted(s_tru, [e, e + 6.0, e + 3.0])
+        subs.append((mid, local(mid, a, b)))
+    queries = []
+    for e in np.arange(half + 5.0, total, 1.0):
+        a, b = np.searchsorted(s_tru, [e - 5.0, e])
+        queries.append((b - 1, local(b - 1, a, b)))
+    print(f"\nsimulated sonar, loop scenario: {len(t)} echoes, {total:.1f} m; {len(subs)} submaps, {len(queries)} "
+          f"queries; points (thinned at 0.05 m) per query median {int(np.median([len(q[1]) for q in queries]))}, "
+          f"per submap {int(np.median([len(p) for _, p in subs]))}")
+    found = {}
+    for cell in (0.05, 0.1):
+        stacks = [build_grid_stack(p, cell) for _, p in subs]
+        rows, t_search = [], []
+        for qi, (qn, qp) in enumerate(queries):
+            for si, (sn, sp_) in enumerate(subs):
+                if np.hypot(*(tru[qn, :2] - tru[sn, :2])) > 10.0:
+                    continue
+                true_rel = between(tru[sn], tru[qn])
+                t0 = time.perf_counter()
+                m = match_branch_bound(stacks[si], qp, between(odo[sn], odo[qn]), 5.0, 5.0, 1.0, min_score=0.5)
+                t_search.append(time.perf_counter() - t0)
+                d, _ = cKDTree(sp_).query(transform_points(true_rel, qp), k=1)
+                good = m is not None and (np.hypot(*(m.pose[:2] - true_rel[:2])) < 0.3
+                                          and abs(wrap_angle(m.pose[2] - true_rel[2])) < np.deg2rad(5))
+                rows.append((qi, si, 0.0 if m is None else m.score, good, float(np.mean(d < 0.2)), m))
+        sc = np.array([x[2] for x in rows])
+        good = np.array([x[3] for x in rows])
+        ov = np.array([x[4] for x in rows]) >= 0.5
+        print(f"  cell {cell} m: {len(rows)} pairs within 10 m, {int(ov.sum())} overlapping >= 50 % at the truth; "
+              f"search median {np.median(t_search) * 1e3:.1f} ms per pair (min_score 0.5)")
+        for thr in (0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8):
+            acc = sc >= thr
+            print(f"    min_score {thr:.2f}: {int(acc.sum()):3d} accepted, {int((acc & good).sum()):3d} true, precision "
+                  f"{(acc & good).sum() / max(acc.sum(), 1):.3f}, recall over overlapping pairs "
+                  f"{(acc & good & ov).sum() / max(ov.sum(), 1):.3f}")
+        found[cell] = rows
+    rows = [x for x in found[0.1] if x[2] >= min_score_pcm]
+    nodes = sorted({queries[x[0]][0] for x in rows} | {subs[x[1]][0] for x in rows})
+    node_of = {n: k for k, n in enumerate(nodes)}
+    s_odo = np.r_[0, np.cumsum(np.hypot(*np.diff(odo[:, :2], axis=0).T))]
+    rot = np.r_[0, np.cumsum(np.abs(wrap_angle(np.diff(odo[:, 2]))))]
+    chain = OdometryChain.from_noise(odo[nodes], OdometryNoise(), np.r_[0, np.diff(s_odo[nodes])],
+                                     np.r_[0, np.diff(rot[nodes])])
+    cand = []
+    t0 = time.perf_counter()
+    for qi, si, score, _, _, m in rows:
+        (qn, qp), (sn, sp_) = queries[qi], subs[si]
+        rr = refine_match(m, qp, sp_, MatchParams(cell_size_m=0.05))
+        if rr.ok:
+            true_rel = between(tru[sn], tru[qn])
+            good = (np.hypot(*(rr.pose[:2] - true_rel[:2])) < 0.3
+                    and abs(wrap_angle(rr.pose[2] - true_rel[2])) < np.deg2rad(5))
+            cand.append((node_of[sn], node_of[qn], rr.pose, to_between_covariance(rr.pose, rr.covariance_target), good))
+    t_ref = time.perf_counter() - t0
+    i, j = np.array([c[0] for c in cand]), np.array([c[1] for c in cand])
+    z, cov = np.array([c[2] for c in cand]), np.array([c[3] for c in cand])
+    g = np.array([c[4] for c in cand])
+    print(f"  0.1 m matches >= {min_score_pcm}: {len(rows)}, refined in {t_ref:.1f} s ({t_ref / max(len(rows), 1):.2f} s "
+          f"each): {len(cand)} ok, {int(g.sum())} true (precision {g.mean():.3f})")
+    for name, kw in (("PCM", {}), ("PCM + lone odometry check", dict(odometry_threshold=CHI2_3DOF_99))):
+        t0 = time.perf_counter()
+        res = select_consistent(i, j, z, cov, chain, **kw)
+        k = res.indices
+        print(f"  {name} ({(time.perf_counter() - t0) * 1e3:.0f} ms): kept {len(k)}, {int(g[k].sum())} true, "
+              f"{int((~g[k]).sum())} false; precision {g[k].mean() if len(k) else float('nan'):.3f}, "
+              f"true loops kept {g[k].sum() / max(g.sum(), 1):.3f}; exact {res.exact}")
 
 
 if __name__ == "__main__":

@@ -177,6 +177,22 @@ def build_grid_stack(points: np.ndarray, cell_size_m: float, depth: int = 7, max
     return grid_stack_from_values(v, lo, c, depth, max_filter_cells)
 
 
+def thin_points(points: np.ndarray, cell_size_m: float) -> np.ndarray:
+    """One point per occupied ``cell_size_m`` cell: the mean of the points in it, cells in (ix, iy)
+    order. A query's cost is linear in its points, and a sonar query repeats echoes of the same wall
+    while the robot creeps or stands; thinned, each wall cell counts once in the score."""
+    pts = check_points("points", points)
+    if not (np.isfinite(cell_size_m) and cell_size_m > 0):
+        raise RegistrationError(f"cell_size_m must be > 0, got {cell_size_m}")
+    if len(pts) == 0:
+        return pts.copy()
+    u = np.floor(pts / cell_size_m).astype(np.int64)
+    cells, inv, cnt = np.unique(u, axis=0, return_inverse=True, return_counts=True)
+    out = np.zeros((len(cells), 2))
+    np.add.at(out, inv.reshape(-1), pts)
+    return out / cnt[:, None]
+
+
 def angular_step_rad(source: np.ndarray, cell_size_m: float) -> float:
     """Cartographer's yaw step: the rotation that moves the farthest source point by one cell,
     arccos(1 - c^2 / (2 d_max^2)) (capped at pi for points closer than half a cell)."""

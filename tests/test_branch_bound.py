@@ -256,3 +256,15 @@ def test_stack_from_an_occupancy_grid_keeps_its_lattice():
     centres = (np.c_[i, j] + 0.5) * 0.1
     expect = [1 / (1 + np.exp(-2.0)), 1 / (1 + np.exp(-2.0)), 1 / (1 + np.exp(-3.0)), 0.0]
     assert np.allclose(st.lookup(centres), np.rint(np.array(expect) * SCORE_MAX) / SCORE_MAX)
+
+
+def test_thin_points_keeps_one_mean_point_per_cell():
+    from sonarslam.factors.branch_bound import thin_points
+    # cells of 0.1 m: (0.01, 0.02) and (0.03, 0.08) share cell (0, 0) -> mean (0.02, 0.05); (0.25, -0.01)
+    # is alone in cell (2, -1)
+    pts = np.array([[0.25, -0.01], [0.01, 0.02], [0.03, 0.08]])
+    out = thin_points(pts, 0.1)
+    assert np.allclose(out, [[0.02, 0.05], [0.25, -0.01]])
+    assert thin_points(np.zeros((0, 2)), 0.1).shape == (0, 2)
+    with pytest.raises(RegistrationError):
+        thin_points(pts, 0.0)
