@@ -236,6 +236,11 @@ def _prepare(stack: GridStack, source: np.ndarray, guess: np.ndarray, window_x_m
     k_max = int(np.ceil(window_yaw_rad / step - 1e-9))
     wx = int(np.ceil(window_x_m / c - 1e-9))
     wy = int(np.ceil(window_y_m / c - 1e-9))
+    # the largest tie key (_Order), about (k_max + 1) * (wx^2 + wy^2 + 1) * (2 k_max + 1) * (2 wx + 1) *
+    # (2 wy + 1), must fit in int64 (e.g. +-10 m at 0.02 m with 2001 yaws does not)
+    if float(k_max + 1) * (wx * wx + wy * wy + 1) * (2 * k_max + 1) * (2 * wx + 1) * (2 * wy + 1) >= 2.0 ** 62:
+        raise RegistrationError(f"search lattice too large ({2 * k_max + 1} yaws x {2 * wx + 1} x {2 * wy + 1} "
+                                "cells): narrow the window or coarsen the steps")
     yaws = guess[2] + np.arange(-k_max, k_max + 1) * step
     cs, sn = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
     px = cs * src[None, :, 0] - sn * src[None, :, 1] + guess[0]

@@ -268,3 +268,9 @@ def test_thin_points_keeps_one_mean_point_per_cell():
     assert thin_points(np.zeros((0, 2)), 0.1).shape == (0, 2)
     with pytest.raises(RegistrationError):
         thin_points(pts, 0.0)
+
+
+def test_a_lattice_too_large_for_the_tie_key_is_refused():
+    st = grid_stack_from_values(np.ones((4, 4)), np.zeros(2), 0.01, depth=2)
+    with pytest.raises(RegistrationError, match="too large"):
+        match_branch_bound(st, np.ones((3, 2)), np.zeros(3), 20.0, 20.0, 3.0, yaw_step_rad=1e-4)
