@@ -214,15 +214,31 @@ def odometry_consistency(i, j, z, cov, chain: OdometryChain) -> np.ndarray:
     return _mahalanobis2(logmap(e), _sandwich(a, cov) + ct)
 
 
-def pairwise_consistency(i, j, z, cov, chain: OdometryChain) -> np.ndarray:
+def pairwise_consistency(i, j, z, cov, chain: OdometryChain, known: np.ndarray | None = None) -> np.ndarray:
     """(K, K) symmetric squared Mahalanobis distances of every pair's cycle (diagonal 0); see the module
-    docstring. Vectorised over pairs; (p, q) is computed with p < q as candidates 1 and 2."""
+    docstring. Vectorised over pairs; (p, q) is computed with p < q as candidates 1 and 2.
+
+    ``known`` (K0, K0), K0 <= K: the distances of the first K0 candidates from an earlier call, reused
+    (only pairs with a candidate >= K0 are computed). Valid while those candidates and the poses and step
+    covariances of their nodes are unchanged, e.g. a chain over odometry anchors that only grows.
+    """
     i, j, z, cov = _check_candidates(i, j, z, cov, chain)
     k = len(i)
     out = np.zeros((k, k))
+    k0 = 0
+    if known is not None:
+        known = np.asarray(known, dtype=float)
+        k0 = known.shape[0] if known.ndim == 2 else -1
+        if known.shape != (k0, k0) or k0 > k or not np.all(np.isfinite(known)):
+            raise ConsistencyError(f"known must be a finite (K0, K0) array with K0 <= {k}, got shape {known.shape}")
+        out[:k0, :k0] = known
     if k < 2:
         return out
     p, q = np.triu_indices(k, 1)
+    new = q >= k0
+    p, q = p[new], q[new]
+    if len(p) == 0:
+        return out
     i1, j1, z1, c1 = i[p], j[p], z[p], cov[p]
     i2, j2, z2, c2 = i[q], j[q], z[q], cov[q]
     x = chain.poses
@@ -364,7 +380,8 @@ class ConsistentSet:
 
 
 def select_consistent(i, j, z, cov, chain: OdometryChain, chi2_threshold: float = CHI2_3DOF_99,
-                      odometry_threshold: float | None = None, max_calls: int = 200_000) -> ConsistentSet:
+                      odometry_threshold: float | None = None, max_calls: int = 200_000,
+                      known_distances: np.ndarray | None = None) -> ConsistentSet:
     """PCM: the largest set of loop candidates pairwise consistent with each other.
 
     ``i``, ``j`` (K,) node indices into ``chain``; ``z`` (K, 3) = i_T_j; ``cov`` (K, 3, 3) right-
@@ -372,13 +389,14 @@ def select_consistent(i, j, z, cov, chain: OdometryChain, chi2_threshold: float 
     d^2 <= ``chi2_threshold`` are consistent. ``odometry_threshold`` (e.g. ``CHI2_3DOF_99``) also drops
     every candidate whose own d^2 against odometry exceeds it before the clique (None: PCM as
     published, a lone candidate is always kept). Ties between equally large sets: smallest summed
-    pairwise d^2, then smallest indices (``max_clique``).
+    pairwise d^2, then smallest indices (``max_clique``). ``known_distances``: the ``distances`` of an
+    earlier result over the first K0 candidates, reused (see ``pairwise_consistency``'s ``known``).
     """
     if not (np.isfinite(chi2_threshold) and chi2_threshold > 0):
         raise ConsistencyError(f"chi2_threshold must be > 0, got {chi2_threshold}")
     if odometry_threshold is not None and not (np.isfinite(odometry_threshold) and odometry_threshold > 0):
         raise ConsistencyError(f"odometry_threshold must be None or > 0, got {odometry_threshold}")
-    d2 = pairwise_consistency(i, j, z, cov, chain)
+    d2 = pairwise_consistency(i, j, z, cov, chain, known=known_distances)
     od = odometry_consistency(i, j, z, cov, chain)
     k = len(od)
     adj = d2 <= chi2_threshold

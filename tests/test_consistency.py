@@ -326,3 +326,27 @@ def test_distances_do_not_depend_on_candidate_order_or_direction():
     assert np.allclose(pairwise_consistency(j, i, zi, ci, chain), d, rtol=0.01, atol=1e-3)
     assert np.allclose(odometry_consistency(j, i, zi, ci, chain), odometry_consistency(i, j, z, cov, chain),
                        rtol=0.01, atol=1e-3)
+
+
+def test_known_distances_are_reused_when_candidates_are_appended():
+    # the selection re-run after new candidates arrive (and the chain grew by appending nodes) computes
+    # only the new pairs and gives the same distances and set as from scratch
+    truth, odo = corridor()
+    i, j, z, cov = corridor_candidates(truth)
+    short = OdometryChain.from_noise(odo[:135], OdometryNoise())
+    first = np.flatnonzero(j < 135)
+    assert 0 < len(first) < len(i)
+    r0 = select_consistent(i[first], j[first], z[first], cov[first], short)
+    order = np.r_[first, np.setdiff1d(np.arange(len(i)), first)]
+    chain = OdometryChain.from_noise(odo, OdometryNoise())
+    full = select_consistent(i[order], j[order], z[order], cov[order], chain)
+    inc = select_consistent(i[order], j[order], z[order], cov[order], chain, known_distances=r0.distances)
+    assert np.allclose(inc.distances, full.distances, rtol=1e-9, atol=1e-9)
+    assert inc.indices.tolist() == full.indices.tolist()
+    # the reused block is taken as given, not recomputed
+    fake = r0.distances.copy()
+    fake[0, 1] = fake[1, 0] = 1e6
+    assert select_consistent(i[order], j[order], z[order], cov[order], chain,
+                             known_distances=fake).distances[0, 1] == 1e6
+    with pytest.raises(ConsistencyError):
+        pairwise_consistency(i, j, z, cov, chain, known=np.zeros((len(i) + 1, len(i) + 1)))
