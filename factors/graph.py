@@ -266,8 +266,6 @@ class PoseGraph:
             params = gtsam.GncLMParams(lm)
             params.setLossType(gtsam.GncLossType.TLS)
             known = [r.index for r in self.records if not r.robust]     # loops and lines are weighed
-            if self.calibrated:
-                known.append(self.calibration_prior_index)
             params.setKnownInliers(known)
             opt = gtsam.GncLMOptimizer(self.graph, start, params)
             values = opt.optimize()
