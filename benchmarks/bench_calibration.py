@@ -10,8 +10,8 @@ default). Compared, median wall time of ``--repeats`` runs:
 
 - plain: BetweenFactorPose2 odometry, raw (what the graph does today without a drift correction);
 - plain, true c: BetweenFactorPose2 of the odometry corrected by the injected calibration (the cost floor);
-- joint LM: calibrated odometry factors (CustomFactor) and the calibration variable, batch LM from the
-  raw odometry;
+- calibrated: calibrated odometry factors (CustomFactor) and the calibration variable, batch from the
+  raw odometry with each solver, and ``optimize_growing`` (first 20 nodes, then twice as many, ...);
 - ISAM2: the same graph fed in time order, one update per node (plain vs calibrated);
 - E: the graph grown in time order and re-optimised (warm) whenever loops arrived, at most every
   ``--every`` nodes: how a batch back-end that closes loops as it goes would use each solver;
@@ -262,10 +262,15 @@ def section_a(a, odom, ai, ta, segs, loops, pgc, pgp, fmt, cstr):
     print("A. batch LM from the odometry (cold)")
     rows = [("plain, raw odometry", build(odom, ai, ta, segs, loops, "plain"), {}),
             ("plain, odometry corrected by the true c (floor)", pgp, {}),
-            ("joint (calibrated), from raw odometry", pgc, {})]
+            ("calibrated, joint, from raw odometry", pgc, {"calibration_solver": "joint"}),
+            ("calibrated, reduced, from raw odometry", pgc, {"calibration_solver": "reduced"})]
     for name, pg, kw in rows:
         r, t = timed(lambda: pg.optimize(**kw), a.repeats)
         print(fmt.format(name, t, r.iterations, ate(r.poses, ta), cstr(r.calibration)))
+    for name, pg in (("plain, true c, growing", pgp), ("calibrated, reduced, growing", pgc)):
+        r, t = timed(lambda: pg.optimize_growing(), a.repeats)
+        print(fmt.format(name, t, r.info["growing_iterations"], ate(r.poses, ta), cstr(r.calibration))
+              + f"  stages {r.info['growing_stages']}")
 
 
 

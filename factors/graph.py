@@ -285,6 +285,70 @@ class PoseGraph:
         return OptimizeResult(poses, iterations, initial_error, float(self.graph.error(values)),
                               self.loop_weights(poses), info, self.calibration_from(values))
 
+    def optimize_growing(self, first_nodes: int = 20, growth: float = 2.0, **optimize_kwargs) -> OptimizeResult:
+        """``optimize`` from a start that a drifting odometry cannot spoil: solve the graph of the first
+        ``first_nodes`` nodes (the factors among them), then of ``growth`` times as many, and so on, each
+        stage started from the last one's poses and calibration with the new nodes chained by their
+        odometry factors (under that calibration), the last stage the whole graph. Costs at most about
+        1 / (1 - 1 / growth) times the last stage.
+
+        Why: a cold solve from raw odometry that drifts 3 deg/m falls into a local minimum once the
+        drift between revisits is large (benchmarks/bench_calibration.py: from 61 nodes on, ATE 5.1-5.7 m);
+        the first nodes' loops fix the calibration while the drift is still small, and the chaining
+        carries it to the next nodes. ``optimize_kwargs`` go to every stage's ``optimize`` (not
+        ``initial`` / ``initial_calibration``, which the stages set). ``info["growing_stages"]``: the node
+        count of each stage; ``info["growing_iterations"]``: LM iterations over all stages (``iterations``
+        is the last stage's)."""
+        if first_nodes < 2 or growth <= 1.0:
+            raise ValueError(f"first_nodes must be >= 2 and growth > 1, got {first_nodes}, {growth}")
+        for k in ("initial", "initial_calibration"):
+            if k in optimize_kwargs:
+                raise ValueError(f"optimize_growing sets {k} itself")
+        if self.n_nodes == 0:
+            raise ValueError("cannot optimise an empty graph")
+        init = self.values_to_array(self.initial)
+        c = self.calibration_from(self.initial)
+        chain = {r.j: r for r in self.records if r.kind == "odometry" and r.j == r.i + 1}
+        est = init[:1].copy()
+        stages: list[int] = []
+        iterations = 0
+        n = min(int(first_nodes), self.n_nodes)
+        while True:
+            # extend the estimate to n nodes along the odometry (calibrated by the current c)
+            for k in range(len(est), n):
+                rec = chain.get(k)
+                step = (self.measured_at(rec, c) if rec is not None
+                        else _arr(_pose2(init[k - 1]).between(_pose2(init[k]))))
+                est = np.vstack([est, _arr(_pose2(est[k - 1]).compose(_pose2(step)))])
+            if n == self.n_nodes:
+                res = self.optimize(initial=est, initial_calibration=c, **optimize_kwargs)
+                stages.append(n)
+                res.info["growing_stages"] = stages
+                res.info["growing_iterations"] = iterations + max(res.iterations, 0)
+                return res
+            sub = self._subgraph(n)
+            r = sub.optimize(initial=est, initial_calibration=c, **optimize_kwargs)
+            stages.append(n)
+            iterations += max(r.iterations, 0)
+            est, c = r.poses, r.calibration
+            n = min(self.n_nodes, max(n + 1, int(np.ceil(n * growth))))
+
+    def _subgraph(self, n: int) -> "PoseGraph":
+        """A graph of nodes 0..n-1 and the factors among them (same kernel, kinds and calibration prior)."""
+        sub = PoseGraph(self.loop_kernel, self.loop_kernel_scale, self.robust_kinds)
+        init = self.values_to_array(self.initial)
+        for k in range(n):
+            sub.add_node(init[k])
+        if self.calibrated:
+            sub.enable_calibration(self.calibration_prior, self.calibration_from(self.initial))
+        for rec in self.records:
+            if max(rec.i, rec.j) < n:
+                if rec.segment is not None:
+                    sub.add_calibrated_odometry(rec.i, rec.j, rec.segment, rec.covariance)
+                else:
+                    sub.add(rec.kind, rec.i, rec.j, rec.measured, rec.covariance)
+        return sub
+
     def _fixed_calibration_graph(self, c: np.ndarray) -> gtsam.NonlinearFactorGraph:
         """The factors of ``records`` (same order) with every calibrated odometry factor replaced by a
         BetweenFactorPose2 of its segment under calibration ``c``."""

@@ -66,12 +66,12 @@ def anchor_indices(odom, max_d=2.5, max_r=1.6):
 LOOP_SIGMA = np.array([0.02, 0.02, 0.005])
 
 
-def build(c_true, seed=0, calibrate=True, loops=True, kernel="cauchy"):
+def build(c_true, seed=0, calibrate=True, loops=True, kernel="cauchy", laps=2):
     """The graph of the simulated course: odometry factors (calibrated or plain) with OdometryNoise's
     default covariance, a prior on the first node, loop factors from the truth between anchors 8 or more
     apart within 3 m and 0.8 rad of each other (the offset along a corridor is what makes the distance
     scale observable: a closed loop closes whatever the scale)."""
-    truth, odom = simulate(c_true, seed)
+    truth, odom = simulate(c_true, seed, laps)
     ai = anchor_indices(odom)
     ta, oa = truth[ai], odom[ai]
     segs = cal.segments_from_samples([odom[ai[k]:ai[k + 1] + 1] for k in range(len(ai) - 1)])
@@ -431,3 +431,21 @@ def test_vectorised_logmap_is_gtsams():
     p[0, 2] = 0.0
     ref = np.array([gtsam.Pose2.Logmap(gtsam.Pose2(*q)) for q in p])
     assert np.allclose(cal._se2_log(p), ref, atol=1e-12)
+
+
+def test_growing_solve_escapes_the_local_minimum_of_a_cold_start():
+    # Three laps: 61 nodes, 3 deg/m. Cold from the raw odometry the solve falls into a local minimum
+    # (measured ATE 5.15 m); growing (20, 40, 61 nodes) fixes c on the first lap and recovers it
+    # (measured 2.970 deg/m, +1.98 %, -3.01 %, ATE 0.026 m).
+    c_true = np.array([3 * DEG, 0.02, -0.03])
+    pg, ta, *_ = build(c_true, laps=3)
+    assert ate(pg.optimize().poses, ta) > 1.0
+    g = pg.optimize_growing()
+    assert g.info["growing_stages"] == [20, 40, 61]
+    assert ate(g.poses, ta) < 0.05
+    assert abs(g.calibration[0] - c_true[0]) < 0.1 * DEG and np.abs(g.calibration[1:] - c_true[1:]).max() < 0.005
+    # without calibration it grows too (and cannot close the loops: the drift stays in the odometry)
+    plain, *_ = build(c_true, laps=3, calibrate=False)
+    assert plain.optimize_growing().calibration is None
+    with pytest.raises(ValueError, match="sets initial"):
+        pg.optimize_growing(initial=np.zeros((pg.n_nodes, 3)))
