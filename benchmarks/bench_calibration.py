@@ -25,7 +25,6 @@ import argparse
 import statistics
 import time
 
-import gtsam
 import numpy as np
 
 from sonarslam.factors import calibration as cal
@@ -244,7 +243,8 @@ def main() -> None:
         lin = pg.graph.linearize(pg.initial)
         _, ts = timed(lambda: lin.optimize(), 5)
         _, te = timed(lambda: pg.graph.error(pg.initial), 5)
-        print(f"one {name} graph: linearise {1e3 * tl:.2f} ms, error {1e3 * te:.2f} ms, linear solve {1e3 * ts:.2f} ms")
+        print(f"one {name} graph: linearise {1e3 * tl:.2f} ms, error {1e3 * te:.2f} ms, "
+              f"linear solve {1e3 * ts:.2f} ms")
 
     if "A" in a.only:
         section_a(a, odom, ai, ta, segs, loops, pgc, pgp, fmt, cstr)

@@ -71,7 +71,8 @@ def solve(stamps, segs, rel, calibrate: bool):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("logs", nargs="+")
-    default = os.environ.get("SONARSLAM_DATASETS", str(Path(__file__).resolve().parents[1].parent / "shared" / "datasets"))
+    default = os.environ.get("SONARSLAM_DATASETS",
+                             str(Path(__file__).resolve().parents[1].parent / "shared" / "datasets"))
     ap.add_argument("--datasets", default=default)
     ap.add_argument("--max-nodes", type=int, default=0, help="only the first N relation stamps (0: all)")
     a = ap.parse_args()

@@ -16,9 +16,10 @@ maps every odometry step to the true one:
 
 ``b`` has the sign and meaning of the graph back-end's ``odometry_yaw_bias_rad_per_m`` (what is *added* to
 the heading per metre of odometry path; ``correct_odometry`` with c = (b, 0, 0) is the back-end's
-``correct_yaw_bias`` up to the midpoint rule below). The parametrisation is chosen because (1) c = 0 is the raw odometry, so a zero-mean
-prior means "trust the odometry"; (2) the three effects are independent physical causes and stay separable
-(b acts per metre, e per radian, s on lengths only); (3) the heading of a segment is *linear* in c and the
+``correct_yaw_bias`` up to the midpoint rule below). The parametrisation is chosen because (1) c = 0 is
+the raw odometry, so a zero-mean prior means "trust the odometry"; (2) the three effects are independent
+physical causes and stay separable (b acts per metre, e per radian, s on lengths only; measured: a course
+turning one way only still separates them); (3) the heading of a segment is *linear* in c and the
 translation is a smooth function of two angles, which makes the factor cheap (below). A common wheel
 diameter error scales rotations too; e then absorbs it with the wheelbase error, which is why e is a free
 rotation scale rather than a wheelbase.

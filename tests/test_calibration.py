@@ -242,7 +242,7 @@ def test_segments_from_odometry_interpolates_the_anchors():
     segs = cal.segments_from_odometry(t, odom, t_anchor)
     assert len(segs) == 3 and segs.exact.all()
     # the increments compose to the odometry between the first and the last anchor
-    x0 = np.r_[np.interp(0.55, t, odom[:, 0]), np.interp(0.55, t, odom[:, 1]), np.interp(0.55, t, np.unwrap(odom[:, 2]))]
+    x0 = np.array([np.interp(0.55, t, odom[:, i]) for i in range(2)] + [np.interp(0.55, t, np.unwrap(odom[:, 2]))])
     p = x0
     for k in range(3):
         p = compose(p, segs.z[k])
@@ -396,7 +396,8 @@ def test_chain_increments_is_the_calibrated_odometry_at_the_anchors():
     chain = cal.chain_increments(start, segs, c)
     cor = cal.correct_odometry(odom, c)[ai]
     ref = compose(start, between(cor[0], cor))
-    assert np.allclose(chain[:, :2], ref[:, :2], atol=1e-5) and np.allclose(wrap_angle(chain[:, 2] - ref[:, 2]), 0, atol=1e-9)
+    assert np.allclose(chain[:, :2], ref[:, :2], atol=1e-5)
+    assert np.allclose(wrap_angle(chain[:, 2] - ref[:, 2]), 0, atol=1e-9)
 
 
 @pytest.mark.parametrize("solver", ["reduced", "alternating"])
