@@ -60,7 +60,14 @@ Factor. ``calibrated_odometry_factor`` connects Pose2 X_{k-1}, Pose2 X_k and the
 error Logmap(z_c(C)^-1 * X_{k-1}^-1 * X_k) (GTSAM's BetweenFactorPose2 error with the measurement z_c(C):
 identical to it at C = 0), whitened by the segment's odometry covariance, analytic Jacobians (Pose2
 Jacobians from GTSAM, dz_c/dc from the polynomial). ``calibration_prior_factor``: the weak zero-mean prior
-(``CalibrationPrior``).
+(``CalibrationPrior``). It is a Python ``gtsam.CustomFactor``: one linearisation costs about 30 us against
+3 us for a BetweenFactorPose2 (14 us of it is CustomFactor's own call overhead), which is why
+``PoseGraph.optimize`` defaults to the ``reduced`` solver (plain factors for the pose solves, the
+calibrated ones linearised once per round); GTSAM's GNC cannot clone it (``PoseGraph._gnc_calibrated``).
+
+Helpers for the back-end: ``correct_odometry`` (every odometry sample under c: the odometry that
+``correct_poses`` must compose the anchors with), ``chain_increments`` (initial poses of new anchors),
+``fit_calibration`` / ``fit_calibration_relative`` (c from solved poses held fixed).
 
 Everything here is arrays in, arrays out (and gtsam factors out); no I/O.
 """
