@@ -10,6 +10,13 @@ order to ISAM2 (a cold batch solve from odometry that drifts 1600 deg over intel
 minimum). Prints the calibration c = (heading drift correction [deg/m], distance scale [%], rotation scale
 [%]), and the mean translational error of the relations on the solved nodes with and without
 calibration (the relations are factors here: a consistency figure, not an evaluation).
+
+Measured 2026-12-16 (2-core machine under load): intel, this script: c = (+3.362 deg/m, -4.39 %,
+-1.93 %), 1791 nodes, relation error on the nodes 0.277 m plain -> 0.053 m calibrated, 363 s. A scratch
+run of the same graph with a looser despike (0.05 m / 0.05 rad): intel (+3.34 deg/m, -4.2 %, -2.0 %);
+aces (-0.18 deg/m, -1.26 %, -0.68 %), 0.031 m calibrated; fr079 (+0.86 deg/m, -0.32 %, +0.90 %), 0.113 m
+calibrated. The drifts agree with the map-blur estimates of evaluation/suites/real.yaml (intel 3.19,
+aces -0.01, fr079 about 0.85 deg/m); the distance scale of intel (-4 %) is new.
 """
 from __future__ import annotations
 
