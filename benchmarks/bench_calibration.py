@@ -18,6 +18,18 @@ default). Compared, median wall time of ``--repeats`` runs:
 - a warm re-optimisation after new nodes (how a back-end that re-optimises when loops arrive runs):
   plain with c fixed, and ``PoseGraph.optimize`` with each ``calibration_solver`` (joint, reduced,
   alternating).
+
+Measured 2026-12-16, 2-core machine shared with other jobs (load 8-10: absolute times are inflated, the
+ratios are the figures), median of 3, 301 nodes, 551 loops:
+- one linearisation of the whole graph 21.8 ms calibrated vs 0.52 ms plain; linear solve 7.9 vs 6.9 ms;
+- A. cold batch: plain 0.26 s; calibrated joint and reduced both fall into a local minimum (ATE 5.58 m);
+  optimize_growing 2.55 s, ATE 0.028 m, c = (3.007 deg/m, +1.95 %, -3.00 %) (plain with the true c grown
+  the same way 0.82 s);
+- B. ISAM2 per node: calibrated 2.16 s (ATE 0.023 m, c = 3.008 deg/m, +1.97 %, -2.98 %) vs plain with the
+  true c 1.00 s, plain raw 2.39 s (ATE 7.3 m);
+- C. warm re-optimisation: plain at fixed c 0.18 s, reduced 0.30 s, alternating 0.27 s, joint 1.62 s;
+- E. time-ordered, 30 solves: plain with the true c 4.8 s, reduced 14.0 s, alternating 16.4 s, joint 32.0 s
+  (all ATE 0.028 m).
 """
 from __future__ import annotations
 
