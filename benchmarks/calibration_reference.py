@@ -31,10 +31,14 @@ from sonarslam.evaluation.relations import load_relations
 from sonarslam.factors import calibration as cal
 from sonarslam.factors.graph import Isam2Session, PoseGraph
 from sonarslam.factors.odometry import OdometryNoise
-from sonarslam.pipeline.backends.graph import despike_odometry
 from sonarslam.pipeline.readers import load_recording
 from sonarslam.pipeline.recording import between
 from sonarslam.pipeline.rings import ring_from_name
+
+try:            # the graph back-end's subpackage layout (issue 12), else the single module it replaces
+    from sonarslam.pipeline.backends.graph.odometry_prep import despike_odometry
+except ImportError:
+    from sonarslam.pipeline.backends.graph import despike_odometry
 
 REL_SIGMA = (0.05, 0.02)
 NOISE = OdometryNoise(0.005, 2.5e-3, 0.002, 4e-4, 7e-3)     # evaluation/suites/real.yaml's fit

@@ -218,14 +218,41 @@ def test_correct_odometry():
     z = cal.calibrated_increments(seg, c_true)[0]
     rel = between(fixed[a], fixed[t])
     assert np.allclose(z[:2], rel[:2], atol=1e-6) and np.isclose(wrap_angle(z[2]), rel[2], atol=1e-9)
-    # drift only: the back-end's correct_yaw_bias up to its left-point rule (b/2 * step per metre)
-    from sonarslam.pipeline.backends.graph import correct_yaw_bias
-    cy = correct_yaw_bias(odom, 3 * DEG)
+    # drift only: the graph back-end's correct_yaw_bias (the left-point rule, copied here because the
+    # back-end is being rewritten without it) up to b/2 * step per metre
+    cy = left_point_yaw_bias(odom, 3 * DEG)
     co = cal.correct_odometry(odom, [3 * DEG, 0.0, 0.0])
     assert np.allclose(cy[:, 2], co[:, 2], atol=1e-9)
     assert 1e-4 < np.abs(cy[:, :2] - co[:, :2]).max() < 0.05
     with pytest.raises(cal.CalibrationError):
         cal.correct_odometry(odom[:, :2], c_true)
+
+
+def left_point_yaw_bias(poses, bias_rad_per_m):
+    """pipeline/backends/graph.py correct_yaw_bias as of 7be4e18: world step k rotated by bias * s_k."""
+    out = poses.copy()
+    d = np.diff(poses[:, :2], axis=0)
+    s = np.r_[0.0, np.cumsum(np.hypot(d[:, 0], d[:, 1]))]
+    a = bias_rad_per_m * s[:-1]
+    rot = np.c_[np.cos(a) * d[:, 0] - np.sin(a) * d[:, 1], np.sin(a) * d[:, 0] + np.cos(a) * d[:, 1]]
+    out[1:, :2] = poses[0, :2] + np.cumsum(rot, axis=0)
+    out[:, 2] = wrap_angle(poses[:, 2] + bias_rad_per_m * s)
+    return out
+
+
+def correct_poses(t_query, odom_query, t_anchor, anchor_odom, anchor_opt):
+    """The graph back-end's correct_poses as of 7be4e18 (copied: the back-end is being rewritten): each
+    query pose from its two surrounding anchors composed with the odometry since them, blended in time."""
+    k = np.clip(np.searchsorted(t_anchor, t_query, side="right") - 1, 0, len(t_anchor) - 1)
+    k2 = np.minimum(k + 1, len(t_anchor) - 1)
+    p1 = compose(anchor_opt[k], between(anchor_odom[k], odom_query))
+    p2 = compose(anchor_opt[k2], between(anchor_odom[k2], odom_query))
+    span = t_anchor[k2] - t_anchor[k]
+    a = np.clip(np.where(span > 0, (t_query - t_anchor[k]) / np.where(span > 0, span, 1.0), 0.0), 0.0, 1.0)
+    out = np.empty_like(p1)
+    out[:, :2] = p1[:, :2] + a[:, None] * (p2[:, :2] - p1[:, :2])
+    out[:, 2] = wrap_angle(p1[:, 2] + a * wrap_angle(p2[:, 2] - p1[:, 2]))
+    return out
 
 
 def simulate_noiseless(c_true, laps=1):
@@ -413,7 +440,6 @@ def test_correct_poses_with_the_calibrated_odometry():
     # taken from it too. Every sample's pose is then within the anchors' error of the truth; composing the
     # raw odometry instead adds the drift within a segment (3 deg/m over up to 2.5 m). Measured: anchors
     # 0.0247 m, every sample 0.0252 m calibrated, 0.0420 m raw.
-    from sonarslam.pipeline.backends.graph import correct_poses
     c_true = np.array([3 * DEG, 0.02, -0.03])
     pg, ta, oa, segs, odom, truth, ai = build(c_true)
     r = pg.optimize()
