@@ -10,14 +10,26 @@ default). Compared, median wall time of ``--repeats`` runs:
 
 - plain: BetweenFactorPose2 odometry, raw (what the graph does today without a drift correction);
 - plain, true c: BetweenFactorPose2 of the odometry corrected by the injected calibration (the cost floor);
-- joint LM: calibrated odometry factors (CustomFactor) and the calibration variable, batch LM from the
-  raw odometry;
+- calibrated: calibrated odometry factors (CustomFactor) and the calibration variable, batch from the
+  raw odometry with each solver, and ``optimize_growing`` (first 20 nodes, then twice as many, ...);
 - ISAM2: the same graph fed in time order, one update per node (plain vs calibrated);
 - E: the graph grown in time order and re-optimised (warm) whenever loops arrived, at most every
   ``--every`` nodes: how a batch back-end that closes loops as it goes would use each solver;
 - a warm re-optimisation after new nodes (how a back-end that re-optimises when loops arrive runs):
   plain with c fixed, and ``PoseGraph.optimize`` with each ``calibration_solver`` (joint, reduced,
   alternating).
+
+Measured 2026-12-16, 2-core machine shared with other jobs (load 8-10: absolute times are inflated, the
+ratios are the figures), median of 3, 301 nodes, 551 loops:
+- one linearisation of the whole graph 21.8 ms calibrated vs 0.52 ms plain; linear solve 7.9 vs 6.9 ms;
+- A. cold batch: plain 0.26 s; calibrated joint and reduced both fall into a local minimum (ATE 5.58 m);
+  optimize_growing 2.55 s, ATE 0.028 m, c = (3.007 deg/m, +1.95 %, -3.00 %) (plain with the true c grown
+  the same way 0.82 s);
+- B. ISAM2 per node: calibrated 2.16 s (ATE 0.023 m, c = 3.008 deg/m, +1.97 %, -2.98 %) vs plain with the
+  true c 1.00 s, plain raw 2.39 s (ATE 7.3 m);
+- C. warm re-optimisation: plain at fixed c 0.18 s, reduced 0.30 s, alternating 0.27 s, joint 1.62 s;
+- E. time-ordered, 30 solves: plain with the true c 4.8 s, reduced 14.0 s, alternating 16.4 s, joint 32.0 s
+  (all ATE 0.028 m).
 """
 from __future__ import annotations
 
@@ -25,7 +37,6 @@ import argparse
 import statistics
 import time
 
-import gtsam
 import numpy as np
 
 from sonarslam.factors import calibration as cal
@@ -244,7 +255,8 @@ def main() -> None:
         lin = pg.graph.linearize(pg.initial)
         _, ts = timed(lambda: lin.optimize(), 5)
         _, te = timed(lambda: pg.graph.error(pg.initial), 5)
-        print(f"one {name} graph: linearise {1e3 * tl:.2f} ms, error {1e3 * te:.2f} ms, linear solve {1e3 * ts:.2f} ms")
+        print(f"one {name} graph: linearise {1e3 * tl:.2f} ms, error {1e3 * te:.2f} ms, "
+              f"linear solve {1e3 * ts:.2f} ms")
 
     if "A" in a.only:
         section_a(a, odom, ai, ta, segs, loops, pgc, pgp, fmt, cstr)
@@ -262,10 +274,15 @@ def section_a(a, odom, ai, ta, segs, loops, pgc, pgp, fmt, cstr):
     print("A. batch LM from the odometry (cold)")
     rows = [("plain, raw odometry", build(odom, ai, ta, segs, loops, "plain"), {}),
             ("plain, odometry corrected by the true c (floor)", pgp, {}),
-            ("joint (calibrated), from raw odometry", pgc, {})]
+            ("calibrated, joint, from raw odometry", pgc, {"calibration_solver": "joint"}),
+            ("calibrated, reduced, from raw odometry", pgc, {"calibration_solver": "reduced"})]
     for name, pg, kw in rows:
         r, t = timed(lambda: pg.optimize(**kw), a.repeats)
         print(fmt.format(name, t, r.iterations, ate(r.poses, ta), cstr(r.calibration)))
+    for name, pg in (("plain, true c, growing", pgp), ("calibrated, reduced, growing", pgc)):
+        r, t = timed(lambda: pg.optimize_growing(), a.repeats)
+        print(fmt.format(name, t, r.info["growing_iterations"], ate(r.poses, ta), cstr(r.calibration))
+              + f"  stages {r.info['growing_stages']}")
 
 
 

@@ -66,12 +66,12 @@ def anchor_indices(odom, max_d=2.5, max_r=1.6):
 LOOP_SIGMA = np.array([0.02, 0.02, 0.005])
 
 
-def build(c_true, seed=0, calibrate=True, loops=True, kernel="cauchy"):
+def build(c_true, seed=0, calibrate=True, loops=True, kernel="cauchy", laps=2):
     """The graph of the simulated course: odometry factors (calibrated or plain) with OdometryNoise's
     default covariance, a prior on the first node, loop factors from the truth between anchors 8 or more
     apart within 3 m and 0.8 rad of each other (the offset along a corridor is what makes the distance
     scale observable: a closed loop closes whatever the scale)."""
-    truth, odom = simulate(c_true, seed)
+    truth, odom = simulate(c_true, seed, laps)
     ai = anchor_indices(odom)
     ta, oa = truth[ai], odom[ai]
     segs = cal.segments_from_samples([odom[ai[k]:ai[k + 1] + 1] for k in range(len(ai) - 1)])
@@ -218,14 +218,41 @@ def test_correct_odometry():
     z = cal.calibrated_increments(seg, c_true)[0]
     rel = between(fixed[a], fixed[t])
     assert np.allclose(z[:2], rel[:2], atol=1e-6) and np.isclose(wrap_angle(z[2]), rel[2], atol=1e-9)
-    # drift only: the back-end's correct_yaw_bias up to its left-point rule (b/2 * step per metre)
-    from sonarslam.pipeline.backends.graph import correct_yaw_bias
-    cy = correct_yaw_bias(odom, 3 * DEG)
+    # drift only: the graph back-end's correct_yaw_bias (the left-point rule, copied here because the
+    # back-end is being rewritten without it) up to b/2 * step per metre
+    cy = left_point_yaw_bias(odom, 3 * DEG)
     co = cal.correct_odometry(odom, [3 * DEG, 0.0, 0.0])
     assert np.allclose(cy[:, 2], co[:, 2], atol=1e-9)
     assert 1e-4 < np.abs(cy[:, :2] - co[:, :2]).max() < 0.05
     with pytest.raises(cal.CalibrationError):
         cal.correct_odometry(odom[:, :2], c_true)
+
+
+def left_point_yaw_bias(poses, bias_rad_per_m):
+    """pipeline/backends/graph.py correct_yaw_bias as of 7be4e18: world step k rotated by bias * s_k."""
+    out = poses.copy()
+    d = np.diff(poses[:, :2], axis=0)
+    s = np.r_[0.0, np.cumsum(np.hypot(d[:, 0], d[:, 1]))]
+    a = bias_rad_per_m * s[:-1]
+    rot = np.c_[np.cos(a) * d[:, 0] - np.sin(a) * d[:, 1], np.sin(a) * d[:, 0] + np.cos(a) * d[:, 1]]
+    out[1:, :2] = poses[0, :2] + np.cumsum(rot, axis=0)
+    out[:, 2] = wrap_angle(poses[:, 2] + bias_rad_per_m * s)
+    return out
+
+
+def correct_poses(t_query, odom_query, t_anchor, anchor_odom, anchor_opt):
+    """The graph back-end's correct_poses as of 7be4e18 (copied: the back-end is being rewritten): each
+    query pose from its two surrounding anchors composed with the odometry since them, blended in time."""
+    k = np.clip(np.searchsorted(t_anchor, t_query, side="right") - 1, 0, len(t_anchor) - 1)
+    k2 = np.minimum(k + 1, len(t_anchor) - 1)
+    p1 = compose(anchor_opt[k], between(anchor_odom[k], odom_query))
+    p2 = compose(anchor_opt[k2], between(anchor_odom[k2], odom_query))
+    span = t_anchor[k2] - t_anchor[k]
+    a = np.clip(np.where(span > 0, (t_query - t_anchor[k]) / np.where(span > 0, span, 1.0), 0.0), 0.0, 1.0)
+    out = np.empty_like(p1)
+    out[:, :2] = p1[:, :2] + a[:, None] * (p2[:, :2] - p1[:, :2])
+    out[:, 2] = wrap_angle(p1[:, 2] + a * wrap_angle(p2[:, 2] - p1[:, 2]))
+    return out
 
 
 def simulate_noiseless(c_true, laps=1):
@@ -242,7 +269,7 @@ def test_segments_from_odometry_interpolates_the_anchors():
     segs = cal.segments_from_odometry(t, odom, t_anchor)
     assert len(segs) == 3 and segs.exact.all()
     # the increments compose to the odometry between the first and the last anchor
-    x0 = np.r_[np.interp(0.55, t, odom[:, 0]), np.interp(0.55, t, odom[:, 1]), np.interp(0.55, t, np.unwrap(odom[:, 2]))]
+    x0 = np.array([np.interp(0.55, t, odom[:, i]) for i in range(2)] + [np.interp(0.55, t, np.unwrap(odom[:, 2]))])
     p = x0
     for k in range(3):
         p = compose(p, segs.z[k])
@@ -396,7 +423,8 @@ def test_chain_increments_is_the_calibrated_odometry_at_the_anchors():
     chain = cal.chain_increments(start, segs, c)
     cor = cal.correct_odometry(odom, c)[ai]
     ref = compose(start, between(cor[0], cor))
-    assert np.allclose(chain[:, :2], ref[:, :2], atol=1e-5) and np.allclose(wrap_angle(chain[:, 2] - ref[:, 2]), 0, atol=1e-9)
+    assert np.allclose(chain[:, :2], ref[:, :2], atol=1e-5)
+    assert np.allclose(wrap_angle(chain[:, 2] - ref[:, 2]), 0, atol=1e-9)
 
 
 @pytest.mark.parametrize("solver", ["reduced", "alternating"])
@@ -412,7 +440,6 @@ def test_correct_poses_with_the_calibrated_odometry():
     # taken from it too. Every sample's pose is then within the anchors' error of the truth; composing the
     # raw odometry instead adds the drift within a segment (3 deg/m over up to 2.5 m). Measured: anchors
     # 0.0247 m, every sample 0.0252 m calibrated, 0.0420 m raw.
-    from sonarslam.pipeline.backends.graph import correct_poses
     c_true = np.array([3 * DEG, 0.02, -0.03])
     pg, ta, oa, segs, odom, truth, ai = build(c_true)
     r = pg.optimize()
@@ -431,3 +458,21 @@ def test_vectorised_logmap_is_gtsams():
     p[0, 2] = 0.0
     ref = np.array([gtsam.Pose2.Logmap(gtsam.Pose2(*q)) for q in p])
     assert np.allclose(cal._se2_log(p), ref, atol=1e-12)
+
+
+def test_growing_solve_escapes_the_local_minimum_of_a_cold_start():
+    # Three laps: 61 nodes, 3 deg/m. Cold from the raw odometry the solve falls into a local minimum
+    # (measured ATE 5.15 m); growing (20, 40, 61 nodes) fixes c on the first lap and recovers it
+    # (measured 2.970 deg/m, +1.98 %, -3.01 %, ATE 0.026 m).
+    c_true = np.array([3 * DEG, 0.02, -0.03])
+    pg, ta, *_ = build(c_true, laps=3)
+    assert ate(pg.optimize().poses, ta) > 1.0
+    g = pg.optimize_growing()
+    assert g.info["growing_stages"] == [20, 40, 61]
+    assert ate(g.poses, ta) < 0.05
+    assert abs(g.calibration[0] - c_true[0]) < 0.1 * DEG and np.abs(g.calibration[1:] - c_true[1:]).max() < 0.005
+    # without calibration it grows too (and cannot close the loops: the drift stays in the odometry)
+    plain, *_ = build(c_true, laps=3, calibrate=False)
+    assert plain.optimize_growing().calibration is None
+    with pytest.raises(ValueError, match="sets initial"):
+        pg.optimize_growing(initial=np.zeros((pg.n_nodes, 3)))
