@@ -330,3 +330,27 @@ def test_the_incremental_builder_gives_the_batch_estimate(hallway):
     batch = graph.build_graph(sms, cfg)
     assert np.array_equal(b.estimate, batch.estimate)
     assert np.allclose(b.solve().poses, batch.solve().poses)
+
+
+def test_calibration_recovers_the_simulated_heading_drift_and_beats_raw_odometry():
+    # The simulator's wheel radii are 0.1 % apart on a 0.40 m wheelbase: odometry turns by
+    # (0.0005 + 0.0005) / 0.40 = +0.0025 rad per metre of straight drive, so the correction is -0.0025 rad/m.
+    # The hallway's collinear walls (line factors) measure it; calibration on (default) vs off.
+    rec = simulate("thesis-hallway", seed=0)          # the whole run: 40.8 m, 16 line factors
+    on = graph.run(rec, small_config())
+    off = graph.run(rec, small_config(odometry__calibration=False))
+    cal = on.extra["calibration"]
+    assert not cal["held_at_zero"]
+    assert abs(cal["drift_rad_per_m"] - (-0.0025)) < 0.001
+    assert ate(rec, on) < 0.8 * ate(rec, off)
+    assert "calibration" not in off.extra
+
+
+def test_calibration_is_held_at_zero_without_broad_support():
+    # The first 75 s of open-hall give two sparse factors and nothing else: too little to estimate a global
+    # variable from (odometry.calibration_min_factors), so the graph is solved with the calibration at zero.
+    rec = simulate("open-hall", seed=0, duration_s=75.0)
+    res = graph.run(rec, small_config())
+    assert res.extra["calibration"]["held_at_zero"] and res.extra["calibration"]["drift_rad_per_m"] == 0.0
+    off = graph.run(rec, small_config(odometry__calibration=False))
+    assert np.allclose(res.poses, off.poses, atol=1e-6)

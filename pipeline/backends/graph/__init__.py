@@ -17,11 +17,13 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Optional
 
 import numpy as np
 
+from sonarslam.factors.calibration import correct_odometry, segments_from_odometry
 from sonarslam.factors.odometry import path_increments
 
 from ...readings import classify_readings, render_grid
@@ -30,18 +32,24 @@ from ..base import BackendResult, ProgressFn, progress_or_null
 from .builder import GraphBuilder
 from .config import GraphConfig
 from .correction import correct_poses
-from .odometry_prep import prepare_odometry, residual_yaw_bias
+from .odometry_prep import prepare_odometry
 from .submaps import Submap, build_submaps, spaced_readings
 
 __all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "run"]
 
 
-def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = None) -> GraphBuilder:
-    """Every submap added to a new ``GraphBuilder`` in time order (the batch use of the builder)."""
+def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = None,
+                recording: Optional[Recording] = None) -> GraphBuilder:
+    """Every submap added to a new ``GraphBuilder`` in time order (the batch use of the builder); with
+    ``recording``, each odometry factor carries the odometry samples between its anchors (calibration)."""
     builder = GraphBuilder(config, n_expected=len(submaps))
+    segments = None
+    if recording is not None and config.graph.odometry.calibration and len(submaps) > 1:
+        segments = segments_from_odometry(recording.odom_t, recording.odom_pose,
+                                          np.array([s.t_anchor for s in submaps]))
     report = progress_or_null(progress)
     for k, sm in enumerate(submaps):
-        builder.add_submap(sm)
+        builder.add_submap(sm, None if segments is None or k == 0 else segments[k - 1])
         report(k + 1, len(submaps), "graph")
     return builder
 
@@ -56,12 +64,13 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
 
     t0 = time.perf_counter()
     original = recording
-    recording, odo_info = prepare_odometry(original, config)
+    prepared, odo_info = prepare_odometry(original, config)
     add_time("prepare_odometry", t0)
     extra: dict = {"registration": cfg.matching.front_end, "online": bool(cfg.solver.online), **odo_info}
-    biases = [odo_info["odometry_yaw_bias_rad_per_m"]]
-    refine = cfg.odometry.yaw_bias_refine_passes
-    while True:
+    calibration = np.zeros(3)          # applied to the prepared odometry before the submaps are cut
+    passes = []
+    recording = prepared
+    for n_pass in range(cfg.odometry.calibration_passes + 1 if cfg.odometry.calibration else 1):
         t0 = time.perf_counter()
         submaps = build_submaps(recording, config, progress)
         add_time("submaps", t0)
@@ -69,31 +78,42 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
         if not submaps:
             return _odometry_only(original, recording, config, timings, extra)
         t0 = time.perf_counter()
-        builder = build_graph(submaps, config, progress)
+        builder = build_graph(submaps, config, progress, recording)
         add_time("graph", t0)
         for k, v in builder.timings.items():
             timings[f"graph_{k}"] = timings.get(f"graph_{k}", 0.0) + v
         t0 = time.perf_counter()
         solution = builder.solve()
         add_time("optimize", t0)
-        if refine <= 0:
+        if solution.calibration is None:      # off, or held at zero for want of support
             break
-        # The heading drift left in the prepared odometry, as the solved graph sees it: run again without it.
-        db = residual_yaw_bias(np.array([sm.anchor_odom for sm in submaps]), solution.poses,
-                               np.array([sm.path_m for sm in submaps]))
-        if abs(db) < cfg.odometry.yaw_bias_refine_tol_rad_per_m:
+        cov = builder.calibration_covariance(solution)
+        chi2 = (float(solution.calibration @ np.linalg.solve(cov, solution.calibration)) if cov is not None
+                else 0.0)
+        passes.append({"calibration": [float(v) for v in solution.calibration], "chi2": chi2,
+                       "sigmas": None if cov is None else np.sqrt(np.diag(cov)).tolist()})
+        if n_pass == cfg.odometry.calibration_passes or len(submaps) < 2:
             break
-        refine -= 1
+        # The submaps were fused under the raw odometry: cut and fuse them again from the odometry corrected
+        # by the estimate, and let the graph estimate what is left.
+        calibration = calibration + solution.calibration
         t0 = time.perf_counter()
-        recording, _ = prepare_odometry(original, config, bias_rad_per_m=biases[-1] + db)
+        recording = dataclasses.replace(prepared, odom_pose=correct_odometry(prepared.odom_pose, calibration))
         add_time("prepare_odometry", t0)
-        biases.append(biases[-1] + db)
-    extra["odometry_yaw_bias_passes"] = biases
-    extra["odometry_yaw_bias_rad_per_m"] = biases[-1]
+    if passes:
+        extra["calibration_passes"] = passes
+    if cfg.odometry.calibration:
+        last = np.zeros(3) if solution.calibration is None else solution.calibration
+        total = calibration + last
+        extra["calibration"] = {"drift_rad_per_m": float(total[0]), "distance_scale": float(total[1]),
+                                "rotation_scale": float(total[2]), "held_at_zero": solution.calibration is None}
+        if np.any(last != 0):
+            # the odometry between anchors, under the last pass's residual calibration
+            recording = dataclasses.replace(recording, odom_pose=correct_odometry(recording.odom_pose, last))
     t0 = time.perf_counter()
     anchors = solution.poses
     t_anchor = np.array([s.t_anchor for s in submaps])
-    anchor_odom = np.array([s.anchor_odom for s in submaps])
+    anchor_odom = interpolate_poses(t_anchor, recording.odom_t, recording.odom_pose)
     # The corrected trajectory is reported at every original odometry stamp, from the prepared odometry.
     odom_out = (original.odom_pose if recording is original
                 else interpolate_poses(original.odom_t, recording.odom_t, recording.odom_pose))
@@ -106,7 +126,7 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     extra.update(builder.details(solution))
     extra.update({"submap_points_mean": float(np.mean([len(s.points) for s in submaps])),
                   "anchor_t": t_anchor.tolist(), "anchor_end_t": [float(recording.range_t[s.stop - 1]) for s in submaps],
-                  "anchor_odom": anchor_odom.tolist(), "anchor_poses": anchors.tolist()})
+                  "anchor_odom": [s.anchor_odom.tolist() for s in submaps], "anchor_poses": anchors.tolist()})
     return BackendResult("graph", original.odom_t.copy(), poses, grid, counts, timings, extra,
                          pose_graph=(anchors.copy(), builder.edges()))
 

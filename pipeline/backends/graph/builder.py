@@ -24,6 +24,8 @@ from typing import Optional
 import gtsam
 import numpy as np
 
+from sonarslam.factors.calibration import (CalibrationPrior, OdometrySegments, calibrated_increments,
+                                           segments_from_increments)
 from sonarslam.factors.consistency import CHI2_3DOF_99, OdometryChain, select_consistent
 from sonarslam.factors.graph import FactorRecord, Isam2Session, PoseGraph
 from sonarslam.factors.lines import match_lines
@@ -71,6 +73,13 @@ class GraphBuilder:
         self.loop_params = match_params(cfg, self.c, sequential=False)
         robust = ("loop", "line", "sparse") + (("sequential",) if cfg.sequential.robust else ())
         self.graph = PoseGraph(cfg.loops.kernel, cfg.loops.kernel_scale, robust)
+        oc = cfg.odometry
+        self.calibration_prior = (CalibrationPrior(oc.calibration_drift_sigma_rad_per_m,
+                                                   oc.calibration_distance_scale_sigma,
+                                                   oc.calibration_rotation_scale_sigma) if oc.calibration else None)
+        self.c_hat = np.zeros(3)                 # the running calibration estimate (drift, distance, rotation)
+        if self.calibration_prior is not None:
+            self.graph.enable_calibration(self.calibration_prior)
         self.isam = Isam2Session(self.graph) if cfg.solver.online else None
         self.submaps: list[Submap] = []
         self._est: list[np.ndarray] = []
@@ -93,14 +102,17 @@ class GraphBuilder:
         """(K, 3) the running (front-end or ISAM2) estimate of every anchor so far."""
         return np.array(self._est).reshape(-1, 3)
 
-    def add_submap(self, sm: Submap) -> None:
-        """Add the next finished submap: its node, its factors, and a re-optimisation where due."""
+    def add_submap(self, sm: Submap, segment: Optional[OdometrySegments] = None) -> None:
+        """Add the next finished submap: its node, its factors, and a re-optimisation where due.
+        ``segment``: the odometry samples from the previous anchor to this one
+        (``factors.calibration.segments_from_odometry``, a batch of one); without it the calibration
+        treats the step as an arc (``segments_from_increments``)."""
         k = len(self.submaps)
         self.submaps.append(sm)
         if k == 0:
             self._add_first(sm)
             return
-        z_odo, cov_odo = self._add_odometry(k, sm)
+        z_odo, cov_odo = self._add_odometry(k, sm, segment)
         t0 = time.perf_counter()
         z_step = z_odo
         js = self._local_window(k)
@@ -120,7 +132,8 @@ class GraphBuilder:
             new_loop = True
         self.timings["loop"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        self._reoptimise(new_loop)
+        self._reoptimise(new_loop or (self.calibration_prior is not None
+                                      and k % self.cfg.odometry.calibration_every_submaps == 0))
         if real_loop is not None and self.graph.factor_weight(real_loop, self.estimate) >= self.cfg.loops.accept_weight:
             self._last_good_loop_path = sm.path_m
             self._last_tie = k
@@ -136,12 +149,25 @@ class GraphBuilder:
         if self.isam is not None:
             self._est[0] = self.isam.step()[0]
 
-    def _add_odometry(self, k: int, sm: Submap) -> tuple[np.ndarray, np.ndarray]:
-        z_odo = between(self.submaps[k - 1].anchor_odom, sm.anchor_odom)
+    def _add_odometry(self, k: int, sm: Submap, segment: Optional[OdometrySegments]
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """The node and its odometry factor (calibrated when ``odometry.calibration``); returns the step the
+        odometry predicts under the current calibration estimate, and its covariance."""
+        z_raw = between(self.submaps[k - 1].anchor_odom, sm.anchor_odom)
         cov_odo = self.noise.covariance(sm.distance_m, sm.rotation_rad)
+        if self.calibration_prior is None:
+            z_odo = z_raw
+        else:
+            if segment is None:
+                segment = segments_from_increments(z_raw[None], np.array([sm.distance_m]),
+                                                   np.array([sm.rotation_rad]))
+            z_odo = calibrated_increments(segment, self.c_hat)[0]
         self._est.append(compose(self._est[k - 1], z_odo))
         self.graph.add_node(self._est[k])
-        self.graph.add("odometry", k - 1, k, z_odo, cov_odo)
+        if self.calibration_prior is None:
+            self.graph.add("odometry", k - 1, k, z_odo, cov_odo)
+        else:
+            self.graph.add_calibrated_odometry(k - 1, k, segment, cov_odo)
         return z_odo, cov_odo
 
     def _local_window(self, k: int) -> list[int]:
@@ -296,10 +322,16 @@ class GraphBuilder:
         k = len(self._est)
         if self.isam is not None:
             self._est = list(self.isam.step())
+            cal = self.isam.calibration()
+            if cal is not None:
+                self.c_hat = np.asarray(cal, dtype=float)
         elif new_loop:
             s = self.cfg.solver
-            opt = self.graph.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate[:k]).poses
-            self._est = list(opt)
+            res = self.graph.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate[:k],
+                                      initial_calibration=self.c_hat if self.calibration_prior is not None else None)
+            self._est = list(res.poses)
+            if res.calibration is not None and self.support() >= self.cfg.odometry.calibration_min_factors:
+                self.c_hat = np.asarray(res.calibration, dtype=float)
 
     # --- the end of a run ------------------------------------------------------------------------------
     def solve(self) -> "Solution":
@@ -313,8 +345,9 @@ class GraphBuilder:
         if self.isam is not None:
             poses = self.estimate
             return Solution(poses, self.isam.updates, float(pg.graph.error(pg.initial)),
-                            float(pg.graph.error(self.isam.estimate)), pg.loop_weights(poses))
-        res = pg.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate)
+                            float(pg.graph.error(self.isam.estimate)), pg.loop_weights(poses), self.isam.calibration())
+        cal0 = self.c_hat if self.calibration_prior is not None else None
+        res = pg.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate, initial_calibration=cal0)
         if self.candidates and self.cfg.loops.prune_chi2 is not None:
             # A last check at the solution: a loop whose residual is beyond prune_chi2 is dropped and the
             # graph solved again (sparse-gslam's final pass).
@@ -322,8 +355,45 @@ class GraphBuilder:
             if len(keep) < len(self._cand_rec):
                 self.loops_pruned += len(self._cand_rec) - len(keep)
                 self._rebuild_loops(keep)
-                res = self.graph.optimize(s.max_iterations, s.relative_error_tol, initial=res.poses)
-        return Solution(res.poses, res.iterations, res.initial_error, res.final_error, res.loop_weights)
+                res = self.graph.optimize(s.max_iterations, s.relative_error_tol, initial=res.poses,
+                                          initial_calibration=res.calibration)
+        if res.calibration is not None and self.support() < self.cfg.odometry.calibration_min_factors:
+            # Too little to estimate a global variable from: solve with the calibration held at zero.
+            fixed = self.graph._fixed_calibration_graph(np.zeros(3))
+            start = gtsam.Values()
+            for k, p in enumerate(res.poses):
+                start.insert(self.graph.key(k), gtsam.Pose2(*p))
+            lm = gtsam.LevenbergMarquardtParams()
+            lm.setMaxIterations(s.max_iterations)
+            lm.setRelativeErrorTol(s.relative_error_tol)
+            opt = gtsam.LevenbergMarquardtOptimizer(fixed, start, lm)
+            values = opt.optimize()
+            poses = self.graph.values_to_array(values)
+            self.c_hat = np.zeros(3)
+            return Solution(poses, int(opt.iterations()), res.initial_error, float(fixed.error(values)),
+                            self.graph.loop_weights(poses), None)
+        if res.calibration is not None:
+            self.c_hat = np.asarray(res.calibration, dtype=float)
+        return Solution(res.poses, res.iterations, res.initial_error, res.final_error, res.loop_weights,
+                        None if res.calibration is None else np.asarray(res.calibration, dtype=float))
+
+    def support(self) -> int:
+        """Non-odometry factors in the graph (what the calibration is estimated from)."""
+        return sum(v for k, v in self.graph.counts().items() if k not in ("prior", "odometry"))
+
+    def calibration_covariance(self, solution: "Solution") -> Optional[np.ndarray]:
+        """(3, 3) marginal covariance of the calibration at ``solution`` (None without calibration)."""
+        if solution.calibration is None:
+            return None
+        pg = self.graph
+        values = gtsam.Values()
+        for k, p in enumerate(solution.poses):
+            values.insert(pg.key(k), gtsam.Pose2(*p))
+        values.insert(pg.calibration_key(), np.asarray(solution.calibration, dtype=float))
+        try:
+            return np.asarray(gtsam.Marginals(pg.graph, values).marginalCovariance(pg.calibration_key()))
+        except RuntimeError:             # an indeterminate system: nothing can be said
+            return None
 
     def _rebuild_loops(self, keep: set[int]) -> None:
         """The graph again with the loop candidates ``keep`` as its searched loops (injected ones stay)."""
@@ -331,6 +401,8 @@ class GraphBuilder:
             return
         old = self.graph
         pg = PoseGraph(self.cfg.loops.kernel, self.cfg.loops.kernel_scale, old.robust_kinds)
+        if old.calibrated:
+            pg.enable_calibration(old.calibration_prior, initial=self.c_hat)
         for k in range(old.n_nodes):
             pg.add_node(self._est[k])
         cand_of = {id(r): q for q, r in self._cand_rec.items()}
@@ -340,7 +412,11 @@ class GraphBuilder:
             q = cand_of.get(id(r))
             if q is not None and q not in keep:
                 continue
-            moved[id(r)] = nr = pg.add(r.kind, r.i, r.j, r.measured, r.covariance)
+            if r.segment is not None:
+                nr = pg.add_calibrated_odometry(r.i, r.j, r.segment, r.covariance)
+            else:
+                nr = pg.add(r.kind, r.i, r.j, r.measured, r.covariance)
+            moved[id(r)] = nr
             if q is not None:
                 new_rec[q] = nr
         for q in sorted(keep - set(new_rec)):
@@ -389,7 +465,8 @@ class GraphBuilder:
     def edges(self) -> list:
         """Every between factor for the g2o export (loops the kernel switched off too, so a reader can
         re-optimise with its own kernel), information = covariance^-1."""
-        return [(r.i, r.j, tuple(float(v) for v in r.measured), np.linalg.inv(r.covariance))
+        cal = self.c_hat if self.calibration_prior is not None else None
+        return [(r.i, r.j, tuple(float(v) for v in self.graph.measured_at(r, cal)), np.linalg.inv(r.covariance))
                 for r in self.graph.records if r.kind != "prior"]
 
 
@@ -407,3 +484,4 @@ class Solution:
     initial_error: float
     final_error: float
     loop_weights: np.ndarray     # robust weight of every loop factor (injected ones too) at the solution
+    calibration: Optional[np.ndarray] = None   # (3,) drift [rad/m], distance scale, rotation scale

@@ -43,6 +43,21 @@ class OdometryConfig(_Section):
     floor_yaw_rad: float = Field(0.002, gt=0.0)
     yaw_var_rad2_per_m: float = Field(1e-4, ge=0.0)
     yaw_var_rad2_per_rad: float = Field(4e-4, ge=0.0)
+    # Calibration variables in the graph (factors.calibration): heading drift per metre, distance scale and
+    # rotation scale, weak zero-mean priors, estimated with the poses; the submaps are then rebuilt from
+    # the odometry corrected by the estimate and the graph solved again, up to calibration_passes times.
+    calibration: bool = True
+    calibration_drift_sigma_rad_per_m: float = Field(0.1, gt=0.0)
+    # Distance scale: off in effect (a corridor's line factors at a slight angle pulled it to -2.6 %,
+    # hallway ATE 0.48 m against 0.06 m); drift and rotation scale are what the data show.
+    calibration_distance_scale_sigma: float = Field(1e-4, gt=0.0)
+    calibration_rotation_scale_sigma: float = Field(0.05, gt=0.0)
+    calibration_every_submaps: int = Field(10, ge=1)           # re-solve to update the estimate this often
+    # A global variable needs broad support: with fewer non-odometry factors than this (lines, sequential,
+    # sparse, kept loops) the calibration is held at zero (measured: open-hall's two sparse factors alone
+    # pulled the drift to -2 deg/m, ATE 1.26 m against 0.16 m).
+    calibration_min_factors: int = Field(10, ge=0)
+    calibration_passes: int = Field(1, ge=0)
     # Drop samples that leave the path and come back (graph.odometry.despike_odometry).
     despike: bool = False
     despike_tolerance_m: float = Field(0.01, gt=0.0)
@@ -136,6 +151,9 @@ class LoopsConfig(_Section):
     # grid stacks, window from the odometry uncertainty; local_map: the first generation's search.
     search: Literal["bnb", "local_map"] = "bnb"
     query_distance_m: float = Field(5.0, gt=0.0)
+    # The target of a search: each old submap in reach with its path neighbours (grid stacks cached), or
+    # the local map of every old submap in reach together (one search per query, built for it).
+    target: Literal["submap", "local_map"] = "submap"
     target_span_m: float = Field(2.5, ge=0.0)                  # neighbours of a target submap within this path
     grid_cell_m: float = Field(0.1, gt=0.0)                    # branch-and-bound lattice cell
     bnb_depth: int = Field(7, ge=0, le=12)
@@ -148,7 +166,7 @@ class LoopsConfig(_Section):
     max_window_yaw_rad: float = Field(1.0, gt=0.0)
     # A candidate whose chi-square distance from the odometry chain's prediction (both covariances) exceeds
     # this is not added (None = no gate).
-    odometry_gate_chi2: Optional[float] = Field(11.34, gt=0.0)
+    odometry_gate_chi2: Optional[float] = Field(None, gt=0.0)
     # Pairwise consistency (PCM): two loops agree when their cycle through the odometry is within this
     # chi-square (3 dof); only the largest agreeing set enters the graph, once it holds min_consistent.
     consistency_chi2: float = Field(11.34, gt=0.0)

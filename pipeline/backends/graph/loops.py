@@ -121,6 +121,8 @@ class LoopSearch:
         if len(src) < self.params.min_source_points:
             reasons["loop_too_few_query_points"] += 1
             return []
+        if lc.target == "local_map":
+            return self._candidates_local_map(submaps, est, k, last_tie, older, src, reasons)
         found = []
         searched = False
         for j in older:
@@ -159,6 +161,47 @@ class LoopSearch:
                                                           lc.extra_sigma_yaw_rad))
             out.append(LoopCandidate(j, k, r.pose.copy(), cov, float(score), frac, win))
         return out
+
+
+    def _candidates_local_map(self, submaps, est, k, last_tie, older, src, reasons) -> list[LoopCandidate]:
+        """One search of the query against the local map of every old submap in reach (in the frame of the
+        nearest one), built for this query: a revisit sees what several old passes saw together."""
+        lc = self.lc
+        older = np.asarray(older)
+        d = np.hypot(est[older, 0] - est[k, 0], est[older, 1] - est[k, 1])
+        j = int(older[np.argmin(d)])
+        cov = chain_covariance(submaps, max(j, last_tie), k, self.noise)
+        wxy, wyaw = search_window(cov, between(est[j], est[k]), lc)
+        near = older[d <= wxy + lc.search_radius_m]
+        if not len(near):
+            return []
+        lm = local_map([submaps[q] for q in near], between(est[j], est[near]), self.c)
+        tgt = lm.points(self.cfg.submaps.occupied_logodds)
+        if len(tgt) < self.params.min_target_points:
+            return []
+        self.tried += 1
+        stack = build_grid_stack(tgt, lc.grid_cell_m, depth=lc.bnb_depth, max_filter_cells=lc.max_filter_cells)
+        stats: dict = {}
+        m = match_branch_bound(stack, src, between(est[j], est[k]), wxy, wxy, wyaw, min_score=lc.min_score,
+                               stats=stats)
+        self.queries += 1
+        self.evaluations += int(stats.get("evaluations", 0))
+        if m is None:
+            reasons["loop_no_match"] += 1
+            return []
+        r = refine_match(m, src, tgt, dataclasses.replace(self.params, min_inlier_fraction=0.0))
+        if not r.ok:
+            reasons[f"loop_{r.reason}"] += 1
+            return []
+        at = transform_points(r.pose, src)
+        over = lm.known_at(at)
+        dd, _ = cKDTree(tgt).query(at[over], k=1, distance_upper_bound=self.params.inlier_distance_m + 1e-9)
+        frac = float(np.mean(dd <= self.params.inlier_distance_m)) if over.sum() >= self.params.min_source_points else 0.0
+        if frac < lc.min_inlier_fraction:
+            reasons["loop_low_inlier_fraction"] += 1
+            return []
+        cov_m = to_between_covariance(r.pose, _inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad))
+        return [LoopCandidate(j, k, r.pose.copy(), cov_m, float(m.score), frac, (wxy, wyaw))]
 
 
 def _inflated(cov: np.ndarray, extra_xy_m: float, extra_yaw_rad: float) -> np.ndarray:
