@@ -10,6 +10,8 @@ endif()
 add_compile_options(-Wall -Wextra -Wpedantic)
 
 find_package(Threads REQUIRED)
+# JSON of the network protocol: nlohmann/json, header-only (Debian nlohmann-json3-dev).
+find_package(nlohmann_json 3.9 REQUIRED)
 
 add_library(robot_core STATIC
   src/sim_plant.cpp
@@ -31,7 +33,7 @@ add_library(robot_core STATIC
   src/server.cpp
   src/app.cpp)
 target_include_directories(robot_core PUBLIC include)
-target_link_libraries(robot_core PUBLIC Threads::Threads util)
+target_link_libraries(robot_core PUBLIC Threads::Threads util nlohmann_json::nlohmann_json)
 
 # ComediHal is built whenever comedilib is installed (Debian libcomedi-dev), card or not.
 find_path(COMEDI_INCLUDE_DIR comedilib.h)

@@ -32,18 +32,18 @@ std::string trim(const std::string& s) {
   return s.substr(a, b - a);
 }
 
-Json arr3(const double* p) { return Json(Json::Array{p[0], p[1], p[2]}); }
+Json arr3(const double* p) { return Json::array({p[0], p[1], p[2]}); }
 
 // Fields of a request: typed getters that throw std::invalid_argument naming the field.
 double num_field(const Json& req, const char* key, double def, double lo, double hi,
                  bool required = false) {
-  const Json* v = req.find(key);
+  const Json* v = member(req, key);
   if (!v || v->is_null()) {
     if (required) throw std::invalid_argument(std::string("field '") + key + "' is required");
     return def;
   }
   if (!v->is_number()) throw std::invalid_argument(std::string("field '") + key + "' must be a number");
-  const double x = v->number();
+  const double x = v->get<double>();
   if (!(x >= lo && x <= hi)) {
     std::ostringstream o;
     o << "field '" << key << "' = " << x << " outside [" << lo << ", " << hi << "]";
@@ -52,13 +52,13 @@ double num_field(const Json& req, const char* key, double def, double lo, double
   return x;
 }
 std::string str_field(const Json& req, const char* key, const char* def, bool required = false) {
-  const Json* v = req.find(key);
+  const Json* v = member(req, key);
   if (!v || v->is_null()) {
     if (required) throw std::invalid_argument(std::string("field '") + key + "' is required");
     return def;
   }
   if (!v->is_string()) throw std::invalid_argument(std::string("field '") + key + "' must be a string");
-  return v->str();
+  return v->get<std::string>();
 }
 }  // namespace
 
@@ -123,7 +123,9 @@ AccessConfig load_access_config(const std::string& path) {
     else if (k == "idle_timeout_s") L.idle_timeout_s = number(k, v, 0.1, 86400);
     else if (k == "hello_timeout_s") L.hello_timeout_s = number(k, v, 0.1, 3600);
     else if (k == "max_errors") L.max_errors = static_cast<int>(number(k, v, 1, 1000));
-    else if (k == "max_clients") L.max_clients = static_cast<int>(number(k, v, 1, 1000));
+    else if (k == "max_pending") L.max_pending = static_cast<int>(number(k, v, 1, 1000));
+    else if (k == "max_monitors" || k == "max_clients")  // max_clients: the old name
+      L.max_monitors = static_cast<int>(number(k, v, 1, 1000));
     else fail("unknown key '" + k + "'");
   }
   n = 0;
@@ -162,7 +164,7 @@ bool Server::listen(const std::string& host, int port, std::string& msg) {
     return false;
   }
   if (::bind(listen_fd_, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 ||
-      ::listen(listen_fd_, 64) != 0) {
+      ::listen(listen_fd_, 256) != 0) {
     msg = "bind/listen " + host + ":" + std::to_string(port) + ": " + std::strerror(errno);
     return false;
   }
@@ -173,7 +175,7 @@ bool Server::listen(const std::string& host, int port, std::string& msg) {
 }
 
 void Server::send(Client& c, const Json& msg) {
-  const std::string body = msg.dump();
+  const std::string body = dump_json(msg);
   const std::uint32_t n = static_cast<std::uint32_t>(body.size());
   const char head[4] = {static_cast<char>(n >> 24), static_cast<char>(n >> 16),
                         static_cast<char>(n >> 8), static_cast<char>(n)};
@@ -213,40 +215,104 @@ void Server::close_client(Client& c, const char* /*why*/) {
     cmd.type = CommandType::kControlLost;  // an abrupt disconnect stops a running robot
     svc_.post(cmd);
   }
-  ::close(c.fd);
+  if (c.fd >= 0) ::close(c.fd);
   c.fd = -1;
 }
 
+int Server::count(Role r) const {
+  int n = 0;
+  for (const auto& kv : clients_) n += kv.second->role == r && !kv.second->closing;
+  return n;
+}
+
+void Server::evict_oldest_pending() {
+  // clients_ is ordered by id = by connection time: the first pending one is the oldest.
+  for (auto it = clients_.begin(); it != clients_.end(); ++it) {
+    Client& c = *it->second;
+    if (c.role != Role::kNone || c.closing) continue;
+    c.out.clear();
+    c.out_off = 0;
+    send_error(c, nullptr, "server_full",
+               "too many connections without hello; the oldest was dropped", true);
+    if (c.fd >= 0) (void)!::send(c.fd, c.out.data(), c.out.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
+    close_client(c, "evicted");
+    clients_.erase(it);
+    ++stats_.evicted;
+    return;
+  }
+}
+
 void Server::accept_all() {
-  while (true) {
+  // A bounded number per round, so that every new connection gets at least one poll() round
+  // to have its hello read before newer ones can push it out of the pending slots.
+  const int per_round = std::max(1, cfg_.limits.max_pending / 2);
+  for (int k = 0; k < per_round; ++k) {
     const int fd = ::accept4(listen_fd_, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC);
     if (fd < 0) return;
     int one = 1;
     setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    if (count(Role::kNone) >= cfg_.limits.max_pending) evict_oldest_pending();
     auto c = std::make_unique<Client>();
     c->fd = fd;
     c->id = next_id_++;
     c->created_ns = c->last_rx_ns = c->last_refill_ns = now_ns();
     c->tokens = cfg_.limits.rate_burst;
-    if (static_cast<int>(clients_.size()) >= cfg_.limits.max_clients) {
-      send_error(*c, nullptr, "server_full", "too many clients", true);
-      (void)!::write(fd, c->out.data(), c->out.size());
-      ::close(fd);
-      ++stats_.refused;
-      continue;
-    }
     ++stats_.accepted;
+    Client& ref = *c;
     clients_[c->id] = std::move(c);
+    on_readable(ref);  // a hello sent with the connect is served at once
   }
+}
+
+int Server::open_session() {
+  auto c = std::make_unique<Client>();
+  c->id = next_id_++;
+  c->created_ns = c->last_rx_ns = c->last_refill_ns = now_ns();
+  c->tokens = cfg_.limits.rate_burst;
+  const int id = c->id;
+  clients_[id] = std::move(c);
+  return id;
+}
+
+std::string Server::feed(int id, const std::string& bytes, bool* closed) {
+  if (closed) *closed = false;
+  auto it = clients_.find(id);
+  if (it == clients_.end()) {
+    if (closed) *closed = true;
+    return {};
+  }
+  Client& c = *it->second;
+  if (!c.closing) {
+    c.in += bytes;
+    decode_frames(c);
+  }
+  housekeeping(now_ns());
+  std::string out = c.out.substr(c.out_off);
+  c.out.clear();
+  c.out_off = 0;
+  if (c.closing) {
+    close_client(c, "closing");
+    clients_.erase(id);
+    if (closed) *closed = true;
+  }
+  return out;
+}
+
+void Server::end_session(int id) {
+  auto it = clients_.find(id);
+  if (it == clients_.end()) return;
+  close_client(*it->second, "disconnect");
+  clients_.erase(it);
 }
 
 void Server::on_readable(Client& c) {
   char buf[16384];
-  while (true) {
+  while (!c.closing) {
     const ssize_t n = ::recv(c.fd, buf, sizeof buf, 0);
     if (n == 0) {
       c.closing = true;
       c.out.clear();
+      c.out_off = 0;
       return;
     }
     if (n < 0) {
@@ -254,30 +320,37 @@ void Server::on_readable(Client& c) {
       if (errno == EINTR) continue;
       c.closing = true;
       c.out.clear();
+      c.out_off = 0;
       return;
     }
     c.in.append(buf, static_cast<std::size_t>(n));
-    // Frames: 4-byte big-endian length, then the payload.
-    while (!c.closing && c.in.size() >= 4) {
-      const auto* u = reinterpret_cast<const unsigned char*>(c.in.data());
-      const std::uint32_t len = (std::uint32_t{u[0]} << 24) | (std::uint32_t{u[1]} << 16) |
-                                (std::uint32_t{u[2]} << 8) | u[3];
-      if (len == 0 || len > cfg_.limits.max_message_bytes) {
-        // The stream cannot be resynchronised after a bad length: reply and close.
-        send_error(c, nullptr, "bad_frame",
-                   "frame length " + std::to_string(len) + " not in [1, " +
-                       std::to_string(cfg_.limits.max_message_bytes) + "]",
-                   true);
-        c.in.clear();
-        return;
-      }
-      if (c.in.size() < 4 + len) break;
-      const std::string payload = c.in.substr(4, len);
-      c.in.erase(0, 4 + len);
-      on_frame(c, payload);
-    }
-    if (c.closing) return;
+    decode_frames(c);
   }
+}
+
+void Server::decode_frames(Client& c) {
+  // Frames: 4-byte big-endian length, then the payload.
+  std::size_t pos = 0;
+  while (!c.closing && c.in.size() - pos >= 4) {
+    const auto* u = reinterpret_cast<const unsigned char*>(c.in.data() + pos);
+    const std::uint32_t len = (std::uint32_t{u[0]} << 24) | (std::uint32_t{u[1]} << 16) |
+                              (std::uint32_t{u[2]} << 8) | u[3];
+    if (len == 0 || len > cfg_.limits.max_message_bytes) {
+      // The stream cannot be resynchronised after a bad length: reply and close.
+      send_error(c, nullptr, "bad_frame",
+                 "frame length " + std::to_string(len) + " not in [1, " +
+                     std::to_string(cfg_.limits.max_message_bytes) + "]",
+                 true);
+      c.in.clear();
+      return;
+    }
+    if (c.in.size() - pos < 4 + std::size_t{len}) break;
+    const std::string payload = c.in.substr(pos + 4, len);
+    pos += 4 + std::size_t{len};
+    on_frame(c, payload);
+  }
+  if (c.closing) c.in.clear();
+  else c.in.erase(0, pos);
 }
 
 void Server::on_frame(Client& c, const std::string& payload) {
@@ -296,7 +369,7 @@ void Server::on_frame(Client& c, const std::string& payload) {
   c.tokens -= 1.0;
   Json req;
   try {
-    req = Json::parse(payload);
+    req = parse_json(payload);
   } catch (const JsonError& e) {
     send_error(c, nullptr, "bad_json", e.what(), c.role == Role::kNone);
     return;
@@ -308,12 +381,12 @@ void Server::on_frame(Client& c, const std::string& payload) {
   try {
     handle(c, req);
   } catch (const std::invalid_argument& e) {
-    send_error(c, req.find("id"), "bad_request", e.what());
+    send_error(c, member(req, "id"), "bad_request", e.what());
   }
 }
 
 Json Server::recordings_json() {
-  Json list = Json(Json::Array{});
+  Json list = Json::array();
   const std::string& dir = svc_.options().record_dir;
   if (dir.empty()) return list;
   std::vector<std::string> names;
@@ -348,14 +421,14 @@ Json Server::status_json() {
   j["odom"] = arr3(s.odom);
   j["truth"] = s.has_truth ? arr3(s.truth) : Json();
   j["ref"] = arr3(s.ref);
-  j["wheel_ref_radps"] = Json(Json::Array{s.wheel_ref[0], s.wheel_ref[1]});
-  j["wheel_meas_radps"] = Json(Json::Array{s.wheel_meas[0], s.wheel_meas[1]});
-  j["duty"] = Json(Json::Array{s.duty[0], s.duty[1]});
-  Json probs = Json(Json::Object{});
+  j["wheel_ref_radps"] = Json::array({s.wheel_ref[0], s.wheel_ref[1]});
+  j["wheel_meas_radps"] = Json::array({s.wheel_meas[0], s.wheel_meas[1]});
+  j["duty"] = Json::array({s.duty[0], s.duty[1]});
+  Json probs = Json::object();
   const auto names = svc_.hypothesis_names();
   for (std::size_t i = 0; i < s.n_prob && i < names.size(); ++i) probs[names[i]] = s.prob[i];
   j["probabilities"] = probs;
-  Json faults = Json(Json::Array{});
+  Json faults = Json::array();
   for (std::size_t i = 0; i < s.n_faults; ++i) {
     const FaultEvent& e = s.faults[i];
     Json f;
@@ -411,7 +484,7 @@ Json Server::status_json() {
     sonar["corrupt"] = static_cast<unsigned long long>(sc.corrupt());
     sonar["noise_bytes"] = static_cast<unsigned long long>(sc.noise_bytes);
     sonar["lost"] = static_cast<unsigned long long>(sc.lost);
-    Json errs = Json(Json::Object{});
+    Json errs = Json::object();
     for (int i = 0; i < kPacketErrorCount; ++i)
       if (sc.errors[static_cast<std::size_t>(i)])
         errs[packet_error_name(static_cast<PacketError>(i))] =
@@ -419,23 +492,22 @@ Json Server::status_json() {
     sonar["errors"] = errs;
   }
   j["sonar"] = sonar;
-  int monitors = 0;
-  for (auto& kv : clients_) monitors += kv.second->role == Role::kMonitor;
   Json cl;
   cl["control"] = control_id_ != 0;
-  cl["monitors"] = monitors;
+  cl["monitors"] = count(Role::kMonitor);
+  cl["pending"] = count(Role::kNone);
   j["clients"] = cl;
   return j;
 }
 
 void Server::handle(Client& c, const Json& req) {
-  const Json* id = req.find("id");
-  const Json* tp = req.find("type");
+  const Json* id = member(req, "id");
+  const Json* tp = member(req, "type");
   if (!tp || !tp->is_string()) {
     send_error(c, id, "bad_request", "field 'type' (string) is required", c.role == Role::kNone);
     return;
   }
-  const std::string type = tp->str();
+  const std::string type = tp->get<std::string>();
   Json rep;
   rep["type"] = "reply";
   rep["request"] = type;
@@ -472,6 +544,13 @@ void Server::handle(Client& c, const Json& req) {
       c.role = Role::kControl;
       svc_.set_control_attached(true);
     } else {
+      if (count(Role::kMonitor) >= cfg_.limits.max_monitors) {
+        ++stats_.refused;
+        send_error(c, id, "server_full",
+                   "all " + std::to_string(cfg_.limits.max_monitors) + " monitor slots are taken",
+                   true);
+        return;
+      }
       c.role = Role::kMonitor;
     }
     rep["type"] = "welcome";
@@ -485,11 +564,14 @@ void Server::handle(Client& c, const Json& req) {
     lim["rate_limit_hz"] = cfg_.limits.rate_limit_hz;
     lim["idle_timeout_s"] = cfg_.limits.idle_timeout_s;
     lim["max_errors"] = cfg_.limits.max_errors;
+    lim["hello_timeout_s"] = cfg_.limits.hello_timeout_s;
+    lim["max_pending"] = cfg_.limits.max_pending;
+    lim["max_monitors"] = cfg_.limits.max_monitors;
     lim["watchdog_s"] = svc_.options().watchdog_s;
     rep["limits"] = lim;
     Json ring;
     ring["name"] = svc_.ring().name;
-    Json sensors = Json(Json::Array{});
+    Json sensors = Json::array();
     for (const SonarSensor& s : svc_.ring().sensors) {
       Json o;
       o["x_m"] = s.x_m;
@@ -504,7 +586,7 @@ void Server::handle(Client& c, const Json& req) {
     ring["sensors"] = sensors;
     rep["ring"] = ring;
     rep["hypotheses"] = [&] {
-      Json a = Json(Json::Array{});
+      Json a = Json::array();
       for (const auto& n : svc_.hypothesis_names()) a.push_back(n);
       return a;
     }();
@@ -528,9 +610,9 @@ void Server::handle(Client& c, const Json& req) {
   }
   if (type == "subscribe") {
     c.rate_hz = num_field(req, "rate_hz", 10.0, 0.1, 50.0);
-    const Json* h = req.find("history");
-    if (h && !h->is_bool()) throw std::invalid_argument("field 'history' must be true or false");
-    c.history = h && h->boolean();
+    const Json* h = member(req, "history");
+    if (h && !h->is_boolean()) throw std::invalid_argument("field 'history' must be true or false");
+    c.history = h && h->get<bool>();
     c.subscribed = true;
     c.next_tx_ns = 0;
     c.cursor = hist_base_ + hist_.size();  // history from now on
@@ -590,18 +672,18 @@ void Server::handle(Client& c, const Json& req) {
   }
   Command cmd;
   if (type == "run") {
-    const Json* wp = req.find("waypoints");
-    if (!wp || !wp->is_array() || wp->array().size() < 2 || wp->array().size() > 1000)
+    const Json* wp = member(req, "waypoints");
+    if (!wp || !wp->is_array() || (*wp).size() < 2 || (*wp).size() > 1000)
       throw std::invalid_argument("field 'waypoints' must be a list of 2 to 1000 [x_m, y_m] pairs");
     std::vector<std::pair<double, double>> pts;
-    for (std::size_t i = 0; i < wp->array().size(); ++i) {
-      const Json& p = wp->array()[i];
-      if (!p.is_array() || p.array().size() != 2 || !p.array()[0].is_number() ||
-          !p.array()[1].is_number() || std::fabs(p.array()[0].number()) > 1e4 ||
-          std::fabs(p.array()[1].number()) > 1e4)
+    for (std::size_t i = 0; i < (*wp).size(); ++i) {
+      const Json& p = (*wp)[i];
+      if (!p.is_array() || p.size() != 2 || !p[0].is_number() ||
+          !p[1].is_number() || std::fabs(p[0].get<double>()) > 1e4 ||
+          std::fabs(p[1].get<double>()) > 1e4)
         throw std::invalid_argument("waypoints[" + std::to_string(i) +
                                     "] must be [x_m, y_m] with |values| <= 1e4");
-      pts.emplace_back(p.array()[0].number(), p.array()[1].number());
+      pts.emplace_back(p[0].get<double>(), p[1].get<double>());
     }
     const double speed = num_field(req, "speed_mps", 0.08, 0.01, 0.5);
     const double rc = num_field(req, "corner_radius_m", 0.5, 0.0, 100.0);
@@ -634,13 +716,13 @@ void Server::handle(Client& c, const Json& req) {
   } else if (type == "gains") {
     cmd.type = CommandType::kGains;
     const Snapshot s = svc_.snapshot();
-    if (const Json* pi = req.find("pi")) {
+    if (const Json* pi = member(req, "pi")) {
       if (!pi->is_object()) throw std::invalid_argument("field 'pi' must be an object");
       cmd.set_pi = true;
       cmd.kp = num_field(*pi, "kp", s.pi_kp, 1e-4, 10.0);
       cmd.ki = num_field(*pi, "ki", s.pi_ki, 0.0, 100.0);
     }
-    if (const Json* sm = req.find("smc")) {
+    if (const Json* sm = member(req, "smc")) {
       if (!sm->is_object()) throw std::invalid_argument("field 'smc' must be an object");
       cmd.set_smc = true;
       cmd.smc = s.smc;
@@ -704,7 +786,7 @@ void Server::pump_telemetry(std::int64_t now) {
     }
     if (!c.history) {
       if (cached.empty()) {
-        const std::string body = base.dump();
+        const std::string body = dump_json(base);
         const std::uint32_t n = static_cast<std::uint32_t>(body.size());
         cached = std::string{static_cast<char>(n >> 24), static_cast<char>(n >> 16),
                              static_cast<char>(n >> 8), static_cast<char>(n)} + body;
@@ -714,7 +796,7 @@ void Server::pump_telemetry(std::int64_t now) {
       continue;
     }
     Json msg = base;
-    Json samples = Json(Json::Array{}), readings = Json(Json::Array{});
+    Json samples = Json::array(), readings = Json::array();
     if (c.cursor < hist_base_) {
       msg["samples_lost"] = static_cast<unsigned long long>(hist_base_ - c.cursor);
       c.cursor = hist_base_;
@@ -722,10 +804,10 @@ void Server::pump_telemetry(std::int64_t now) {
     std::size_t k = 0;
     while (c.cursor < hist_base_ + hist_.size() && k < 2000) {
       const Sample& s = hist_[static_cast<std::size_t>(c.cursor - hist_base_)];
-      samples.push_back(Json(Json::Array{s.t_s, s.odom[0], s.odom[1], s.odom[2], s.truth[0],
+      samples.push_back(Json::array({s.t_s, s.odom[0], s.odom[1], s.odom[2], s.truth[0],
                                          s.truth[1], s.truth[2], static_cast<double>(s.mode)}));
       for (std::size_t i = 0; i < s.n_sonar; ++i)
-        readings.push_back(Json(Json::Array{s.sonar[i].t_s, s.sonar[i].sensor,
+        readings.push_back(Json::array({s.sonar[i].t_s, s.sonar[i].sensor,
                                             std::isfinite(s.sonar[i].range_m)
                                                 ? Json(s.sonar[i].range_m)
                                                 : Json()}));
@@ -739,6 +821,27 @@ void Server::pump_telemetry(std::int64_t now) {
   }
 }
 
+void Server::housekeeping(std::int64_t now) {
+  // Keep the history index consistent: drain_samples() may drop from the front.
+  svc_.drain_samples(hist_, static_cast<std::size_t>(-1));
+  while (hist_.size() > 20000) {
+    hist_.pop_front();
+    ++hist_base_;
+  }
+  pump_telemetry(now);
+  for (auto& kv : clients_) {
+    Client& c = *kv.second;
+    if (c.closing) continue;
+    if (c.role == Role::kNone &&
+        now - c.created_ns > static_cast<std::int64_t>(cfg_.limits.hello_timeout_s * 1e9)) {
+      ++stats_.hello_timeouts;
+      send_error(c, nullptr, "auth_timeout", "no hello in time", true);
+    } else if (now - c.last_rx_ns > static_cast<std::int64_t>(cfg_.limits.idle_timeout_s * 1e9)) {
+      send_error(c, nullptr, "idle_timeout", "no message within the idle limit", true);
+    }
+  }
+}
+
 void Server::run(const std::atomic<bool>& quit) {
   std::vector<pollfd> pfd;
   std::vector<int> ids;
@@ -749,37 +852,27 @@ void Server::run(const std::atomic<bool>& quit) {
     ids.push_back(0);
     for (auto& kv : clients_) {
       Client& c = *kv.second;
+      if (c.fd < 0) continue;  // a socketless session (open_session)
       short ev = c.closing ? 0 : POLLIN;
       if (c.out.size() > c.out_off) ev |= POLLOUT;
       pfd.push_back({c.fd, ev, 0});
       ids.push_back(c.id);
     }
     ::poll(pfd.data(), pfd.size(), 10);
-    if (pfd[0].revents & POLLIN) accept_all();
+    // Clients first, then new connections: a pending client's hello that has arrived is read
+    // before newer connections could push it out of the pending slots.
     for (std::size_t i = 1; i < pfd.size(); ++i) {
       auto it = clients_.find(ids[i]);
       if (it == clients_.end()) continue;
       Client& c = *it->second;
       if (pfd[i].revents & (POLLIN | POLLHUP | POLLERR)) on_readable(c);
     }
+    if (pfd[0].revents & POLLIN) accept_all();
     const std::int64_t now = now_ns();
-    // Keep the history index consistent: drain_samples() may drop from the front.
-    {
-      svc_.drain_samples(hist_, static_cast<std::size_t>(-1));
-      while (hist_.size() > 20000) {
-        hist_.pop_front();
-        ++hist_base_;
-      }
-    }
-    pump_telemetry(now);
+    housekeeping(now);
     for (auto& kv : clients_) {
       Client& c = *kv.second;
-      if (c.role == Role::kNone &&
-          now - c.created_ns > static_cast<std::int64_t>(cfg_.limits.hello_timeout_s * 1e9))
-        send_error(c, nullptr, "auth_timeout", "no hello in time", true);
-      else if (!c.closing &&
-               now - c.last_rx_ns > static_cast<std::int64_t>(cfg_.limits.idle_timeout_s * 1e9))
-        send_error(c, nullptr, "idle_timeout", "no message within the idle limit", true);
+      if (c.fd < 0) continue;
       // Write what we can.
       while (c.out.size() > c.out_off) {
         const ssize_t n = ::send(c.fd, c.out.data() + c.out_off, c.out.size() - c.out_off,
@@ -803,6 +896,10 @@ void Server::run(const std::atomic<bool>& quit) {
     }
     for (auto it = clients_.begin(); it != clients_.end();) {
       Client& c = *it->second;
+      if (c.fd < 0) {
+        ++it;
+        continue;
+      }
       if (c.closing && c.closing_since_ns == 0) c.closing_since_ns = now;
       // Closed once its last frames are out, or after 2 s if the peer does not read them.
       if (c.closing && (c.out.size() == c.out_off || now - c.closing_since_ns > 2 * kNs)) {

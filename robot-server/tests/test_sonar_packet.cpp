@@ -20,9 +20,9 @@ Json vectors() {
   std::ifstream f(PACKET_VECTORS_JSON);
   std::stringstream ss;
   ss << f.rdbuf();
-  return Json::parse(ss.str(), 32);
+  return parse_json(ss.str(), 32);
 }
-// The vectors hold one byte per code point (latin-1); our JSON parser produced UTF-8.
+// The vectors hold one byte per code point (latin-1); the JSON parser produced UTF-8.
 std::string latin1(const std::string& utf8) {
   std::string out;
   for (std::size_t i = 0; i < utf8.size(); ++i) {
@@ -44,23 +44,23 @@ int reason_index(const std::string& name) {
 
 TEST(SonarPacket, SharedFrameVectors) {
   const Json v = vectors();
-  const std::size_t count = static_cast<std::size_t>(v.find("value_count")->number());
+  const std::size_t count = static_cast<std::size_t>(v.at("value_count").get<double>());
   int n = 0;
-  for (const Json& p : v.find("packets")->array()) {
-    const std::string name = p.find("name")->str();
-    const std::string b = latin1(p.find("bytes")->str());
+  for (const Json& p : v.at("packets")) {
+    const std::string name = p.at("name").get<std::string>();
+    const std::string b = latin1(p.at("bytes").get<std::string>());
     BoardPacket out;
     const PacketError e = decode_frame(reinterpret_cast<const std::uint8_t*>(b.data()), b.size(), count, out);
-    if (p.find("valid")->boolean()) {
+    if (p.at("valid").get<bool>()) {
       ASSERT_EQ(e, PacketError::kNone) << name << ": " << packet_error_name(e);
-      EXPECT_EQ(out.extended, p.find("form")->str() == "extended") << name;
-      const auto& vals = p.find("values")->array();
+      EXPECT_EQ(out.extended, p.at("form").get<std::string>() == "extended") << name;
+      const auto& vals = p.at("values");
       ASSERT_EQ(out.n_values, vals.size()) << name;
-      for (std::size_t i = 0; i < vals.size(); ++i) EXPECT_EQ(out.values_mm[i], vals[i].number()) << name;
-      const Json* seq = p.find("sequence");
-      EXPECT_EQ(out.sequence, seq->is_null() ? -1 : static_cast<int>(seq->number())) << name;
+      for (std::size_t i = 0; i < vals.size(); ++i) EXPECT_EQ(out.values_mm[i], vals[i].get<double>()) << name;
+      const Json* seq = member(p, "sequence");
+      EXPECT_EQ(out.sequence, seq->is_null() ? -1 : static_cast<int>(seq->get<double>())) << name;
     } else {
-      EXPECT_STREQ(packet_error_name(e), p.find("error")->str().c_str()) << name;
+      EXPECT_STREQ(packet_error_name(e), p.at("error").get<std::string>().c_str()) << name;
     }
     ++n;
   }
@@ -69,10 +69,10 @@ TEST(SonarPacket, SharedFrameVectors) {
 
 TEST(SonarPacket, SharedStreamVectors) {
   const Json v = vectors();
-  const std::size_t count = static_cast<std::size_t>(v.find("value_count")->number());
-  for (const Json& s : v.find("streams")->array()) {
-    const std::string name = s.find("name")->str();
-    const std::string b = latin1(s.find("bytes")->str());
+  const std::size_t count = static_cast<std::size_t>(v.at("value_count").get<double>());
+  for (const Json& s : v.at("streams")) {
+    const std::string name = s.at("name").get<std::string>();
+    const std::string b = latin1(s.at("bytes").get<std::string>());
     PacketStreamDecoder d(count);
     std::vector<BoardPacket> got;
     for (const char c : b) {
@@ -80,24 +80,24 @@ TEST(SonarPacket, SharedStreamVectors) {
       if (d.feed(static_cast<std::uint8_t>(c), p)) got.push_back(p);
     }
     d.finish();
-    const auto& want = s.find("packets")->array();
+    const auto& want = s.at("packets");
     ASSERT_EQ(got.size(), want.size()) << name;
     for (std::size_t k = 0; k < got.size(); ++k) {
-      EXPECT_EQ(got[k].extended, want[k].find("form")->str() == "extended") << name;
-      const auto& vals = want[k].find("values")->array();
-      for (std::size_t i = 0; i < vals.size(); ++i) EXPECT_EQ(got[k].values_mm[i], vals[i].number()) << name;
+      EXPECT_EQ(got[k].extended, want[k].at("form").get<std::string>() == "extended") << name;
+      const auto& vals = want[k].at("values");
+      for (std::size_t i = 0; i < vals.size(); ++i) EXPECT_EQ(got[k].values_mm[i], vals[i].get<double>()) << name;
     }
     std::array<std::uint64_t, kPacketErrorCount> errs{};
-    for (const auto& kv : s.find("errors")->object()) {
-      const int r = reason_index(kv.first);
-      ASSERT_GE(r, 0) << name << ": unknown reason " << kv.first;
-      errs[static_cast<std::size_t>(r)] = static_cast<std::uint64_t>(kv.second.number());
+    for (const auto& kv : s.at("errors").items()) {
+      const int r = reason_index(kv.key());
+      ASSERT_GE(r, 0) << name << ": unknown reason " << kv.key();
+      errs[static_cast<std::size_t>(r)] = kv.value().get<std::uint64_t>();
     }
     EXPECT_EQ(d.counters().errors, errs) << name;
-    EXPECT_EQ(d.counters().noise_bytes, s.find("noise_bytes")->number()) << name;
-    EXPECT_EQ(d.counters().lost, s.find("lost")->number()) << name;
-    EXPECT_EQ(d.counters().duplicates, s.find("duplicates")->number()) << name;
-    EXPECT_EQ(d.counters().sequence_resets, s.find("sequence_resets")->number()) << name;
+    EXPECT_EQ(d.counters().noise_bytes, s.at("noise_bytes").get<double>()) << name;
+    EXPECT_EQ(d.counters().lost, s.at("lost").get<double>()) << name;
+    EXPECT_EQ(d.counters().duplicates, s.at("duplicates").get<double>()) << name;
+    EXPECT_EQ(d.counters().sequence_resets, s.at("sequence_resets").get<double>()) << name;
   }
 }
 

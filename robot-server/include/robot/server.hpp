@@ -26,9 +26,14 @@ struct ServerLimits {
   double rate_limit_hz = 50.0;               // sustained client messages per second
   double rate_burst = 100.0;                 // token-bucket depth
   double idle_timeout_s = 30.0;              // no message from a client for this long: closed
-  double hello_timeout_s = 5.0;              // time to authenticate after connecting
+  double hello_timeout_s = 2.0;              // time to authenticate after connecting
   int max_errors = 5;                        // malformed / refused messages before closing
-  int max_clients = 64;
+  // Slots (spec/robot_protocol.md, "Connections"): a connection that has not said hello is
+  // "pending" and has a slot of its own kind; when all max_pending are taken, the oldest
+  // pending connection is dropped for the new one.  Pending connections never take the slots of
+  // authenticated sessions: max_monitors monitors and the one control client.
+  int max_pending = 32;
+  int max_monitors = 64;
   std::size_t max_outbuf_bytes = 8u << 20;   // a slower reader loses telemetry frames
 };
 
@@ -60,9 +65,21 @@ class Server {
 
   struct Stats {
     long accepted = 0, refused = 0, auth_failures = 0, errors_sent = 0, closed_for_errors = 0;
+    long evicted = 0;  // pending connections dropped for a newer one (max_pending)
+    long hello_timeouts = 0;
     long telemetry_sent = 0, telemetry_dropped = 0;
   };
   Stats stats() const { return stats_; }
+
+  // Sessions without a socket, for the fuzz harness (tests/fuzz_server.cpp): the bytes go through
+  // the same frame decoder, handlers and telemetry pump as a socket's.
+  /// Opens one; returns its id.
+  int open_session();
+  /// Feeds bytes as if received; returns the bytes the server would send.  `closed` is set when
+  /// the server ended the session (it is then gone).
+  std::string feed(int id, const std::string& bytes, bool* closed = nullptr);
+  /// Ends it as an abrupt disconnect would.
+  void end_session(int id);
 
  private:
   enum class Role { kNone, kControl, kMonitor };
@@ -84,7 +101,11 @@ class Server {
   };
 
   void accept_all();
+  void evict_oldest_pending();
+  int count(Role r) const;
   void on_readable(Client& c);
+  void decode_frames(Client& c);
+  void housekeeping(std::int64_t now);
   void on_frame(Client& c, const std::string& payload);
   void handle(Client& c, const Json& req);
   void send(Client& c, const Json& msg);
