@@ -12,7 +12,7 @@ if [ $all -eq 1 ]; then
   pkgs+=(build-essential cmake ninja-build
          gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi   # firmware target build
          libcmocka-dev clang libclang-rt-14-dev                             # firmware host tests, libFuzzer
-         libgtest-dev libcomedi-dev)                                        # robot-server tests, ComediHal
+         libgtest-dev libcomedi-dev nlohmann-json3-dev)                     # robot-server tests, ComediHal, protocol JSON
 fi
 missing=()
 for p in "${pkgs[@]}"; do dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p"); done
