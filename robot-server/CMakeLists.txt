@@ -76,3 +76,26 @@ target_compile_definitions(test_sonar_packet PRIVATE
 add_executable(test_no_alloc tests/test_no_alloc.cpp)
 target_link_libraries(test_no_alloc PRIVATE robot_core GTest::gtest)
 gtest_discover_tests(test_no_alloc DISCOVERY_TIMEOUT 30)
+
+# libFuzzer harness over the frame decoder and every message handler (clang only, ASan + UBSan):
+#   cmake -S robot-server -B robot-server/build/fuzz -G Ninja -DCMAKE_CXX_COMPILER=clang++ -DROBOT_FUZZ=ON
+#   cmake --build robot-server/build/fuzz -j2 --target fuzz_server
+# (test.sh builds it and runs it for a fixed number of inputs.)
+option(ROBOT_FUZZ "Build the libFuzzer harness (needs clang)" OFF)
+if(ROBOT_FUZZ AND CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+  set(ROBOT_SAN -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
+  get_target_property(ROBOT_CORE_SOURCES robot_core SOURCES)
+  add_library(robot_core_fuzz STATIC ${ROBOT_CORE_SOURCES})
+  target_include_directories(robot_core_fuzz PUBLIC include)
+  target_link_libraries(robot_core_fuzz PUBLIC Threads::Threads util nlohmann_json::nlohmann_json)
+  if(COMEDI_INCLUDE_DIR AND COMEDI_LIBRARY)
+    target_include_directories(robot_core_fuzz PRIVATE ${COMEDI_INCLUDE_DIR})
+    target_link_libraries(robot_core_fuzz PUBLIC ${COMEDI_LIBRARY})
+    target_compile_definitions(robot_core_fuzz PUBLIC ROBOT_HAVE_COMEDI=1)
+  endif()
+  target_compile_options(robot_core_fuzz PRIVATE -g -O1 ${ROBOT_SAN} -fsanitize=fuzzer-no-link)
+  add_executable(fuzz_server fuzz/fuzz_server.cpp)
+  target_link_libraries(fuzz_server PRIVATE robot_core_fuzz)
+  target_compile_options(fuzz_server PRIVATE -g -O1 ${ROBOT_SAN} -fsanitize=fuzzer)
+  target_link_options(fuzz_server PRIVATE ${ROBOT_SAN} -fsanitize=fuzzer)
+endif()

@@ -286,7 +286,7 @@ std::string Server::feed(int id, const std::string& bytes, bool* closed) {
     c.in += bytes;
     decode_frames(c);
   }
-  housekeeping(now_ns());
+  if (bytes.empty()) housekeeping(now_ns());
   std::string out = c.out.substr(c.out_off);
   c.out.clear();
   c.out_off = 0;

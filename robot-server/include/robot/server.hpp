@@ -76,7 +76,8 @@ class Server {
   /// Opens one; returns its id.
   int open_session();
   /// Feeds bytes as if received; returns the bytes the server would send.  `closed` is set when
-  /// the server ended the session (it is then gone).
+  /// the server ended the session (it is then gone).  Empty bytes: one round of the poll loop's
+  /// housekeeping instead (telemetry pump, hello and idle deadlines).
   std::string feed(int id, const std::string& bytes, bool* closed = nullptr);
   /// Ends it as an abrupt disconnect would.
   void end_session(int id);
