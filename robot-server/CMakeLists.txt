@@ -58,7 +58,7 @@ enable_testing()
 find_package(GTest REQUIRED)
 include(GoogleTest)
 set(ROBOT_TESTS test_odometry test_pi test_trajectory test_smc test_ekf_bank test_controller
-    test_hal test_app test_sonar_packet test_recorder test_server)
+    test_hal test_app test_sonar_packet test_recorder test_recorder_kill test_server)
 foreach(t ${ROBOT_TESTS})
   add_executable(${t} tests/${t}.cpp)
   target_link_libraries(${t} PRIVATE robot_core GTest::gtest_main)

@@ -254,3 +254,38 @@ def test_kill_9_mid_run_leaves_a_readable_recording(tmp_path):
     res = map_recording(rec, cfg)
     assert res.poses.shape == (len(rec.odom_t), 3)
     assert math.isfinite(float(res.poses[-1, 0]))
+
+
+RECORDER_KILL = ROOT / "robot-server" / "build" / "test_recorder_kill"
+
+
+def test_recorder_killed_at_20_moments_reads_back_every_flushed_sample(tmp_path):
+    """robot-server/tests/test_recorder_kill.cpp records known samples through the real Recorder in a child
+    process and kills it with -9 at 20 seeded random moments (its own record-by-record check runs too); here
+    every file goes through the project's reader with allow_truncated and must hold every sample the recorder
+    had flushed before the kill: /odom the exact prefix of the samples pushed, the sonar readings with it."""
+    if not RECORDER_KILL.exists():
+        subprocess.run(["bash", str(ROOT / "robot-server" / "test.sh"), "--build-only"], check=True)
+    r = subprocess.run([str(RECORDER_KILL)], env=dict(os.environ, ROBOT_KILL_KEEP_DIR=str(tmp_path)),
+                       capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stdout[-3000:]
+    rows = [line.split("\t") for line in (tmp_path / "kills.tsv").read_text().splitlines()]
+    assert len(rows) == 20
+    read = 0
+    for name, flushed, pushed, _phase in rows:
+        flushed, pushed = int(flushed), int(pushed)
+        if flushed == 0:   # killed before the first flush: no odometry may have reached the file yet
+            try:
+                rec = read_recording(tmp_path / name, allow_truncated=True)
+            except ValueError as e:
+                assert "Odometry" in str(e), (name, str(e))
+                continue
+        else:
+            rec = read_recording(tmp_path / name, allow_truncated=True)
+        n = len(rec.odom_t)
+        assert flushed <= n <= pushed, (name, flushed, n, pushed)
+        np.testing.assert_allclose(rec.odom_t, np.arange(n) * 0.05, atol=1e-9)
+        np.testing.assert_allclose(rec.odom_pose[:, 0], np.arange(n) * 0.001, atol=1e-12)
+        assert rec.n_readings >= 5 * flushed, (name, rec.n_readings, flushed)
+        read += 1
+    assert read >= 15

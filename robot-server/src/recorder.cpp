@@ -196,7 +196,10 @@ void Recorder::run() {
       write(s);
       any = true;
     }
-    if (any) w_.flush();  // whole records reach the kernel: survive a kill -9 of the process
+    if (any) {
+      w_.flush();  // whole records reach the kernel: survive a kill -9 of the process
+      flushed_.store(written_.load());
+    }
     if (stop_.load()) {
       while (q_.pop(s)) write(s);
       break;

@@ -88,6 +88,8 @@ class Recorder {
   const std::string& path() const { return info_.path; }
   std::uint64_t dropped() const { return dropped_.load(); }
   std::uint64_t messages() const { return written_.load(); }
+  /// Samples whose records have been flushed to the kernel (they survive a kill -9).
+  std::uint64_t flushed() const { return flushed_.load(); }
   bool running() const { return th_.joinable(); }
   /// Set by the control loop once it will push no more samples (the owner may then stop()).
   std::atomic<bool> detached{false};
@@ -100,7 +102,7 @@ class Recorder {
   SampleQueue q_;
   std::thread th_;
   std::atomic<bool> stop_{false};
-  std::atomic<std::uint64_t> dropped_{0}, written_{0};
+  std::atomic<std::uint64_t> dropped_{0}, written_{0}, flushed_{0};
   std::uint16_t ch_odom_ = 0, ch_truth_ = 0, ch_state_ = 0, ch_prob_ = 0, ch_events_ = 0, ch_tf_ = 0;
   std::vector<std::uint16_t> ch_sonar_;
   int last_events_ = 0;
