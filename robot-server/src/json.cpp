@@ -25,7 +25,7 @@ Json parse_json(const std::string& text, int max_depth) {
   try {
     return Json::parse(text, [max_depth](int depth, Json::parse_event_t ev, Json&) {
       if ((ev == Json::parse_event_t::object_start || ev == Json::parse_event_t::array_start) &&
-          depth > max_depth)
+          depth >= max_depth)
         throw TooDeep{};
       return true;
     });

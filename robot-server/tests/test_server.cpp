@@ -13,6 +13,7 @@
 
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <memory>
 #include <thread>
 #include <vector>
@@ -507,4 +508,26 @@ TEST(Server, PendingCapEvictsTheOldestAndMonitorSlotsAreTheirOwn) {
   quit = true;
   th.join();
   svc.stop();
+}
+
+TEST(Json, ProtocolRulesOnTopOfNlohmann) {
+  const std::string deep16 = std::string(16, '[') + std::string(16, ']');
+  const std::string deep17 = std::string(17, '[') + std::string(17, ']');
+  EXPECT_NO_THROW(parse_json(deep16));
+  EXPECT_THROW(parse_json(deep17), JsonError);
+  EXPECT_THROW(parse_json("{\"a\":1e999}"), JsonError);             // no infinity in JSON
+  EXPECT_THROW(parse_json("\"\xff\""), JsonError);                  // invalid UTF-8
+  EXPECT_THROW(parse_json("{\"a\":1} x"), JsonError);               // trailing bytes
+  try {
+    parse_json("{\"type\":}");
+    ADD_FAILURE();
+  } catch (const JsonError& e) {
+    EXPECT_EQ(std::string(e.what()).rfind("JSON at byte 9: ", 0), 0u) << e.what();
+  }
+  Json j;
+  j["z"] = std::nan("");
+  j["a"] = std::string("caf\xc3");  // cut UTF-8 (an error text may quote a client's bytes)
+  j["n"] = 5;
+  j["x"] = 0.05;
+  EXPECT_EQ(dump_json(j), "{\"a\":\"caf\xef\xbf\xbd\",\"n\":5,\"x\":0.05,\"z\":null}");
 }
