@@ -25,5 +25,5 @@ rm -rf "$build/fuzz/corpus" && mkdir -p "$build/fuzz/corpus" && cp "$here"/fuzz/
 # -detect_leaks=0: the harness keeps one server and control loop across inputs (as the robot
 # does), so memory held from one input to the next is state, not a leak; ASan and UBSan stay on.
 "$build/fuzz/fuzz_server" -runs="$FUZZ_RUNS_SERVER" -seed=1 -max_len=2048 -detect_leaks=0 \
-  -dict="$here/fuzz/server.dict" -artifact_prefix="$build/fuzz/" "$build/fuzz/corpus" 2>&1 | tail -n 3
+  -dict="$here/fuzz/server.dict" -artifact_prefix="$build/fuzz/" "$build/fuzz/corpus" 2>&1 | grep -E "DONE|^Done"
 echo "robot-server: all checks passed"
