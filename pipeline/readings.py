@@ -14,8 +14,9 @@ one reason, checked in this order):
 ``used + sum(reasons) == total``. Readings a reader refused (``recording.rejected``) never reach here.
 
 ``ReadingProjector`` precomputes what the model needs per reading (sensor mount, beta, R) and turns
-(readings, robot poses) into log-odds increments; ``render_grid`` drives it in chunks over a whole log,
-and the thesis back-end drives it incrementally (short-term maps).
+(readings, robot poses) into summed log-odds (``fuse``: the compiled kernel ``gridmap.fuse_readings``) or
+sparse increments (``cells``: the numpy model); ``render_grid`` drives it in chunks over a whole log, and
+the thesis back-end drives it incrementally (short-term maps).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from typing import Optional
 
 import numpy as np
 
-from sonarslam.gridmap import OccupancyGrid, SonarModelParams, model_cells
+from sonarslam.gridmap import OccupancyGrid, SonarModelParams, fuse_readings, model_cells
 
 from .recording import Recording, compose
 
@@ -100,10 +101,28 @@ class ReadingProjector:
                                   self.cell_size_m, self.params)
         return sel[k], i, j, dl
 
+    def fuse(self, idx: np.ndarray, robot_poses: np.ndarray, layer: Optional[np.ndarray] = None,
+             n_layers: Optional[int] = None) -> tuple[np.ndarray, tuple[int, int]]:
+        """Summed log-odds ``(logodds, (i0, j0))`` of readings ``idx`` at robot poses (len(idx), 3), as
+        ``gridmap.fuse_readings`` (``layer`` (len(idx),): which of ``n_layers`` grids each reading goes to).
+        Unused readings in ``idx`` contribute nothing."""
+        idx = np.asarray(idx, dtype=np.int64)
+        robot_poses = np.asarray(robot_poses, dtype=float).reshape(-1, 3)
+        if len(robot_poses) != len(idx):
+            raise ValueError(f"{len(idx)} readings but {len(robot_poses)} robot poses")
+        sel = np.flatnonzero(self.used[idx])
+        ridx = idx[sel]
+        sensor_world = compose(robot_poses[sel], self.mount[ridx])
+        return fuse_readings(sensor_world, self.recording.range_m[ridx], self.beta[ridx], self.R[ridx],
+                             self.cell_size_m, self.params,
+                             layer=None if layer is None else np.asarray(layer)[sel], n_layers=n_layers)
+
     def integrate(self, grid: OccupancyGrid, idx: np.ndarray, robot_poses: np.ndarray) -> int:
-        """Fuse readings ``idx`` at ``robot_poses`` into ``grid``; returns how many were used."""
-        k, i, j, dl = self.cells(idx, robot_poses)
-        grid.add(i, j, dl)
+        """Fuse readings ``idx`` at ``robot_poses`` into ``grid`` (summed, then added and clamped: one
+        ``OccupancyGrid.add`` of their increments); returns how many were used."""
+        acc, (i0, j0) = self.fuse(idx, robot_poses)
+        if acc.size:
+            grid.add_window(i0, j0, acc)
         return int(self.used[np.asarray(idx, dtype=np.int64)].sum())
 
 

@@ -283,17 +283,15 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
             n = len(ridx)
             D_y = rotation_about(poses[0, :2], yaws)                          # (Ky, 3)
             stacked = compose(D_y[:, None, :], poses[None, :, :]).reshape(-1, 3)
-            k, i, j, dl = proj.cells(np.tile(ridx, len(yaws)), stacked)
+            # one STM per candidate heading, summed on one common block of the lattice
+            stm, (i0, j0) = proj.fuse(np.tile(ridx, len(yaws)), stacked,
+                                      layer=np.repeat(np.arange(len(yaws)), n), n_layers=len(yaws))
             D = np.zeros(3)
             choice = None
-            if len(i) == 0:
+            if stm.size == 0:
                 n_empty += 1
             else:
-                cand = k // n
-                i0, j0 = int(i.min()), int(j.min())
-                w, h = int(i.max()) - i0 + 1, int(j.max()) - j0 + 1
-                stm = np.bincount((cand * h + (j - j0)) * w + (i - i0), weights=dl,
-                                  minlength=len(yaws) * h * w).reshape(len(yaws), h, w)
+                h, w = stm.shape[1:]
                 if mature:
                     ltm_pad = ltm.window(i0 - n_sh, j0 - n_sh, w + 2 * n_sh, h + 2 * n_sh)
                     score, overlap = score_candidates(stm, ltm_pad, shifts, tcfg.score_cells)

@@ -1,0 +1,218 @@
+"""Fusion of sonar readings into log-odds grids: the one entry point every map goes through.
+
+``fuse_readings`` is pure (arrays in, arrays out): the summed log-odds increments of a batch of readings
+under the thesis' inverse sonar model (``sonar_model``), on a dense block of the global lattice that just
+covers the cells that received an increment. It gives what ``model_cells`` followed by a sum per cell
+gives (the numpy model; the increments agree to a few ulp), at the speed of compiled code:
+
+    logodds, (i0, j0) = fuse_readings(sensor_poses_world, ranges_m, beta, R, cell_size_m, params)
+
+Keyword arguments carry what the callers differ in: ``free_only`` (N,) bool drops the region-1
+(occupied) cells of those readings; ``free_weight`` multiplies the negative (free) increments;
+``layer`` (N,) int + ``n_layers`` sum the readings into separate grids on one common block (the thesis
+back-end's one short-term map per candidate heading); ``clamp=(lo, hi)`` clips the sums; ``dtype`` of
+the result (sums are formed in float64, then cast); ``pad_cells`` zero cells around the block.
+
+``fuse_into_grid`` drives it over a whole log into an ``OccupancyGrid`` with the clamp after each chunk
+of readings (the final map of every back-end).
+
+Means: the kernel is compiled with numba (a PyPI wheel: nothing is compiled at install time; the machine
+code is cached next to this file, so only the first call after an install or an edit pays the
+compilation). ``backend="numpy"`` (or numba missing) runs the numpy model instead: same results, ~50x
+slower. The cells are evaluated with the numpy model's formulae; only their enumeration is cheaper (each
+row of a cone's bounding box cut to the span that meets the cone; see ``_fusion_numba``).
+"""
+from __future__ import annotations
+
+import os
+from typing import Optional
+
+import numpy as np
+
+from .sonar_model import SonarModelParams, cone_bounding_boxes, model_cells
+
+_KERNEL = None
+_KERNEL_ERROR: Optional[str] = None
+_LAST_STATS: dict = {}          # the last compiled call's cell counts (for the benchmark)
+
+
+def _kernel():
+    """The compiled kernel, or None (numba not installed, or SONARSLAM_FUSION=numpy)."""
+    global _KERNEL, _KERNEL_ERROR
+    if _KERNEL is None and _KERNEL_ERROR is None:
+        if os.environ.get("SONARSLAM_FUSION", "").lower() == "numpy":
+            _KERNEL_ERROR = "SONARSLAM_FUSION=numpy"
+        else:
+            try:
+                from ._fusion_numba import fuse_kernel
+                _KERNEL = fuse_kernel
+            except ImportError as e:          # numba absent on this platform
+                _KERNEL_ERROR = str(e)
+    return _KERNEL
+
+
+def fusion_backend() -> str:
+    """'numba' if the compiled kernel is in use, else 'numpy'."""
+    return "numba" if _kernel() is not None else "numpy"
+
+
+def _threads(threads: Optional[int]) -> int:
+    if threads is not None:
+        if int(threads) < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        return int(threads)
+    env = os.environ.get("SONARSLAM_FUSION_THREADS")
+    return max(1, int(env)) if env else 1
+
+
+def _prepare(sensor_poses_world, ranges_m, beam_half_angle_rad, max_range_m, cell_size_m, params):
+    """Validated (poses, s, beta, R, c, echo, reach) as ``model_cells`` checks and derives them."""
+    poses = np.asarray(sensor_poses_world, dtype=float).reshape(-1, 3)
+    s = np.asarray(ranges_m, dtype=float).ravel()
+    n = len(poses)
+    if len(s) != n:
+        raise ValueError(f"inverse_sonar_model: {n} sensor poses but {len(s)} ranges")
+    beta = np.broadcast_to(np.asarray(beam_half_angle_rad, dtype=float), (n,)).astype(float)
+    R = np.broadcast_to(np.asarray(max_range_m, dtype=float), (n,)).astype(float)
+    c = float(cell_size_m)
+    if not c > 0:
+        raise ValueError(f"cell_size_m must be > 0, got {cell_size_m}")
+    if n and not (np.all((beta > 0) & (beta < np.pi / 2))):
+        raise ValueError("beam_half_angle_rad must be in (0, pi/2)")
+    if n and not np.all(R > 0):
+        raise ValueError("max_range_m must be > 0")
+    if n and not np.all(np.isfinite(poses)):
+        raise ValueError("sensor poses must be finite")
+    if np.any(s[np.isfinite(s)] < 0) or np.any(np.isinf(s)):
+        raise ValueError("ranges must be >= 0, or NaN for no echo")
+    w = params.region1_half_width_cells * c
+    echo = np.isfinite(s)
+    if params.no_echo_free_range_m is not None:
+        reach = np.where(echo, s + w, np.minimum(params.no_echo_free_range_m, R))
+    else:
+        reach = np.where(echo, s + w, np.nan)
+    return poses, s, beta, R, c, w, echo, reach
+
+
+def _empty(n_layers: int, dtype, layered: bool, pad: int):
+    shape = (n_layers, 2 * pad, 2 * pad) if layered else (2 * pad, 2 * pad)
+    return np.zeros(shape, dtype=dtype), (-pad, -pad)
+
+
+def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_half_angle_rad, max_range_m,
+                  cell_size_m: float, params: Optional[SonarModelParams] = None, *,
+                  free_only: Optional[np.ndarray] = None, free_weight: float = 1.0,
+                  layer: Optional[np.ndarray] = None, n_layers: Optional[int] = None,
+                  clamp: Optional[tuple[float, float]] = None, dtype=np.float64, pad_cells: int = 0,
+                  threads: Optional[int] = None, backend: Optional[str] = None
+                  ) -> tuple[np.ndarray, tuple[int, int]]:
+    """Summed log-odds of a batch of readings: ``(logodds, (i0, j0))``.
+
+    sensor_poses_world (N, 3) [x m, y m, yaw rad]; ranges_m (N,) [m], NaN = no echo; beam_half_angle_rad
+    and max_range_m (R): scalars or (N,); as ``inverse_sonar_model``. ``logodds`` is (ny, nx) (or
+    (n_layers, ny, nx) if ``layer`` is given), row = y, element [0, 0] (of every layer) at global cell
+    (i0, j0); it spans the bounding box of the cells that received a non-zero increment (in any layer)
+    plus ``pad_cells`` on each side, and is (0, 0)-sized (plus padding) if none did. Each cell's sum is
+    taken in reading order from 0, then ``clamp`` (lo, hi) applied if given, then cast to ``dtype``.
+
+    free_only (N,) bool: those readings contribute their free cells only (region 1 dropped).
+    free_weight: factor on every negative increment (1: the model as it is).
+    threads: compiled kernel's threads (default 1, or $SONARSLAM_FUSION_THREADS); the result does not
+    depend on it. backend: None (numba if available), "numba" or "numpy".
+    """
+    p = params if params is not None else SonarModelParams()
+    poses, s, beta, R, c, w, echo, reach = _prepare(sensor_poses_world, ranges_m, beam_half_angle_rad,
+                                                    max_range_m, cell_size_m, p)
+    n = len(poses)
+    layered = layer is not None
+    if layered:
+        layer = np.asarray(layer, dtype=np.int64).ravel()
+        if layer.shape != (n,):
+            raise ValueError(f"fuse_readings: layer has shape {layer.shape}, must be ({n},)")
+        L = int(n_layers) if n_layers is not None else (int(layer.max()) + 1 if n else 1)
+        if n and (layer.min() < 0 or layer.max() >= L):
+            raise ValueError(f"fuse_readings: layer values must be in [0, {L})")
+    else:
+        L = 1
+        layer = np.zeros(n, dtype=np.int64)
+    fo = np.zeros(n, dtype=bool) if free_only is None else np.asarray(free_only, dtype=bool).ravel()
+    if fo.shape != (n,):
+        raise ValueError(f"fuse_readings: free_only has shape {fo.shape}, must be ({n},)")
+    pad = int(pad_cells)
+    if pad < 0:
+        raise ValueError(f"pad_cells must be >= 0, got {pad_cells}")
+    if backend not in (None, "numba", "numpy"):
+        raise ValueError(f"backend must be None, 'numba' or 'numpy', got {backend!r}")
+    kern = _kernel() if backend != "numpy" else None
+    if backend == "numba" and kern is None:
+        raise RuntimeError(f"fuse_readings: the numba kernel is unavailable ({_KERNEL_ERROR})")
+
+    use = np.isfinite(reach)
+    if not use.any():
+        return _empty(L, dtype, layered, pad)
+    idx = np.flatnonzero(use)
+    i_min, j_min, i_max, j_max = cone_bounding_boxes(poses[idx], reach[idx], beta[idx], c)
+    keep = (i_max >= i_min) & (j_max >= j_min)
+    idx, i_min, j_min, i_max, j_max = idx[keep], i_min[keep], j_min[keep], i_max[keep], j_max[keep]
+    if len(idx) == 0:
+        return _empty(L, dtype, layered, pad)
+
+    if kern is None:
+        # numpy: the reference model, summed per cell with bincount (in increment = reading order)
+        k, ci, cj, dl = model_cells(poses[idx], s[idx], beta[idx], R[idx], c, p)
+        rid = idx[k]
+        m = ~(fo[rid] & (dl > 0))
+        rid, ci, cj, dl = rid[m], ci[m], cj[m], dl[m]
+        if free_weight != 1.0:
+            dl = np.where(dl < 0, free_weight * dl, dl)
+        if len(ci) == 0:
+            return _empty(L, dtype, layered, pad)
+        ti0, tj0 = int(ci.min()), int(cj.min())
+        nx, ny = int(ci.max()) - ti0 + 1, int(cj.max()) - tj0 + 1
+        acc = np.bincount((layer[rid] * ny + (cj - tj0)) * nx + (ci - ti0), weights=dl,
+                          minlength=L * ny * nx).reshape(L, ny, nx)
+    else:
+        oi0, oj0 = int(i_min.min()), int(j_min.min())
+        bnx, bny = int(i_max.max()) - oi0 + 1, int(j_max.max()) - oj0 + 1
+        buf = np.zeros((L, bny, bnx))
+        T = _threads(threads)
+        tb = kern(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(), s[idx], beta[idx], R[idx],
+                  reach[idx], echo[idx], fo[idx], layer[idx], i_min, j_min, i_max, j_max,
+                  c, w, float(p.max_occupied), float(p.probability_floor), float(free_weight),
+                  buf, oi0, oj0, T)
+        _LAST_STATS.update(cells_evaluated=int(tb[:, 4].sum()), cells_exact=int(tb[:, 5].sum()))
+        ti0, tj0 = int(tb[:, 0].min()), int(tb[:, 1].min())
+        ti1, tj1 = int(tb[:, 2].max()), int(tb[:, 3].max())
+        if ti0 > ti1:
+            return _empty(L, dtype, layered, pad)
+        acc = buf[:, tj0 - oj0:tj1 - oj0 + 1, ti0 - oi0:ti1 - oi0 + 1]
+    if clamp is not None:
+        acc = np.clip(acc, float(clamp[0]), float(clamp[1]))
+    if pad:
+        acc = np.pad(acc, ((0, 0), (pad, pad), (pad, pad)))
+    out = np.ascontiguousarray(acc, dtype=dtype)
+    return (out if layered else out[0]), (ti0 - pad, tj0 - pad)
+
+
+def fuse_into_grid(grid, sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_half_angle_rad,
+                   max_range_m, params: Optional[SonarModelParams] = None, chunk_readings: int = 4096,
+                   threads: Optional[int] = None, backend: Optional[str] = None, progress=None) -> None:
+    """Fuse readings into ``grid`` (an ``OccupancyGrid``) in order, ``chunk_readings`` at a time: each
+    chunk's sums are added and the grid clamped after it (``OccupancyGrid.add`` of that chunk's
+    increments: the same grid growth, the same clamp order). ``progress(done, total)`` after each chunk."""
+    poses = np.asarray(sensor_poses_world, dtype=float).reshape(-1, 3)
+    s = np.asarray(ranges_m, dtype=float).ravel()
+    n = len(poses)
+    beta = np.broadcast_to(np.asarray(beam_half_angle_rad, dtype=float), (n,))
+    R = np.broadcast_to(np.asarray(max_range_m, dtype=float), (n,))
+    if int(chunk_readings) < 1:
+        raise ValueError(f"chunk_readings must be >= 1, got {chunk_readings}")
+    step = int(chunk_readings)
+    for a in range(0, n, step):
+        sl = slice(a, a + step)
+        acc, (i0, j0) = fuse_readings(poses[sl], s[sl], beta[sl], R[sl], grid.cell_size_m, params,
+                                      threads=threads, backend=backend)
+        if acc.size:
+            grid.add_window(i0, j0, acc)
+        if progress is not None:
+            progress(min(a + step, n), n)

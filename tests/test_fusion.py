@@ -1,0 +1,255 @@
+"""gridmap.fuse_readings (the compiled fusion kernel) against the numpy model it replaces.
+
+The reference is today's numpy implementation, kept here as it is used by the pipeline before the kernel:
+``model_cells`` then ``OccupancyGrid.add`` once per chunk of readings (sum per cell, then clamp). The kernel
+must give the same log-odds (max abs difference <= 1e-6 per cell), the same grid block (offset and shape:
+the growth follows the touched cells) and the same thresholded map.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sonarslam.gridmap import (OccupancyGrid, SonarModelParams, fuse_into_grid, fuse_readings, fusion_backend,
+                               model_cells)
+from sonarslam.gridmap import fusion as fusion_mod
+
+from test_gridmap import GOLDEN_5x5
+
+BACKENDS = ["numba", "numpy"]
+TOL = 1e-6
+
+
+def reference_grid(poses, ranges, beta, R, c, params, chunk=4096, lo=-6.0, hi=6.0) -> OccupancyGrid:
+    """Today's numpy path: model_cells + OccupancyGrid.add per chunk of readings (the clamp order)."""
+    g = OccupancyGrid(c, lo, hi)
+    beta = np.broadcast_to(np.asarray(beta, dtype=float), (len(poses),))
+    R = np.broadcast_to(np.asarray(R, dtype=float), (len(poses),))
+    for a in range(0, len(poses), chunk):
+        sl = slice(a, a + chunk)
+        _, i, j, dl = model_cells(poses[sl], ranges[sl], beta[sl], R[sl], c, params)
+        g.add(i, j, dl)
+    return g
+
+
+def reference_sum(poses, ranges, beta, R, c, params):
+    """Unclamped per-cell sums of the numpy model as (array (ny, nx), (i0, j0)) on the touched box."""
+    _, i, j, dl = model_cells(poses, ranges, beta, R, c, params)
+    if len(i) == 0:
+        return np.zeros((0, 0)), None
+    i0, j0 = int(i.min()), int(j.min())
+    nx, ny = int(i.max()) - i0 + 1, int(j.max()) - j0 + 1
+    return np.bincount((j - j0) * nx + (i - i0), weights=dl, minlength=nx * ny).reshape(ny, nx), (i0, j0)
+
+
+def assert_same_grid(g: OccupancyGrid, ref: OccupancyGrid) -> float:
+    assert g.offset == ref.offset and g.shape == ref.shape
+    d = float(np.abs(g.logodds - ref.logodds).max()) if g.logodds.size else 0.0
+    assert d <= TOL
+    np.testing.assert_array_equal(g.thresholded(0.7, 0.3), ref.thresholded(0.7, 0.3))
+    np.testing.assert_array_equal(g.known(), ref.known())
+    return d
+
+
+def random_readings(rng, n, spread_m=3.0, nan_frac=0.1):
+    poses = np.column_stack([rng.uniform(-spread_m, spread_m, n), rng.uniform(-spread_m, spread_m, n),
+                             rng.uniform(-np.pi, np.pi, n)])
+    ranges = rng.uniform(0.0, 2.2, n)
+    ranges[rng.random(n) < nan_frac] = np.nan
+    return poses, ranges
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request):
+    if request.param == "numba" and fusion_backend() != "numba":
+        pytest.fail("numba is a dependency of sonarslam: the compiled kernel must be available")
+    return request.param
+
+
+# --- golden fixtures (derivations in test_gridmap.py) ----------------------------------------------
+def test_golden_5x5_through_the_kernel(backend):
+    params = SonarModelParams(max_occupied=0.98, region1_half_width_cells=0.5)
+    acc, (i0, j0) = fuse_readings(np.array([[0.0, 2.5, 0.0]]), np.array([3.1]), math.radians(30.0), 5.0,
+                                  1.0, params, backend=backend)
+    got = {(i0 + a, j0 + b): float(acc[b, a]) for b, a in zip(*np.nonzero(acc))}
+    assert set(got) == set(GOLDEN_5x5)
+    for k, v in GOLDEN_5x5.items():
+        assert got[k] == pytest.approx(v, abs=2e-6), k
+
+
+def test_golden_10x10_through_the_kernel(backend):
+    params = SonarModelParams(max_occupied=0.98, region1_half_width_cells=1.0)
+    acc, (i0, j0) = fuse_readings(np.array([[-1.75, -3.0, math.pi / 2]]), np.array([2.0]),
+                                  math.radians(10.0), 4.0, 0.5, params, backend=backend)
+    assert (i0, j0) == (-4, -6) and acc.shape == (5, 1)
+    np.testing.assert_allclose(acc[:, 0], [-4.143135, -3.012262, -2.468100, 2.019338, 1.751862], atol=2e-6)
+
+
+# --- randomised equivalence with the numpy model ------------------------------------------------------
+@pytest.mark.parametrize("seed", range(6))
+def test_random_readings_equal_the_numpy_model(seed, backend):
+    rng = np.random.default_rng(seed)
+    n = 300
+    poses, ranges = random_readings(rng, n)
+    c = float(rng.choice([0.035, 0.05, 0.1, 0.25]))
+    # betas across the octant reductions of the kernel's atan (pi/8 and 3 pi/8), up to near pi/2
+    beta = rng.choice([0.05, 0.2618, 0.3927, 0.5, 0.9, 1.2, 1.55], n)
+    R = rng.uniform(1.0, 7.0, n)
+    params = SonarModelParams(region1_half_width_cells=float(rng.choice([0.5, 1.0, 2.0])),
+                              no_echo_free_range_m=None if seed % 2 else 1.3,
+                              max_occupied=float(rng.uniform(0.6, 1.0)),
+                              probability_floor=float(rng.choice([0.01, 0.05])))
+    ref, off = reference_sum(poses, ranges, beta, R, c, params)
+    acc, o = fuse_readings(poses, ranges, beta, R, c, params, backend=backend)
+    assert o == off and acc.shape == ref.shape
+    assert np.abs(acc - ref).max() <= TOL
+    np.testing.assert_array_equal(acc != 0, ref != 0)
+    # and through a clamped grid with small chunks (clamp after each chunk)
+    g = OccupancyGrid(c, -2.0, 2.0)
+    fuse_into_grid(g, poses, ranges, beta, R, params, chunk_readings=37, backend=backend)
+    assert_same_grid(g, reference_grid(poses, ranges, beta, R, c, params, chunk=37, lo=-2.0, hi=2.0))
+
+
+def test_cells_on_the_model_boundaries_take_the_numpy_decision(backend):
+    # Sensors on cell corners and centres, axes along the lattice and the diagonals, ranges that put
+    # region boundaries (r = s - w, r = s + w) and cone edges (alpha = beta) on cell centres.
+    c = 0.1
+    xs = np.array([0.0, 0.05, 0.1, -0.3])
+    yaws = np.arange(-8, 8) * (np.pi / 8)
+    poses = np.array([[x, y, a] for x in xs for y in xs for a in yaws])
+    n = len(poses)
+    ranges = np.tile([0.5, 0.45, 1.0, 0.95, 0.3], n // 5 + 1)[:n]
+    beta = np.tile([math.atan(0.5), math.atan(1.0 / 3.0), np.pi / 4 - 1e-12, np.pi / 8], n // 4 + 1)[:n]
+    params = SonarModelParams(region1_half_width_cells=0.5)
+    ref, off = reference_sum(poses, ranges, beta, 2.0, c, params)
+    acc, o = fuse_readings(poses, ranges, beta, 2.0, c, params, backend=backend)
+    assert o == off and acc.shape == ref.shape
+    assert np.abs(acc - ref).max() <= TOL
+    np.testing.assert_array_equal(acc != 0, ref != 0)
+
+
+def test_threads_do_not_change_the_result():
+    rng = np.random.default_rng(7)
+    poses, ranges = random_readings(rng, 500)
+    a1, o1 = fuse_readings(poses, ranges, 0.26, 6.5, 0.035, threads=1)
+    a2, o2 = fuse_readings(poses, ranges, 0.26, 6.5, 0.035, threads=2)
+    a3, o3 = fuse_readings(poses, ranges, 0.26, 6.5, 0.035, threads=3)
+    assert o1 == o2 == o3
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_array_equal(a1, a3)
+
+
+# --- the options every caller needs ----------------------------------------------------------------
+def test_layers_equal_separate_calls_on_a_common_block(backend):
+    rng = np.random.default_rng(3)
+    poses, ranges = random_readings(rng, 60, spread_m=1.0, nan_frac=0.0)
+    layer = rng.integers(0, 4, 60)
+    acc, (i0, j0) = fuse_readings(poses, ranges, 0.26, 6.5, 0.05, layer=layer, n_layers=5, backend=backend)
+    assert acc.shape[0] == 5 and not acc[4].any()
+    for l in range(4):
+        sub, (a, b) = fuse_readings(poses[layer == l], ranges[layer == l], 0.26, 6.5, 0.05, backend=backend)
+        h, w = sub.shape
+        np.testing.assert_array_equal(acc[l, b - j0:b - j0 + h, a - i0:a - i0 + w], sub)
+        assert np.count_nonzero(acc[l]) == np.count_nonzero(sub)
+
+
+def test_free_only_free_weight_clamp_dtype_pad(backend):
+    rng = np.random.default_rng(4)
+    poses, ranges = random_readings(rng, 80, spread_m=1.0, nan_frac=0.0)
+    far = rng.random(80) < 0.5
+    params = SonarModelParams()
+    k, i, j, dl = model_cells(poses, ranges, 0.26, 6.5, 0.05, params)
+    keep = (dl < 0) | ~far[k]
+    i, j, dl = i[keep], j[keep], dl[keep]
+    dl = np.where(dl < 0, 0.25 * dl, dl)
+    g = OccupancyGrid(0.05, -1.5, 1.5)
+    g.add(i, j, dl)
+    ref = g.window(int(i.min()) - 3, int(j.min()) - 3, int(i.max() - i.min()) + 7, int(j.max() - j.min()) + 7)
+    acc, o = fuse_readings(poses, ranges, 0.26, 6.5, 0.05, params, free_only=far, free_weight=0.25,
+                           clamp=(-1.5, 1.5), dtype=np.float32, pad_cells=3, backend=backend)
+    assert acc.dtype == np.float32 and o == (int(i.min()) - 3, int(j.min()) - 3) and acc.shape == ref.shape
+    assert np.abs(acc - ref).max() <= TOL
+
+
+def test_graph_submaps_equal_graph_fuse_submap(backend):
+    """What the graph back-end's _fuse_submap computes today (its reference), through fuse_readings:
+    anchor-frame sensor poses, far readings' ranges capped and their arcs dropped, free weight, no clamp,
+    float32 with the lattice offset (the 16-cell margin of a fresh OccupancyGrid)."""
+    from sonarslam.evaluation.sim import simulate
+    from sonarslam.pipeline.backends import graph
+    from sonarslam.pipeline.config import Config
+    from sonarslam.pipeline.readings import ReadingProjector
+    from sonarslam.pipeline.recording import between, compose
+
+    rec = simulate("open-hall", seed=0, duration_s=40.0)
+    config = Config()
+    cfg = config.graph
+    c = float(config.grid.cell_size_m)
+    proj = ReadingProjector(rec, graph.submap_config(config))
+    odom_r = rec.reading_poses()
+    r_ = rec.range_m
+    far = np.isfinite(r_) & (np.nan_to_num(r_, nan=0.0) >= cfg.submap_occupied_max_range_m)
+    used = np.flatnonzero(proj.used)
+    assert far[used].any() and (~far[used]).any()
+    for a, b in ((0, 150), (150, 400)):
+        idx = used[a:b]
+        anchor = odom_r[idx[0]]
+        lo_ref, off_ref, _ = graph._fuse_submap(cfg, c, proj, rec, anchor, odom_r, idx, far)
+        sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
+        rng = np.where(far[idx], cfg.submap_occupied_max_range_m, rec.range_m[idx])
+        lo, off = fuse_readings(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params, free_only=far[idx],
+                                free_weight=cfg.submap_free_weight, clamp=None, dtype=np.float32,
+                                pad_cells=16, backend=backend)
+        assert off == off_ref and lo.shape == lo_ref.shape and lo.dtype == lo_ref.dtype
+        assert np.abs(lo - lo_ref).max() <= TOL
+
+
+def test_render_grid_equals_the_numpy_path():
+    """The final map of a simulated corridor log: render_grid (kernel) vs model_cells + grid.add per chunk."""
+    from sonarslam.evaluation.sim import simulate
+    from sonarslam.pipeline.config import Config
+    from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
+    from sonarslam.pipeline.recording import compose
+
+    rec = simulate("thesis-hallway", seed=0, duration_s=60.0)
+    cfg = Config()
+    poses = rec.reading_poses()
+    g, counts = render_grid(rec, poses, cfg)
+    proj = ReadingProjector(rec, cfg)
+    idx = np.flatnonzero(proj.used)
+    sp = compose(poses[idx], proj.mount[idx])
+    ref = reference_grid(sp, rec.range_m[idx], proj.beta[idx], proj.R[idx], cfg.grid.cell_size_m, proj.params,
+                         chunk=RENDER_CHUNK_READINGS, lo=cfg.grid.logodds_min, hi=cfg.grid.logodds_max)
+    assert counts["rendered"] == len(idx) > 100
+    assert_same_grid(g, ref)
+
+
+def test_validation_and_empty_input(backend):
+    e, o = fuse_readings(np.zeros((0, 3)), np.zeros(0), 0.2, 5.0, 0.05, backend=backend)
+    assert e.shape == (0, 0)
+    e, o = fuse_readings(np.zeros((1, 3)), np.array([np.nan]), 0.2, 5.0, 0.05, backend=backend)
+    assert e.shape == (0, 0)
+    e, o = fuse_readings(np.zeros((1, 3)), np.array([np.nan]), 0.2, 5.0, 0.05, layer=[0], n_layers=3,
+                         backend=backend)
+    assert e.shape == (3, 0, 0)
+    with pytest.raises(ValueError, match="2 ranges"):
+        fuse_readings(np.zeros((1, 3)), np.array([1.0, 1.0]), 0.2, 5.0, 0.05, backend=backend)
+    with pytest.raises(ValueError, match="beam_half_angle"):
+        fuse_readings(np.zeros((1, 3)), np.array([1.0]), 1.6, 5.0, 0.05, backend=backend)
+    with pytest.raises(ValueError, match="layer"):
+        fuse_readings(np.zeros((2, 3)), np.array([1.0, 1.0]), 0.2, 5.0, 0.05, layer=[0, 3], n_layers=2)
+    with pytest.raises(ValueError, match="backend"):
+        fuse_readings(np.zeros((1, 3)), np.array([1.0]), 0.2, 5.0, 0.05, backend="cuda")
+
+
+def test_numpy_fallback_when_numba_is_unavailable(monkeypatch):
+    monkeypatch.setattr(fusion_mod, "_KERNEL", None)
+    monkeypatch.setattr(fusion_mod, "_KERNEL_ERROR", "numba not installed (test)")
+    assert fusion_backend() == "numpy"
+    acc, o = fuse_readings(np.array([[0.0, 2.5, 0.0]]), np.array([3.1]), math.radians(30.0), 5.0, 1.0,
+                           SonarModelParams(region1_half_width_cells=0.5))
+    assert np.count_nonzero(acc) == len(GOLDEN_5x5)
+    with pytest.raises(RuntimeError, match="unavailable"):
+        fuse_readings(np.zeros((1, 3)), np.array([1.0]), 0.2, 5.0, 0.05, backend="numba")
