@@ -35,6 +35,7 @@ from numba.extending import intrinsic
 _TWO_PI = 2.0 * math.pi
 _SPAN_SLACK_M = 1e-6        # rows' analytic spans widened by this much (>> rounding, << a cell)
 _EDGE = 1e-9                # cells this close (rad, m, or in P) to a discontinuity take the exact path
+_APEX_M = 1e-4              # and cells whose centre is this close to the sensor (atan2 at the apex)
 _TAN_PI_8 = math.tan(math.pi / 8.0)
 _TAN_3PI_8 = math.tan(3.0 * math.pi / 8.0)
 _PI_2 = 0.5 * math.pi
@@ -78,39 +79,12 @@ def _bits_f64(typingctx, x):
     return sig, codegen
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _row_span(x, dy, reach, n1x, n1y, n2x, n2y, c):
-    """(lo, hi) float cell-index bounds of the centres of row ``dy`` that may lie in the sector."""
-    h2 = reach * reach - dy * dy
-    if h2 < 0.0:
-        # |dy| > reach: the row misses the disk (unless by rounding: keep a span of zero width then)
-        if abs(dy) - reach > _SPAN_SLACK_M:
-            return 1.0, 0.0
-        h2 = 0.0
-    h = math.sqrt(h2)
-    xa = -h
-    xb = h
-    # half-plane n . d <= 0 for d = (dx, dy): n_x dx <= -n_y dy
-    for k in range(2):
-        nx_ = n1x if k == 0 else n2x
-        ny_ = n1y if k == 0 else n2y
-        if nx_ > 1e-9:
-            xb = min(xb, -ny_ * dy / nx_)
-        elif nx_ < -1e-9:
-            xa = max(xa, -ny_ * dy / nx_)
-        # |n_x| tiny: the edge is nearly parallel to the row; no bound (a superset is always safe)
-    xa -= _SPAN_SLACK_M
-    xb += _SPAN_SLACK_M
-    if xa > xb:
-        return 1.0, 0.0
-    return (x + xa) / c - 0.5, (x + xb) / c - 0.5
-
-
 @njit(cache=True, nogil=True)
-def _cell_exact(i, dy, c, xk, yaw, b, Rk, sk, rk, ek, fo, w, max_occupied, lo_p, hi_p):
-    """One cell's increment with the numpy model's expressions, before any free weight (0.0: the cell is
-    not touched)."""
+def _cell_exact(i, j, c, xk, yk, yaw, b, Rk, sk, rk, ek, fo, w, max_occupied, lo_p, hi_p):
+    """Cell (i, j)'s increment with the numpy model's expressions, before any free weight (0.0: the cell
+    is not touched)."""
     dx = (i + 0.5) * c - xk
+    dy = (j + 0.5) * c - yk
     r = math.hypot(dx, dy)
     alpha = abs((math.atan2(dy, dx) - yaw + math.pi) % _TWO_PI - math.pi)
     if alpha > b or r > rk:
@@ -133,30 +107,35 @@ def _cell_exact(i, dy, c, xk, yaw, b, Rk, sk, rk, ek, fo, w, max_occupied, lo_p,
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
-def _row_fast(orow, flag, ia, ncell, c, xk, dy, cy, sy, b, inv_b, Rk, inv_R, sk, rk, ek, fo, w,
-              max_occupied, lo_p, hi_p, free_weight):
-    """Fast path over cells ia .. ia + ncell - 1 of one row: adds the certain increments to orow[k]
-    (1-D contiguous views: what LLVM vectorises), marks in ``flag[k]`` the cells near a discontinuity (not added), and returns
-    (first, last) k that received a non-zero increment (first > last: none) and the number flagged."""
-    dy2 = dy * dy
-    dycy = dy * cy
-    dysy = dy * sy
-    s_lo = sk - w                  # region 2 below, region 1 from here (echo readings)
-    kmin = ncell
-    kmax = -1
-    nflag = 0
+def _cells_fast(lbuf, flag, DP, DQ, ncell, cu, su, b, half_inv_b, half_inv_R, s_lo, rk, occ_ok,
+                max_occupied, lo_p, hi_p, free_weight, reduce_octants, check_p):
+    """Fast path over ``ncell`` cells given by their offsets (DP, DQ) from the sensor in a frame where the
+    sensor's axis is (cu, su): lbuf[k] = the weighted increment if certain, else 0 with flag[k] set (a
+    cell near a discontinuity: the caller takes the exact path); returns whether any cell was flagged.
+    ``s_lo`` = s - w (1e300 without an echo): region 2 below, region 1 from it up to ``rk`` = s + w.
+    ``reduce_octants``: beta >= pi/8, the atan needs its octant reduction (else t is capped at tan(pi/8),
+    which puts every cell past it outside the cone). ``check_p``: the cone reaches P = 0 (reach near R
+    or beyond), where cells stop being touched."""
+    anynear = False
     for k in range(ncell):
-        dx = (np.float64(ia + k) + 0.5) * c - xk
-        r = math.sqrt(dx * dx + dy2)
-        u = dx * cy + dysy
-        v = abs(dycy - dx * sy)
+        dp = DP[k]
+        dq = DQ[k]
+        r = math.sqrt(dp * dp + dq * dq)
+        u = dp * cu + dq * su
+        v = abs(dq * cu - dp * su)
         pos = u > 0.0
         us = u if pos else 1.0
-        # alpha = atan2(v, us), v >= 0, us > 0: octant reduction, one division
-        big = v > _TAN_3PI_8 * us
-        mid = v > _TAN_PI_8 * us
-        num = -us if big else (v - us if mid else v)
-        den = v if big else (v + us if mid else us)
+        # alpha = atan2(v, us), v >= 0, us > 0
+        if reduce_octants:
+            big = v > _TAN_3PI_8 * us
+            mid = v > _TAN_PI_8 * us
+            num = -us if big else (v - us if mid else v)
+            den = v if big else (v + us if mid else us)
+            off = _PI_2 if big else (_PI_4 if mid else 0.0)
+        else:
+            num = min(v, _TAN_PI_8 * us)
+            den = us
+            off = 0.0
         xr = num / den
         z = xr * xr
         a = _A9
@@ -169,15 +148,13 @@ def _row_fast(orow, flag, ia, ncell, c, xk, dy, cy, sy, b, inv_b, Rk, inv_R, sk,
         a = a * z + _A2
         a = a * z + _A1
         a = a * z + _A0
-        alpha = (_PI_2 if big else (_PI_4 if mid else 0.0)) + (xr + xr * z * a)
-        inside = pos & (alpha <= b) & (r <= rk)
-        reg1 = ek & (abs(r - sk) <= w)
-        reg2 = (not ek) | (r < s_lo)
-        keep = inside & (reg1 | reg2) & (not (reg1 & fo))
-        Praw = ((Rk - r) * inv_R + (b - alpha) * inv_b) * 0.5
+        alpha = off + (xr + xr * z * a)
+        Praw = 1.0 - r * half_inv_R - alpha * half_inv_b
         P = min(max(Praw, 0.0), 1.0)
-        p = 0.5 + 0.5 * P * max_occupied if reg1 else 0.5 - 0.5 * P
-        p = min(max(p, lo_p), hi_p)
+        free = r < s_lo                        # region 2; region 1 between s_lo and rk
+        keep = pos & (alpha <= b) & (r <= rk) & (free | occ_ok)
+        mul = -1.0 if free else max_occupied
+        p = min(max(0.5 + (0.5 * P) * mul, lo_p), hi_p)
         q = 1.0 - p
         # ln(p / q): p = mp 2^ep, q = mq 2^eq, mantissas in [1, 2); ratio brought into [1/sqrt2, sqrt2]
         bp = _f64_bits(p)
@@ -187,10 +164,10 @@ def _row_fast(orow, flag, ia, ncell, c, xk, dy, cy, sy, b, inv_b, Rk, inv_R, sk,
         e = np.float64((bp >> 52) - (bq >> 52))
         hi = mp > _SQRT2 * mq
         lo = mq > _SQRT2 * mp
-        mq2 = mq * 2.0 if hi else mq
-        mp2 = mp * 2.0 if lo else mp
-        e = e + 1.0 if hi else (e - 1.0 if lo else e)
-        sv = (mp2 - mq2) / (mp2 + mq2)
+        mq = mq * 2.0 if hi else mq
+        mp = mp * 2.0 if lo else mp
+        e = e + (1.0 if hi else 0.0) - (1.0 if lo else 0.0)
+        sv = (mp - mq) / (mp + mq)
         zz = sv * sv
         bb = _B6
         bb = bb * zz + _B5
@@ -200,99 +177,230 @@ def _row_fast(orow, flag, ia, ncell, c, xk, dy, cy, sy, b, inv_b, Rk, inv_R, sk,
         bb = bb * zz + _B1
         bb = bb * zz + _B0
         dl = sv * (2.0 + zz * bb) + e * _LN2
-        near = pos & (alpha <= b + _EDGE) & (r <= rk + _EDGE) & (
-            (abs(alpha - b) < _EDGE) | (abs(r - rk) < _EDGE) | (ek & (abs(r - s_lo) < _EDGE))
-            | (abs(Praw) < _EDGE)) | (r < _EDGE)      # r ~ 0: the numpy model's atan2(0, 0) = 0 decides
-        hit = keep & (not near) & (dl != 0.0)
-        add = (free_weight * dl if dl < 0.0 else dl) if hit else 0.0
-        orow[k] += add
+        dmin = min(min(abs(alpha - b), abs(r - rk)), abs(r - s_lo))
+        if check_p:
+            dmin = min(dmin, abs(Praw))
+        near = (dmin < _EDGE) | (r < _APEX_M)
+        wdl = dl * (free_weight if free else 1.0)
+        lbuf[k] = wdl if (keep & (not near)) else 0.0
         flag[k] = near
-        nflag += 1 if near else 0
-        kmin = min(kmin, k if hit else ncell)
-        kmax = max(kmax, k if hit else -1)
-    return kmin, kmax, nflag
+        anynear |= near
+    return anynear
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, error_model="numpy")
+def cone_boxes(x, y, yaw, reach, beta, c):
+    """``sonar_model.cone_bounding_boxes`` (the same expressions) compiled: (4, N) int64 rows
+    i_min, j_min, i_max, j_max."""
+    n = len(x)
+    out = np.empty((4, n), dtype=np.int64)
+    eps = 1e-9
+    for k in range(n):
+        xk = x[k]
+        yk = y[k]
+        rk = reach[k]
+        b = beta[k]
+        a = yaw[k]
+        xmin = xk
+        xmax = xk
+        ymin = yk
+        ymax = yk
+        for e in (a - b, a + b):
+            px = xk + rk * math.cos(e)
+            py = yk + rk * math.sin(e)
+            xmin = min(xmin, px)
+            xmax = max(xmax, px)
+            ymin = min(ymin, py)
+            ymax = max(ymax, py)
+        for m in range(4):
+            phi = 0.5 * math.pi * m if m < 3 else -0.5 * math.pi
+            d = abs((phi - a + math.pi) % _TWO_PI - math.pi)
+            if d <= b:
+                px = xk + rk * math.cos(phi)
+                py = yk + rk * math.sin(phi)
+                xmin = min(xmin, px)
+                xmax = max(xmax, px)
+                ymin = min(ymin, py)
+                ymax = max(ymax, py)
+        out[0, k] = np.int64(math.ceil(xmin / c - 0.5 - eps))
+        out[2, k] = np.int64(math.floor(xmax / c - 0.5 + eps))
+        out[1, k] = np.int64(math.ceil(ymin / c - 0.5 - eps))
+        out[3, k] = np.int64(math.floor(ymax / c - 0.5 + eps))
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def fuse_kernel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
-                c, w, max_occupied, p_floor, free_weight, out, oi0, oj0, nthreads):
-    """Add every reading's increments into ``out`` (L, ny, nx) whose element [l, 0, 0] is global (oi0, oj0).
+                c, w, max_occupied, p_floor, free_weight, out, outT, oi0, oj0, band):
+    """Add every reading's increments into ``out`` (L, ny, nx) whose element [l, 0, 0] is global (oi0, oj0),
+    or, for the readings walked along columns, into its transpose ``outT`` (L, nx, ny) (contiguous
+    columns; the caller adds the two).
 
     Per reading n: sensor (x, y, yaw)[n], range s[n] (used only if echo[n]), beta, R, reach (s + w for an
     echo, the free range otherwise), free_only[n] (region-1 cells dropped), layer[n] (which of the L
     grids), cone bounding box bi0..bi1 x bj0..bj1 (inclusive, global). Negative increments are multiplied
-    by ``free_weight``. Returns (T, 6) int64 per thread: the touched box (i_min, j_min, i_max, j_max)
-    (i_min > i_max if the thread touched nothing), the cells evaluated and those that took the exact path.
+    by ``free_weight``. ``band`` (T + 1,) global row bounds: thread t adds to rows band[t] .. band[t+1]-1.
+    A reading whose axis is nearer the y axis is walked along columns, else along rows (long lines);
+    the cells of all its lines are evaluated in one vectorised pass. Returns (T, 6) int64 per thread: the
+    touched box (i_min, j_min, i_max, j_max) (i_min > i_max if the thread touched nothing), the cells
+    evaluated and those that took the exact path.
     """
     n = len(x)
+    nthreads = len(band) - 1
+    L, ny, nx = out.shape
+    of = out.reshape(L * ny * nx)
+    oTf = outT.reshape(L * nx * ny)
+    inv_c = 1.0 / c
     touched = np.zeros((nthreads, 6), dtype=np.int64)
     lo_p = p_floor
     hi_p = 1.0 - p_floor
-    wmax = 1
+    amax = 1
+    lmax = 1
     for k in range(n):
-        wmax = max(wmax, bi1[k] - bi0[k] + 1)
+        amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
+        lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
     for t in prange(nthreads):
-        flag = np.zeros(wmax, dtype=np.bool_)
+        lbuf = np.zeros(amax)
+        flag = np.zeros(amax, dtype=np.bool_)
+        DP = np.zeros(amax)
+        DQ = np.zeros(amax)
+        line_q = np.zeros(lmax, dtype=np.int64)      # per line of the reading: its index, first cell,
+        line_a = np.zeros(lmax, dtype=np.int64)      # cell count and offset in the flat buffers
+        line_n = np.zeros(lmax, dtype=np.int64)
+        line_o = np.zeros(lmax, dtype=np.int64)
+        jlo = band[t]
+        jhi = band[t + 1] - 1
         ti0 = np.int64(1) << 62
         tj0 = np.int64(1) << 62
         ti1 = -(np.int64(1) << 62)
         tj1 = -(np.int64(1) << 62)
+        n_eval = 0
+        n_exact = 0
         for k in range(n):
+            if bj1[k] < jlo or bj0[k] > jhi:
+                continue
             xk = x[k]
             yk = y[k]
-            yk_yaw = yaw[k]
+            yawk = yaw[k]
             b = beta[k]
             Rk = R[k]
-            sk = s[k]
             rk = reach[k]
             ek = echo[k]
             fo = free_only[k]
             lk = layer[k]
-            cy = math.cos(yk_yaw)
-            sy = math.sin(yk_yaw)
-            a1 = yk_yaw + b
-            a2 = yk_yaw - b
-            n1x = -math.sin(a1)
-            n1y = math.cos(a1)
-            n2x = math.sin(a2)
-            n2y = -math.cos(a2)
-            inv_b = 1.0 / b
-            inv_R = 1.0 / Rk
-            j_first = bj0[k]
-            j = j_first + ((t - j_first) % nthreads)     # this thread's first row of the box
-            while j <= bj1[k]:
-                dy = (j + 0.5) * c - yk
-                flo, fhi = _row_span(xk, dy, rk, n1x, n1y, n2x, n2y, c)
-                if flo <= fhi:
-                    ia = max(bi0[k], np.int64(math.ceil(flo)))
-                    ib = min(bi1[k], np.int64(math.floor(fhi)))
-                    if ia <= ib:
-                        ncell = ib - ia + 1
-                        row = j - oj0
-                        col0 = ia - oi0
-                        orow = out[lk, row, col0:col0 + ncell]
-                        kmin, kmax, nflag = _row_fast(orow, flag[:ncell], ia, ncell, c, xk, dy, cy, sy, b,
-                                                      inv_b, Rk, inv_R, sk, rk, ek, fo, w, max_occupied,
-                                                      lo_p, hi_p, free_weight)
-                        touched[t, 4] += ncell
-                        touched[t, 5] += nflag
-                        if nflag:
-                            for kk in range(ncell):
-                                if flag[kk]:
-                                    dl = _cell_exact(ia + kk, dy, c, xk, yk_yaw, b, Rk, sk, rk, ek, fo, w,
-                                                     max_occupied, lo_p, hi_p)
-                                    if dl != 0.0:
-                                        orow[kk] += free_weight * dl if dl < 0.0 else dl
-                                        kmin = min(kmin, kk)
-                                        kmax = max(kmax, kk)
-                        if kmin <= kmax:
-                            ti0 = min(ti0, ia + kmin)
-                            ti1 = max(ti1, ia + kmax)
-                            tj0 = min(tj0, j)
-                            tj1 = max(tj1, j)
-                j += nthreads
+            cy = math.cos(yawk)
+            sy = math.sin(yawk)
+            swap = abs(sy) > abs(cy)      # lines along y (columns)
+            if swap:
+                xp, yq, cu, su, yl = yk, xk, sy, cy, 0.5 * math.pi - yawk
+                q0, q1, p0, p1 = bi0[k], bi1[k], max(bj0[k], jlo), min(bj1[k], jhi)
+            else:
+                xp, yq, cu, su, yl = xk, yk, cy, sy, yawk
+                q0, q1, p0, p1 = max(bj0[k], jlo), min(bj1[k], jhi), bi0[k], bi1[k]
+            # the cone's edges as bounds on the line axis: n . (dp, dq) <= 0
+            n1p = -math.sin(yl + b)
+            n1q = math.cos(yl + b)
+            n2p = math.sin(yl - b)
+            n2q = -math.cos(yl - b)
+            g1 = -n1q / n1p if abs(n1p) > 1e-9 else 0.0
+            g2 = -n2q / n2p if abs(n2p) > 1e-9 else 0.0
+            # 1. the lines' spans, and the cells' offsets from the sensor
+            nl = 0
+            tot = 0
+            for iq in range(q0, q1 + 1):
+                dq = (iq + 0.5) * c - yq
+                h2 = rk * rk - dq * dq
+                if h2 < 0.0:
+                    if abs(dq) - rk > _SPAN_SLACK_M:
+                        continue
+                    h2 = 0.0
+                h = math.sqrt(h2)
+                xa = -h
+                xb = h
+                if n1p > 1e-9:
+                    xb = min(xb, g1 * dq)
+                elif n1p < -1e-9:
+                    xa = max(xa, g1 * dq)
+                if n2p > 1e-9:
+                    xb = min(xb, g2 * dq)
+                elif n2p < -1e-9:
+                    xa = max(xa, g2 * dq)
+                xa -= _SPAN_SLACK_M
+                xb += _SPAN_SLACK_M
+                if xa > xb:
+                    continue
+                ia = max(p0, np.int64(math.ceil((xp + xa) * inv_c - 0.5)))
+                ib = min(p1, np.int64(math.floor((xp + xb) * inv_c - 0.5)))
+                if ia > ib:
+                    continue
+                m = ib - ia + 1
+                line_q[nl] = iq
+                line_a[nl] = ia
+                line_n[nl] = m
+                line_o[nl] = tot
+                nl += 1
+                for kk in range(m):
+                    DP[tot + kk] = (ia + kk + 0.5) * c - xp
+                    DQ[tot + kk] = dq
+                tot += m
+            if tot == 0:
+                continue
+            n_eval += tot
+            # 2. every cell of the reading in one vectorised pass
+            s_lo = s[k] - w if ek else 1e300
+            anynear = _cells_fast(lbuf, flag, DP, DQ, tot, cu, su, b, 0.5 / b, 0.5 / Rk, s_lo, rk, not fo,
+                                  max_occupied, lo_p, hi_p, free_weight, b >= 0.125 * math.pi,
+                                  rk >= Rk * (1.0 - 1e-6))
+            # 3. the flagged cells by the numpy model's expressions
+            if anynear:
+                for li in range(nl):
+                    o = line_o[li]
+                    for kk in range(line_n[li]):
+                        if flag[o + kk]:
+                            n_exact += 1
+                            ip = line_a[li] + kk
+                            iq = line_q[li]
+                            if swap:
+                                dl = _cell_exact(iq, ip, c, xk, yk, yawk, b, Rk, s[k], rk, ek, fo, w,
+                                                 max_occupied, lo_p, hi_p)
+                            else:
+                                dl = _cell_exact(ip, iq, c, xk, yk, yawk, b, Rk, s[k], rk, ek, fo, w,
+                                                 max_occupied, lo_p, hi_p)
+                            lbuf[o + kk] = free_weight * dl if dl < 0.0 else dl
+            # 4. add each line's touched run to the grid
+            for li in range(nl):
+                o = line_o[li]
+                m = line_n[li]
+                k0 = 0
+                while k0 < m and lbuf[o + k0] == 0.0:
+                    k0 += 1
+                if k0 == m:
+                    continue
+                k1 = m - 1
+                while lbuf[o + k1] == 0.0:
+                    k1 -= 1
+                iq = line_q[li]
+                ia = line_a[li]
+                if swap:
+                    base = (lk * nx + iq - oi0) * ny + ia - oj0 - o
+                    for kk in range(o + k0, o + k1 + 1):
+                        oTf[base + kk] += lbuf[kk]
+                    ti0 = min(ti0, iq)
+                    ti1 = max(ti1, iq)
+                    tj0 = min(tj0, ia + k0)
+                    tj1 = max(tj1, ia + k1)
+                else:
+                    base = (lk * ny + iq - oj0) * nx + ia - oi0 - o
+                    for kk in range(o + k0, o + k1 + 1):
+                        of[base + kk] += lbuf[kk]
+                    ti0 = min(ti0, ia + k0)
+                    ti1 = max(ti1, ia + k1)
+                    tj0 = min(tj0, iq)
+                    tj1 = max(tj1, iq)
         touched[t, 0] = ti0
         touched[t, 1] = tj0
         touched[t, 2] = ti1
         touched[t, 3] = tj1
+        touched[t, 4] = n_eval
+        touched[t, 5] = n_exact
     return touched

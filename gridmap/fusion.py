@@ -32,20 +32,22 @@ import numpy as np
 from .sonar_model import SonarModelParams, cone_bounding_boxes, model_cells
 
 _KERNEL = None
+_BOXES = None
 _KERNEL_ERROR: Optional[str] = None
 _LAST_STATS: dict = {}          # the last compiled call's cell counts (for the benchmark)
 
 
 def _kernel():
     """The compiled kernel, or None (numba not installed, or SONARSLAM_FUSION=numpy)."""
-    global _KERNEL, _KERNEL_ERROR
+    global _KERNEL, _KERNEL_ERROR, _BOXES
     if _KERNEL is None and _KERNEL_ERROR is None:
         if os.environ.get("SONARSLAM_FUSION", "").lower() == "numpy":
             _KERNEL_ERROR = "SONARSLAM_FUSION=numpy"
         else:
             try:
-                from ._fusion_numba import fuse_kernel
+                from ._fusion_numba import cone_boxes, fuse_kernel
                 _KERNEL = fuse_kernel
+                _BOXES = cone_boxes
             except ImportError as e:          # numba absent on this platform
                 _KERNEL_ERROR = str(e)
     return _KERNEL
@@ -97,6 +99,20 @@ def _prepare(sensor_poses_world, ranges_m, beam_half_angle_rad, max_range_m, cel
 def _empty(n_layers: int, dtype, layered: bool, pad: int):
     shape = (n_layers, 2 * pad, 2 * pad) if layered else (2 * pad, 2 * pad)
     return np.zeros(shape, dtype=dtype), (-pad, -pad)
+
+
+def _row_bands(i_min, j_min, i_max, j_max, oj0: int, ny: int, T: int) -> np.ndarray:
+    """(T + 1,) global row bounds splitting rows oj0 .. oj0 + ny - 1 into T bands of about equal work
+    (each reading's box spread over its rows)."""
+    if T == 1 or ny < 2 * T:
+        return np.array([oj0, oj0 + ny], dtype=np.int64)
+    cells = (i_max - i_min + 1).astype(float)
+    d = np.zeros(ny + 1)
+    np.add.at(d, j_min - oj0, cells)
+    np.add.at(d, j_max - oj0 + 1, -cells)
+    cum = np.cumsum(np.cumsum(d)[:ny])
+    cuts = np.searchsorted(cum, cum[-1] * np.arange(1, T) / T, side="right")
+    return np.concatenate(([oj0], oj0 + np.maximum.accumulate(cuts), [oj0 + ny])).astype(np.int64)
 
 
 def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_half_angle_rad, max_range_m,
@@ -151,7 +167,11 @@ def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_hal
     if not use.any():
         return _empty(L, dtype, layered, pad)
     idx = np.flatnonzero(use)
-    i_min, j_min, i_max, j_max = cone_bounding_boxes(poses[idx], reach[idx], beta[idx], c)
+    if kern is None:
+        i_min, j_min, i_max, j_max = cone_bounding_boxes(poses[idx], reach[idx], beta[idx], c)
+    else:
+        i_min, j_min, i_max, j_max = _BOXES(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(),
+                                            reach[idx], beta[idx], c)
     keep = (i_max >= i_min) & (j_max >= j_min)
     idx, i_min, j_min, i_max, j_max = idx[keep], i_min[keep], j_min[keep], i_max[keep], j_max[keep]
     if len(idx) == 0:
@@ -174,18 +194,28 @@ def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_hal
     else:
         oi0, oj0 = int(i_min.min()), int(j_min.min())
         bnx, bny = int(i_max.max()) - oi0 + 1, int(j_max.max()) - oj0 + 1
-        buf = np.zeros((L, bny, bnx))
-        T = _threads(threads)
-        tb = kern(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(), s[idx], beta[idx], R[idx],
-                  reach[idx], echo[idx], fo[idx], layer[idx], i_min, j_min, i_max, j_max,
-                  c, w, float(p.max_occupied), float(p.probability_floor), float(free_weight),
-                  buf, oi0, oj0, T)
-        _LAST_STATS.update(cells_evaluated=int(tb[:, 4].sum()), cells_exact=int(tb[:, 5].sum()))
-        ti0, tj0 = int(tb[:, 0].min()), int(tb[:, 1].min())
-        ti1, tj1 = int(tb[:, 2].max()), int(tb[:, 3].max())
+        band = _row_bands(i_min, j_min, i_max, j_max, oj0, bny, _threads(threads))
+        fw = float(free_weight)
+
+        def run(weight):
+            buf = np.zeros((L, bny, bnx))
+            bufT = np.zeros((L, bnx, bny))
+            tb = kern(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(), s[idx], beta[idx],
+                      R[idx], reach[idx], echo[idx], fo[idx], layer[idx], i_min, j_min, i_max, j_max,
+                      c, w, float(p.max_occupied), float(p.probability_floor), weight, buf, bufT, oi0, oj0, band)
+            _LAST_STATS.update(cells_evaluated=int(tb[:, 4].sum()), cells_exact=int(tb[:, 5].sum()))
+            return buf, bufT, (int(tb[:, 0].min()), int(tb[:, 1].min()), int(tb[:, 2].max()), int(tb[:, 3].max()))
+
+        # free_weight 0: the free cells still count as touched (the numpy path adds their zeros), so the
+        # block comes from an unweighted pass
+        buf, bufT, (ti0, tj0, ti1, tj1) = run(fw if fw != 0.0 else 1.0)
         if ti0 > ti1:
             return _empty(L, dtype, layered, pad)
-        acc = buf[:, tj0 - oj0:tj1 - oj0 + 1, ti0 - oi0:ti1 - oi0 + 1]
+        if fw == 0.0:
+            buf, bufT, _ = run(0.0)
+        # the readings walked along rows and those walked along columns, each summed in reading order
+        acc = (buf[:, tj0 - oj0:tj1 - oj0 + 1, ti0 - oi0:ti1 - oi0 + 1]
+               + bufT[:, ti0 - oi0:ti1 - oi0 + 1, tj0 - oj0:tj1 - oj0 + 1].transpose(0, 2, 1))
     if clamp is not None:
         acc = np.clip(acc, float(clamp[0]), float(clamp[1]))
     if pad:
