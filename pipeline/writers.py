@@ -14,7 +14,7 @@
 """
 from __future__ import annotations
 
-import math
+import struct
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -62,6 +62,40 @@ def _cloud(T, header, xy: np.ndarray):
     return T["sensor_msgs/msg/PointCloud2"](header=header, height=1, width=len(xy), fields=fields,
                                             is_bigendian=False, point_step=12, row_step=12 * len(xy),
                                             data=np.frombuffer(pts.tobytes(), dtype=np.uint8), is_dense=True)
+
+
+class _RangeBytes:
+    """CDR bytes of one sensor's sensor_msgs/msg/Range messages: one message serialised by rosbags, then
+    only its fixed-width fields that change (the stamp, the range) patched in at their offsets. Byte for
+    byte what ``serialize_cdr`` gives (checked on two probes at construction; if the layout is not the
+    expected one, ``encode`` serialises every message instead), without building a message per reading."""
+
+    def __init__(self, ts, range_msg, frame: str, sensor) -> None:
+        self.ts, self.range_msg, self.frame, self.sensor = ts, range_msg, frame, sensor
+        a = bytes(ts.serialize_cdr(range_msg(1_000_000_002, frame, sensor, 1.0), "sensor_msgs/msg/Range"))
+        b = bytes(ts.serialize_cdr(range_msg(3_000_000_004, frame, sensor, 2.0), "sensor_msgs/msg/Range"))
+        # little-endian CDR: 4-byte encapsulation header, stamp (int32 sec, uint32 nanosec), ..., range last
+        self.ok = (a[:2] == b"\x00\x01" and a[4:12] == struct.pack("<iI", 1, 2) and b[4:12] == struct.pack("<iI", 3, 4)
+                   and a[-4:] == struct.pack("<f", 1.0) and b[-4:] == struct.pack("<f", 2.0)
+                   and a[12:-4] == b[12:-4])
+        self.template = a
+        self.range_at = len(a) - 4
+
+    def encode(self, t_ns: int, r: float) -> bytes:
+        if not self.ok:
+            return bytes(self.ts.serialize_cdr(self.range_msg(t_ns, self.frame, self.sensor, r),
+                                               "sensor_msgs/msg/Range"))
+        buf = bytearray(self.template)
+        struct.pack_into("<iI", buf, 4, t_ns // 1_000_000_000, t_ns % 1_000_000_000)
+        struct.pack_into("<f", buf, self.range_at, r)
+        return bytes(buf)
+
+
+def _write_bytes(w, topic: str, data: bytes, t_ns: int) -> None:
+    """``_RosMcapWriter.write`` of an already serialised message (same record, same sequence numbers)."""
+    cid = w.channels[topic]
+    w.w.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=w.sequence[cid])
+    w.sequence[cid] += 1
 
 
 def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: np.ndarray, grid: Any,
@@ -127,6 +161,10 @@ def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: n
         end_raw, end_cor = compose(rp_raw, end_local)[:, :2], compose(rp_cor, end_local)[:, :2]
         last_cloud_k = 0
         range_ns = np.round(rec.range_t * 1e9).astype(np.int64)
+        range_bytes = [_RangeBytes(w.ts, range_msg, f"sonar_{i}", s) for i, s in enumerate(rec.ring.sensors)]
+        topics = [f"/sonar/{i}" for i in range(len(rec.ring))]
+        sensor_of = rec.range_sensor.tolist()
+        range_of = np.where(np.isnan(rec.range_m), np.inf, rec.range_m).tolist()
         for t_ns, kind, k in events:
             if kind == 0:
                 w.write("/tf", T["tf2_msgs/msg/TFMessage"](transforms=[
@@ -144,10 +182,8 @@ def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: n
                     w.write("/sonar/points_corrected", _cloud(T, header(t_ns, "map"), end_cor[idx]), t_ns)
                 last_cloud_k = max(last_cloud_k, hi)
             else:
-                i = int(rec.range_sensor[k])
-                r = rec.range_m[k]
-                w.write(f"/sonar/{i}", range_msg(t_ns, f"sonar_{i}", rec.ring.sensors[i],
-                                                 math.inf if np.isnan(r) else r), t_ns)
+                i = sensor_of[k]
+                _write_bytes(w, topics[i], range_bytes[i].encode(t_ns, range_of[k]), t_ns)
         w.finish()
 
 

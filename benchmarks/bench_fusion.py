@@ -1,0 +1,175 @@
+"""Fused readings per second: the compiled kernel against the numpy model it replaced (a benchmark, not a test).
+
+    .venv/bin/python benchmarks/bench_fusion.py [--runs 3] [--no-intel]
+
+Inputs: the simulated corridor log ``thesis-hallway`` (seed 0, thesis-ez0-5 ring, 15 deg half-cone) and,
+if /work/shared/datasets/freiburg/intel/intel.orig.bag (or --intel PATH) exists, the Intel lab log
+(pioneer-front8 ring), both with the default configuration (35 mm cells, 2 m model range); readings
+placed at their odometry poses. "Fused readings" are the readings that pass ``classify_readings``.
+
+For each input, median (and min) of --runs runs, wall and CPU time of this process:
+- kernel: ``gridmap.fuse_readings`` on all fused readings at once (1 and 2 threads) vs the numpy
+  reference (``model_cells`` + ``OccupancyGrid.add``, one chunk of RENDER_CHUNK_READINGS at a time);
+- render_grid: the whole final-map path (filter, sensor poses, kernel, clamp per chunk) vs the same path
+  with the numpy model (the pipeline before the kernel);
+and the largest log-odds difference between the two maps. Then the JIT cost of the first call in a
+fresh process (machine code from numba's cache, and compiled from scratch), and on intel the other fixed
+costs: reading the bag, writing result.mcap.
+
+Timings on a shared machine are upper bounds; CPU time excludes the time the process waited for a core.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+INTEL = Path("/work/shared/datasets/freiburg/intel/intel.orig.bag")
+
+
+def timed(fn, runs: int) -> tuple[float, float, float, object]:
+    """(median wall, min wall, median CPU) [s] of ``fn()`` over ``runs`` runs, and its last result."""
+    walls, cpus, out = [], [], None
+    for _ in range(runs):
+        t, c = time.perf_counter(), time.process_time()
+        out = fn()
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    return statistics.median(walls), min(walls), statistics.median(cpus), out
+
+
+def reference_render(rec, poses, config):
+    """render_grid as it was before the kernel: model_cells + OccupancyGrid.add per chunk."""
+    from sonarslam.gridmap import model_cells
+    from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, new_grid
+    from sonarslam.pipeline.recording import compose
+    proj = ReadingProjector(rec, config)
+    idx = np.flatnonzero(proj.used)
+    grid = new_grid(config)
+    for a in range(0, len(idx), RENDER_CHUNK_READINGS):
+        b = idx[a:a + RENDER_CHUNK_READINGS]
+        sp = compose(poses[b], proj.mount[b])
+        _, i, j, dl = model_cells(sp, rec.range_m[b], proj.beta[b], proj.R[b], proj.cell_size_m, proj.params)
+        grid.add(i, j, dl)
+    return grid
+
+
+def reference_kernel(sp, s, beta, R, c, params, chunk):
+    from sonarslam.gridmap import OccupancyGrid, model_cells
+    g = OccupancyGrid(c, -6.0, 6.0)
+    for a in range(0, len(sp), chunk):
+        sl = slice(a, a + chunk)
+        _, i, j, dl = model_cells(sp[sl], s[sl], beta[sl], R[sl], c, params)
+        g.add(i, j, dl)
+    return g
+
+
+def row(name: str, n: int, med: float, mn: float, cpu: float, ref_cpu: float | None = None) -> None:
+    speed = f"  x{ref_cpu / cpu:6.1f} (CPU)" if ref_cpu else ""
+    print(f"  {name:34s} {med:8.3f} {mn:8.3f} {cpu:8.3f} {n / med:12,.0f} {n / cpu:12,.0f}{speed}")
+
+
+def bench_input(label: str, rec, runs: int) -> None:
+    from sonarslam.gridmap import fuse_readings
+    from sonarslam.gridmap import fusion as fusion_mod
+    from sonarslam.pipeline.config import Config
+    from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
+    from sonarslam.pipeline.recording import compose
+
+    config = Config()
+    poses = rec.reading_poses()
+    proj = ReadingProjector(rec, config)
+    idx = np.flatnonzero(proj.used)
+    n = len(idx)
+    sp = compose(poses[idx], proj.mount[idx])
+    s, beta, R, c = rec.range_m[idx], proj.beta[idx], proj.R[idx], proj.cell_size_m
+    fuse_readings(sp[:10], s[:10], beta[:10], R[:10], c, proj.params)     # JIT / cache load outside timing
+    print(f"\n{label}: {rec.n_readings:,} readings, {n:,} fused (pass classify_readings), ring {rec.ring.name} "
+          f"(half-cone {np.degrees(np.median(beta)):.1f} deg), cell {c * 1000:.0f} mm, model range "
+          f"{config.sonar_model.model_max_range_m} m; {runs} runs")
+    print(f"  {'':34s} {'wall med':>8s} {'wall min':>8s} {'CPU med':>8s} {'readings/s wall':>12s} "
+          f"{'readings/s CPU':>12s}")
+    rm, rn, rc, g_ref = timed(lambda: reference_kernel(sp, s, beta, R, c, proj.params, RENDER_CHUNK_READINGS),
+                              runs)
+    row("kernel: numpy reference", n, rm, rn, rc)
+    for T in (1, 2):
+        m, mn, cpu, (acc, off) = timed(lambda: fuse_readings(sp, s, beta, R, c, proj.params, threads=T), runs)
+        row(f"kernel: fuse_readings, {T} thread{'s' if T > 1 else ''}", n, m, mn, cpu, rc)
+    cells = fusion_mod._LAST_STATS.get("cells_evaluated", 0)
+    print(f"  ({cells / max(n, 1):.0f} cells evaluated per reading; "
+          f"{fusion_mod._LAST_STATS.get('cells_exact', 0)} by the exact path)")
+    rm2, rn2, rc2, g_old = timed(lambda: reference_render(rec, poses, config), runs)
+    row("render_grid: numpy model (before)", n, rm2, rn2, rc2)
+    for T in (1, 2):
+        os.environ["SONARSLAM_FUSION_THREADS"] = str(T)
+        m, mn, cpu, (g_new, _) = timed(lambda: render_grid(rec, poses, config), runs)
+        row(f"render_grid: kernel, {T} thread{'s' if T > 1 else ''}", n, m, mn, cpu, rc2)
+    os.environ.pop("SONARSLAM_FUSION_THREADS", None)
+    same = g_new.offset == g_old.offset and g_new.shape == g_old.shape
+    d = float(np.abs(g_new.logodds - g_old.logodds).max()) if same else float("nan")
+    thr = same and np.array_equal(g_new.thresholded(0.7, 0.3), g_old.thresholded(0.7, 0.3))
+    print(f"  maps: same block {same}, max |log-odds difference| {d:.2e}, thresholded maps identical {thr}")
+
+
+def first_call_cost() -> None:
+    code = ("import time; t=time.perf_counter(); import numpy as np; "
+            "from sonarslam.gridmap import fuse_readings; t1=time.perf_counter(); "
+            "fuse_readings(np.zeros((1, 3)), np.array([1.0]), 0.26, 6.5, 0.035); "
+            "print(f'{t1 - t:.3f} {time.perf_counter() - t1:.3f}')")
+    print("\nfirst call in a fresh process (import sonarslam.gridmap, then the first fuse_readings) [s]:")
+    for label, env in (("machine code from numba's cache", {}),
+                       ("compiled from scratch (empty cache)", {"NUMBA_CACHE_DIR": tempfile.mkdtemp()})):
+        if not env:      # make sure the cache is filled
+            subprocess.run([sys.executable, "-c", code], env=dict(os.environ), capture_output=True)
+        out = subprocess.run([sys.executable, "-c", code], env={**os.environ, **env}, capture_output=True,
+                             text=True, check=True).stdout.split()
+        print(f"  {label:38s} import {float(out[0]):.2f}, first call {float(out[1]):.2f}")
+
+
+def intel_fixed_costs(path: Path, rec, runs: int) -> None:
+    from sonarslam.pipeline.config import Config
+    from sonarslam.pipeline.readers import load_recording
+    from sonarslam.pipeline.readings import render_grid
+    from sonarslam.pipeline.rings import ring_from_name
+    from sonarslam.pipeline.writers import write_results_mcap
+    print(f"\nintel fixed costs ({runs} runs):")
+    m, mn, cpu, _ = timed(lambda: load_recording(path, ring=ring_from_name("pioneer-front8")), runs)
+    print(f"  read the bag ({path.stat().st_size / 1e6:.1f} MB)       wall med {m:.2f} s (min {mn:.2f}), CPU {cpu:.2f} s")
+    grid, _ = render_grid(rec, rec.reading_poses(), Config())
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "result.mcap"
+        m, mn, cpu, _ = timed(lambda: write_results_mcap(out, rec, rec.odom_t, rec.odom_pose, grid, 0.7, 0.3), runs)
+        print(f"  write result.mcap ({out.stat().st_size / 1e6:.1f} MB)  wall med {m:.2f} s (min {mn:.2f}), CPU {cpu:.2f} s")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--intel", type=Path, default=INTEL)
+    ap.add_argument("--no-intel", action="store_true")
+    args = ap.parse_args()
+    from sonarslam.evaluation.sim import simulate
+    from sonarslam.gridmap import fusion_backend
+    print(f"fusion backend: {fusion_backend()}; machine: {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.1f}")
+    bench_input("thesis-hallway (simulated corridor, seed 0)", simulate("thesis-hallway", seed=0), args.runs)
+    if not args.no_intel and args.intel.exists():
+        from sonarslam.pipeline.readers import load_recording
+        from sonarslam.pipeline.rings import ring_from_name
+        rec = load_recording(args.intel, ring=ring_from_name("pioneer-front8"))
+        bench_input(f"intel ({args.intel.name})", rec, args.runs)
+        intel_fixed_costs(args.intel, rec, args.runs)
+    elif not args.no_intel:
+        print(f"\nintel: {args.intel} not found, skipped")
+    first_call_cost()
+
+
+if __name__ == "__main__":
+    main()
