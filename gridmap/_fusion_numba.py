@@ -229,7 +229,158 @@ def cone_boxes(x, y, yaw, reach, beta, c):
     return out
 
 
-@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w, max_occupied,
+               lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax, touched):
+    """The readings' increments on the rows of band t (see ``fuse_kernel``); one thread's work."""
+    n = len(x)
+    inv_c = 1.0 / c
+    lbuf = np.zeros(amax)
+    flag = np.zeros(amax, dtype=np.bool_)
+    DP = np.zeros(amax)
+    DQ = np.zeros(amax)
+    line_q = np.zeros(lmax, dtype=np.int64)      # per line of the reading: its index, first cell,
+    line_a = np.zeros(lmax, dtype=np.int64)      # cell count and offset in the flat buffers
+    line_n = np.zeros(lmax, dtype=np.int64)
+    line_o = np.zeros(lmax, dtype=np.int64)
+    jlo = band[t]
+    jhi = band[t + 1] - 1
+    ti0 = np.int64(1) << 62
+    tj0 = np.int64(1) << 62
+    ti1 = -(np.int64(1) << 62)
+    tj1 = -(np.int64(1) << 62)
+    n_eval = 0
+    n_exact = 0
+    for k in range(n):
+        if bj1[k] < jlo or bj0[k] > jhi:
+            continue
+        xk = x[k]
+        yk = y[k]
+        yawk = yaw[k]
+        b = beta[k]
+        Rk = R[k]
+        rk = reach[k]
+        ek = echo[k]
+        fo = free_only[k]
+        lk = layer[k]
+        cy = math.cos(yawk)
+        sy = math.sin(yawk)
+        swap = abs(sy) > abs(cy)      # lines along y (columns)
+        if swap:
+            xp, yq, cu, su, yl = yk, xk, sy, cy, 0.5 * math.pi - yawk
+            q0, q1, p0, p1 = bi0[k], bi1[k], max(bj0[k], jlo), min(bj1[k], jhi)
+        else:
+            xp, yq, cu, su, yl = xk, yk, cy, sy, yawk
+            q0, q1, p0, p1 = max(bj0[k], jlo), min(bj1[k], jhi), bi0[k], bi1[k]
+        # the cone's edges as bounds on the line axis: n . (dp, dq) <= 0
+        n1p = -math.sin(yl + b)
+        n1q = math.cos(yl + b)
+        n2p = math.sin(yl - b)
+        n2q = -math.cos(yl - b)
+        g1 = -n1q / n1p if abs(n1p) > 1e-9 else 0.0
+        g2 = -n2q / n2p if abs(n2p) > 1e-9 else 0.0
+        # 1. the lines' spans, and the cells' offsets from the sensor
+        nl = 0
+        tot = 0
+        for iq in range(q0, q1 + 1):
+            dq = (iq + 0.5) * c - yq
+            h2 = rk * rk - dq * dq
+            if h2 < 0.0:
+                if abs(dq) - rk > _SPAN_SLACK_M:
+                    continue
+                h2 = 0.0
+            h = math.sqrt(h2)
+            xa = -h
+            xb = h
+            if n1p > 1e-9:
+                xb = min(xb, g1 * dq)
+            elif n1p < -1e-9:
+                xa = max(xa, g1 * dq)
+            if n2p > 1e-9:
+                xb = min(xb, g2 * dq)
+            elif n2p < -1e-9:
+                xa = max(xa, g2 * dq)
+            xa -= _SPAN_SLACK_M
+            xb += _SPAN_SLACK_M
+            if xa > xb:
+                continue
+            ia = max(p0, np.int64(math.ceil((xp + xa) * inv_c - 0.5)))
+            ib = min(p1, np.int64(math.floor((xp + xb) * inv_c - 0.5)))
+            if ia > ib:
+                continue
+            m = ib - ia + 1
+            line_q[nl] = iq
+            line_a[nl] = ia
+            line_n[nl] = m
+            line_o[nl] = tot
+            nl += 1
+            for kk in range(m):
+                DP[tot + kk] = (ia + kk + 0.5) * c - xp
+                DQ[tot + kk] = dq
+            tot += m
+        if tot == 0:
+            continue
+        n_eval += tot
+        # 2. every cell of the reading in one vectorised pass
+        s_lo = s[k] - w if ek else 1e300
+        anynear = _cells_fast(lbuf, flag, DP, DQ, tot, cu, su, b, 0.5 / b, 0.5 / Rk, s_lo, rk, not fo,
+                              max_occupied, lo_p, hi_p, free_weight, b >= 0.125 * math.pi,
+                              rk >= Rk * (1.0 - 1e-6))
+        # 3. the flagged cells by the numpy model's expressions
+        if anynear:
+            for li in range(nl):
+                o = line_o[li]
+                for kk in range(line_n[li]):
+                    if flag[o + kk]:
+                        n_exact += 1
+                        ip = line_a[li] + kk
+                        iq = line_q[li]
+                        if swap:
+                            dl = _cell_exact(iq, ip, c, xk, yk, yawk, b, Rk, s[k], rk, ek, fo, w,
+                                             max_occupied, lo_p, hi_p)
+                        else:
+                            dl = _cell_exact(ip, iq, c, xk, yk, yawk, b, Rk, s[k], rk, ek, fo, w,
+                                             max_occupied, lo_p, hi_p)
+                        lbuf[o + kk] = free_weight * dl if dl < 0.0 else dl
+        # 4. add each line's touched run to the grid
+        for li in range(nl):
+            o = line_o[li]
+            m = line_n[li]
+            k0 = 0
+            while k0 < m and lbuf[o + k0] == 0.0:
+                k0 += 1
+            if k0 == m:
+                continue
+            k1 = m - 1
+            while lbuf[o + k1] == 0.0:
+                k1 -= 1
+            iq = line_q[li]
+            ia = line_a[li]
+            if swap:
+                base = (lk * nx + iq - oi0) * ny + ia - oj0 - o
+                for kk in range(o + k0, o + k1 + 1):
+                    oTf[base + kk] += lbuf[kk]
+                ti0 = min(ti0, iq)
+                ti1 = max(ti1, iq)
+                tj0 = min(tj0, ia + k0)
+                tj1 = max(tj1, ia + k1)
+            else:
+                base = (lk * ny + iq - oj0) * nx + ia - oi0 - o
+                for kk in range(o + k0, o + k1 + 1):
+                    of[base + kk] += lbuf[kk]
+                ti0 = min(ti0, ia + k0)
+                ti1 = max(ti1, ia + k1)
+                tj0 = min(tj0, iq)
+                tj1 = max(tj1, iq)
+    touched[t, 0] = ti0
+    touched[t, 1] = tj0
+    touched[t, 2] = ti1
+    touched[t, 3] = tj1
+    touched[t, 4] = n_eval
+    touched[t, 5] = n_exact
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def fuse_kernel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
                 c, w, max_occupied, p_floor, free_weight, out, outT, oi0, oj0, band):
     """Add every reading's increments into ``out`` (L, ny, nx) whose element [l, 0, 0] is global (oi0, oj0),
@@ -250,7 +401,31 @@ def fuse_kernel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, 
     L, ny, nx = out.shape
     of = out.reshape(L * ny * nx)
     oTf = outT.reshape(L * nx * ny)
-    inv_c = 1.0 / c
+    touched = np.zeros((nthreads, 6), dtype=np.int64)
+    lo_p = p_floor
+    hi_p = 1.0 - p_floor
+    amax = 1
+    lmax = 1
+    for k in range(n):
+        amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
+        lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
+    for t in range(nthreads):
+        _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
+                   max_occupied, lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax,
+                   touched)
+    return touched
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def fuse_kernel_parallel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
+                         c, w, max_occupied, p_floor, free_weight, out, outT, oi0, oj0, band):
+    """``fuse_kernel`` with the bands on numba's threads (the same result). Only for threads > 1: a
+    process that never calls it never starts numba's thread pool (which a fork would inherit)."""
+    n = len(x)
+    nthreads = len(band) - 1
+    L, ny, nx = out.shape
+    of = out.reshape(L * ny * nx)
+    oTf = outT.reshape(L * nx * ny)
     touched = np.zeros((nthreads, 6), dtype=np.int64)
     lo_p = p_floor
     hi_p = 1.0 - p_floor
@@ -260,147 +435,7 @@ def fuse_kernel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, 
         amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
         lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
     for t in prange(nthreads):
-        lbuf = np.zeros(amax)
-        flag = np.zeros(amax, dtype=np.bool_)
-        DP = np.zeros(amax)
-        DQ = np.zeros(amax)
-        line_q = np.zeros(lmax, dtype=np.int64)      # per line of the reading: its index, first cell,
-        line_a = np.zeros(lmax, dtype=np.int64)      # cell count and offset in the flat buffers
-        line_n = np.zeros(lmax, dtype=np.int64)
-        line_o = np.zeros(lmax, dtype=np.int64)
-        jlo = band[t]
-        jhi = band[t + 1] - 1
-        ti0 = np.int64(1) << 62
-        tj0 = np.int64(1) << 62
-        ti1 = -(np.int64(1) << 62)
-        tj1 = -(np.int64(1) << 62)
-        n_eval = 0
-        n_exact = 0
-        for k in range(n):
-            if bj1[k] < jlo or bj0[k] > jhi:
-                continue
-            xk = x[k]
-            yk = y[k]
-            yawk = yaw[k]
-            b = beta[k]
-            Rk = R[k]
-            rk = reach[k]
-            ek = echo[k]
-            fo = free_only[k]
-            lk = layer[k]
-            cy = math.cos(yawk)
-            sy = math.sin(yawk)
-            swap = abs(sy) > abs(cy)      # lines along y (columns)
-            if swap:
-                xp, yq, cu, su, yl = yk, xk, sy, cy, 0.5 * math.pi - yawk
-                q0, q1, p0, p1 = bi0[k], bi1[k], max(bj0[k], jlo), min(bj1[k], jhi)
-            else:
-                xp, yq, cu, su, yl = xk, yk, cy, sy, yawk
-                q0, q1, p0, p1 = max(bj0[k], jlo), min(bj1[k], jhi), bi0[k], bi1[k]
-            # the cone's edges as bounds on the line axis: n . (dp, dq) <= 0
-            n1p = -math.sin(yl + b)
-            n1q = math.cos(yl + b)
-            n2p = math.sin(yl - b)
-            n2q = -math.cos(yl - b)
-            g1 = -n1q / n1p if abs(n1p) > 1e-9 else 0.0
-            g2 = -n2q / n2p if abs(n2p) > 1e-9 else 0.0
-            # 1. the lines' spans, and the cells' offsets from the sensor
-            nl = 0
-            tot = 0
-            for iq in range(q0, q1 + 1):
-                dq = (iq + 0.5) * c - yq
-                h2 = rk * rk - dq * dq
-                if h2 < 0.0:
-                    if abs(dq) - rk > _SPAN_SLACK_M:
-                        continue
-                    h2 = 0.0
-                h = math.sqrt(h2)
-                xa = -h
-                xb = h
-                if n1p > 1e-9:
-                    xb = min(xb, g1 * dq)
-                elif n1p < -1e-9:
-                    xa = max(xa, g1 * dq)
-                if n2p > 1e-9:
-                    xb = min(xb, g2 * dq)
-                elif n2p < -1e-9:
-                    xa = max(xa, g2 * dq)
-                xa -= _SPAN_SLACK_M
-                xb += _SPAN_SLACK_M
-                if xa > xb:
-                    continue
-                ia = max(p0, np.int64(math.ceil((xp + xa) * inv_c - 0.5)))
-                ib = min(p1, np.int64(math.floor((xp + xb) * inv_c - 0.5)))
-                if ia > ib:
-                    continue
-                m = ib - ia + 1
-                line_q[nl] = iq
-                line_a[nl] = ia
-                line_n[nl] = m
-                line_o[nl] = tot
-                nl += 1
-                for kk in range(m):
-                    DP[tot + kk] = (ia + kk + 0.5) * c - xp
-                    DQ[tot + kk] = dq
-                tot += m
-            if tot == 0:
-                continue
-            n_eval += tot
-            # 2. every cell of the reading in one vectorised pass
-            s_lo = s[k] - w if ek else 1e300
-            anynear = _cells_fast(lbuf, flag, DP, DQ, tot, cu, su, b, 0.5 / b, 0.5 / Rk, s_lo, rk, not fo,
-                                  max_occupied, lo_p, hi_p, free_weight, b >= 0.125 * math.pi,
-                                  rk >= Rk * (1.0 - 1e-6))
-            # 3. the flagged cells by the numpy model's expressions
-            if anynear:
-                for li in range(nl):
-                    o = line_o[li]
-                    for kk in range(line_n[li]):
-                        if flag[o + kk]:
-                            n_exact += 1
-                            ip = line_a[li] + kk
-                            iq = line_q[li]
-                            if swap:
-                                dl = _cell_exact(iq, ip, c, xk, yk, yawk, b, Rk, s[k], rk, ek, fo, w,
-                                                 max_occupied, lo_p, hi_p)
-                            else:
-                                dl = _cell_exact(ip, iq, c, xk, yk, yawk, b, Rk, s[k], rk, ek, fo, w,
-                                                 max_occupied, lo_p, hi_p)
-                            lbuf[o + kk] = free_weight * dl if dl < 0.0 else dl
-            # 4. add each line's touched run to the grid
-            for li in range(nl):
-                o = line_o[li]
-                m = line_n[li]
-                k0 = 0
-                while k0 < m and lbuf[o + k0] == 0.0:
-                    k0 += 1
-                if k0 == m:
-                    continue
-                k1 = m - 1
-                while lbuf[o + k1] == 0.0:
-                    k1 -= 1
-                iq = line_q[li]
-                ia = line_a[li]
-                if swap:
-                    base = (lk * nx + iq - oi0) * ny + ia - oj0 - o
-                    for kk in range(o + k0, o + k1 + 1):
-                        oTf[base + kk] += lbuf[kk]
-                    ti0 = min(ti0, iq)
-                    ti1 = max(ti1, iq)
-                    tj0 = min(tj0, ia + k0)
-                    tj1 = max(tj1, ia + k1)
-                else:
-                    base = (lk * ny + iq - oj0) * nx + ia - oi0 - o
-                    for kk in range(o + k0, o + k1 + 1):
-                        of[base + kk] += lbuf[kk]
-                    ti0 = min(ti0, ia + k0)
-                    ti1 = max(ti1, ia + k1)
-                    tj0 = min(tj0, iq)
-                    tj1 = max(tj1, iq)
-        touched[t, 0] = ti0
-        touched[t, 1] = tj0
-        touched[t, 2] = ti1
-        touched[t, 3] = tj1
-        touched[t, 4] = n_eval
-        touched[t, 5] = n_exact
+        _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
+                   max_occupied, lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax,
+                   touched)
     return touched

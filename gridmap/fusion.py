@@ -45,8 +45,8 @@ def _kernel():
             _KERNEL_ERROR = "SONARSLAM_FUSION=numpy"
         else:
             try:
-                from ._fusion_numba import cone_boxes, fuse_kernel
-                _KERNEL = fuse_kernel
+                from ._fusion_numba import cone_boxes, fuse_kernel, fuse_kernel_parallel
+                _KERNEL = (fuse_kernel, fuse_kernel_parallel)
                 _BOXES = cone_boxes
             except ImportError as e:          # numba absent on this platform
                 _KERNEL_ERROR = str(e)
@@ -134,7 +134,8 @@ def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_hal
     free_only (N,) bool: those readings contribute their free cells only (region 1 dropped).
     free_weight: factor on every negative increment (1: the model as it is).
     threads: compiled kernel's threads (default 1, or $SONARSLAM_FUSION_THREADS); the result does not
-    depend on it. backend: None (numba if available), "numba" or "numpy".
+    depend on it. threads > 1 starts numba's thread pool (GNU OpenMP here, which a later fork of the
+    process must not inherit: the evaluation suite forks), so the default stays 1. backend: None (numba if available), "numba" or "numpy".
     """
     p = params if params is not None else SonarModelParams()
     poses, s, beta, R, c, w, echo, reach = _prepare(sensor_poses_world, ranges_m, beam_half_angle_rad,
@@ -195,12 +196,13 @@ def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_hal
         oi0, oj0 = int(i_min.min()), int(j_min.min())
         bnx, bny = int(i_max.max()) - oi0 + 1, int(j_max.max()) - oj0 + 1
         band = _row_bands(i_min, j_min, i_max, j_max, oj0, bny, _threads(threads))
+        kern_t = kern[1] if len(band) > 2 else kern[0]      # one band: never start numba's thread pool
         fw = float(free_weight)
 
         def run(weight):
             buf = np.zeros((L, bny, bnx))
             bufT = np.zeros((L, bnx, bny))
-            tb = kern(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(), s[idx], beta[idx],
+            tb = kern_t(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(), s[idx], beta[idx],
                       R[idx], reach[idx], echo[idx], fo[idx], layer[idx], i_min, j_min, i_max, j_max,
                       c, w, float(p.max_occupied), float(p.probability_floor), weight, buf, bufT, oi0, oj0, band)
             _LAST_STATS.update(cells_evaluated=int(tb[:, 4].sum()), cells_exact=int(tb[:, 5].sum()))
