@@ -240,11 +240,37 @@ def fuse_into_grid(grid, sensor_poses_world: np.ndarray, ranges_m: np.ndarray, b
     if int(chunk_readings) < 1:
         raise ValueError(f"chunk_readings must be >= 1, got {chunk_readings}")
     step = int(chunk_readings)
+    pending = GridBlocks(grid)
     for a in range(0, n, step):
         sl = slice(a, a + step)
-        acc, (i0, j0) = fuse_readings(poses[sl], s[sl], beta[sl], R[sl], grid.cell_size_m, params,
-                                      threads=threads, backend=backend)
-        if acc.size:
-            grid.add_window(i0, j0, acc)
+        pending.add(*fuse_readings(poses[sl], s[sl], beta[sl], R[sl], grid.cell_size_m, params,
+                                   threads=threads, backend=backend))
         if progress is not None:
             progress(min(a + step, n), n)
+    pending.flush()
+
+
+class GridBlocks:
+    """Chunks' sums on their way into an ``OccupancyGrid``: ``add(block, (i0, j0))`` of each chunk in order,
+    then ``flush()``. The grid ends exactly as after ``grid.add_window`` of each block in turn (the same
+    growth, the clamp after each block), but grows in one reallocation per ``max_cells`` of pending
+    blocks instead of at every block that reaches past it."""
+
+    def __init__(self, grid, max_cells: int = 1 << 23) -> None:
+        self.grid, self.max_cells = grid, int(max_cells)
+        self.blocks: list = []
+        self.cells = 0
+
+    def add(self, block: np.ndarray, offset: tuple[int, int]) -> None:
+        if block.size:
+            self.blocks.append((int(offset[0]), int(offset[1]), block))
+            self.cells += block.size
+            if self.cells >= self.max_cells:
+                self.flush()
+
+    def flush(self) -> None:
+        g = self.grid
+        g.ensure_all([(i0, j0, i0 + b.shape[1] - 1, j0 + b.shape[0] - 1) for i0, j0, b in self.blocks])
+        for i0, j0, b in self.blocks:
+            g.add_window(i0, j0, b)
+        self.blocks, self.cells = [], 0

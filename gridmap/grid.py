@@ -107,24 +107,19 @@ class OccupancyGrid:
         return (np.asarray(ij, dtype=float) + 0.5) * self.cell_size_m
 
     # --- updates --------------------------------------------------------------------------------
-    def ensure(self, i_min: int, j_min: int, i_max: int, j_max: int) -> None:
-        """Grow (never shrink) so that global cells i_min..i_max x j_min..j_max (inclusive) are stored.
-
-        Growth adds ``grow_chunk_cells`` beyond the request on each side that grows, so a map extended a
-        little at a time reallocates O(log)-ish rarely rather than on every call.
-        """
-        ny, nx = self._l.shape
-        if self._l.size == 0:
+    def _grown(self, box: tuple[int, int, int, int], i_min: int, j_min: int, i_max: int, j_max: int
+               ) -> tuple[int, int, int, int]:
+        """The stored block (i0, j0, nx, ny) after ``ensure(i_min, j_min, i_max, j_max)`` from block ``box``
+        (nx = 0: empty); integer arithmetic only."""
+        ci0, cj0, nx, ny = box
+        if nx == 0 or ny == 0:
             ch = self.grow_chunk_cells
             ni0, nj0 = i_min - ch // 4, j_min - ch // 4
             ni1, nj1 = i_max + ch // 4, j_max + ch // 4
-            self._l = np.zeros((nj1 - nj0 + 1, ni1 - ni0 + 1))
-            self._i0, self._j0 = ni0, nj0
-            return
-        ci0, cj0 = self._i0, self._j0
+            return ni0, nj0, ni1 - ni0 + 1, nj1 - nj0 + 1
         ci1, cj1 = ci0 + nx - 1, cj0 + ny - 1
         if i_min >= ci0 and j_min >= cj0 and i_max <= ci1 and j_max <= cj1:
-            return
+            return box
         # Grow each side that needs it by the request plus a chunk proportional to the current size
         # (at least grow_chunk_cells): amortised constant cost per cell of growth.
         gx = max(self.grow_chunk_cells, nx // 2)
@@ -133,10 +128,38 @@ class OccupancyGrid:
         nj0 = j_min - gy if j_min < cj0 else cj0
         ni1 = i_max + gx if i_max > ci1 else ci1
         nj1 = j_max + gy if j_max > cj1 else cj1
-        new = np.zeros((nj1 - nj0 + 1, ni1 - ni0 + 1))
-        new[cj0 - nj0:cj0 - nj0 + ny, ci0 - ni0:ci0 - ni0 + nx] = self._l
+        return ni0, nj0, ni1 - ni0 + 1, nj1 - nj0 + 1
+
+    def _resize(self, box: tuple[int, int, int, int]) -> None:
+        ni0, nj0, nx, ny = box
+        if (ni0, nj0) == (self._i0, self._j0) and (ny, nx) == self._l.shape:
+            return
+        new = np.zeros((ny, nx))
+        if self._l.size:
+            oy, ox = self._l.shape
+            new[self._j0 - nj0:self._j0 - nj0 + oy, self._i0 - ni0:self._i0 - ni0 + ox] = self._l
         self._l = new
         self._i0, self._j0 = ni0, nj0
+
+    def _box(self) -> tuple[int, int, int, int]:
+        ny, nx = self._l.shape
+        return (self._i0, self._j0, nx, ny) if self._l.size else (0, 0, 0, 0)
+
+    def ensure(self, i_min: int, j_min: int, i_max: int, j_max: int) -> None:
+        """Grow (never shrink) so that global cells i_min..i_max x j_min..j_max (inclusive) are stored.
+
+        Growth adds ``grow_chunk_cells`` beyond the request on each side that grows, so a map extended a
+        little at a time reallocates O(log)-ish rarely rather than on every call.
+        """
+        self._resize(self._grown(self._box(), i_min, j_min, i_max, j_max))
+
+    def ensure_all(self, boxes) -> None:
+        """``ensure`` of each (i_min, j_min, i_max, j_max) in turn, with one reallocation at most: the block
+        ends as after the calls one by one (the growth rule replayed on the boxes alone)."""
+        box = self._box()
+        for b in boxes:
+            box = self._grown(box, *(int(v) for v in b))
+        self._resize(box)
 
     def add(self, i: np.ndarray, j: np.ndarray, dl: np.ndarray) -> None:
         """Add log-odds increments ``dl`` at global cells (i, j) (repeats summed), grow, then clamp."""

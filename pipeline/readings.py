@@ -25,6 +25,7 @@ from typing import Optional
 import numpy as np
 
 from sonarslam.gridmap import OccupancyGrid, SonarModelParams, fuse_readings, model_cells
+from sonarslam.gridmap.fusion import GridBlocks
 
 from .recording import Recording, compose
 
@@ -159,10 +160,12 @@ def render_grid(recording: Recording, robot_poses_at_readings: np.ndarray, confi
         sel &= mask
     idx = np.flatnonzero(sel)
     grid = new_grid(config)
+    pending = GridBlocks(grid)        # = proj.integrate(grid, b, poses[b]) per chunk, fewer reallocations
     for a in range(0, len(idx), RENDER_CHUNK_READINGS):
         b = idx[a:a + RENDER_CHUNK_READINGS]
-        proj.integrate(grid, b, poses[b])
+        pending.add(*proj.fuse(b, poses[b]))
         if progress is not None:
             progress(min(a + RENDER_CHUNK_READINGS, len(idx)), len(idx), "render map")
+    pending.flush()
     counts["rendered"] = int(len(idx))
     return grid, counts

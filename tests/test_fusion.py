@@ -253,3 +253,23 @@ def test_numpy_fallback_when_numba_is_unavailable(monkeypatch):
     assert np.count_nonzero(acc) == len(GOLDEN_5x5)
     with pytest.raises(RuntimeError, match="unavailable"):
         fuse_readings(np.zeros((1, 3)), np.array([1.0]), 0.2, 5.0, 0.05, backend="numba")
+
+
+def test_grid_blocks_end_as_add_window_one_by_one():
+    """GridBlocks (one reallocation per batch) leaves the grid as add_window of each block in turn."""
+    from sonarslam.gridmap.fusion import GridBlocks
+    rng = np.random.default_rng(5)
+    blocks = []
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(1, 30, 2))
+        blocks.append((rng.normal(0.0, 2.0, (h, w)), (int(rng.integers(-300, 300)), int(rng.integers(-300, 300)))))
+    for max_cells in (1, 500, 1 << 23):
+        a = OccupancyGrid(0.05, -3.0, 3.0)
+        b = OccupancyGrid(0.05, -3.0, 3.0)
+        pend = GridBlocks(b, max_cells=max_cells)
+        for blk, (i0, j0) in blocks:
+            a.add_window(i0, j0, blk)
+            pend.add(blk, (i0, j0))
+        pend.flush()
+        assert a.offset == b.offset and a.shape == b.shape
+        np.testing.assert_array_equal(a.logodds, b.logodds)
