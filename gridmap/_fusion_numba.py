@@ -1,28 +1,34 @@
 """The compiled fusion kernel (numba): readings -> summed log-odds on a dense block of the lattice.
 
-Imported lazily by ``fusion.py`` (numba's import and loading the cached machine code cost a few tenths of a
-second that a run which never fuses should not pay).
+Imported lazily by ``fusion.py`` (numba's import and start-up cost about a second that a run which never
+fuses should not pay).
 
-Enumeration: instead of every cell of a cone's bounding box (the numpy model), each row of the box is cut
-analytically to the span where the row's line meets the sector (the disk of radius ``reach`` intersected
-with the half-planes of the cone's two edges; convex since beta < pi/2), widened by 1 um so that rounding
-can never drop a cell the numpy model keeps. Every cell of the span is classified as the numpy model does.
+Enumeration: instead of every cell of a cone's bounding box (the numpy model), each line of the box is cut
+analytically to the span where it meets the sector (the disk of radius ``reach`` intersected with the
+half-planes of the cone's two edges; convex since beta < pi/2), widened by 1 um so that rounding can never
+drop a cell the numpy model keeps. A reading whose axis is nearer the y axis is walked along columns, else
+along rows, so that the lines are long; the cells of all its lines are then evaluated in one flat loop,
+which LLVM vectorises (per line, a 20-cell loop spent most of its time in the scalar tail).
 
 Evaluation, two paths per cell:
-- fast (vectorised by LLVM, no libm calls): r = sqrt(dx^2 + dy^2); alpha = atan2 of the cell in the
-  sensor frame by a degree-9 polynomial after the usual octant reduction (|error| < 3e-16); the log-odds
+- fast (vectorised, no libm calls): r = sqrt(dx^2 + dy^2); alpha = atan2 of the cell in the sensor frame
+  by a degree-9 polynomial after the usual octant reduction (|error| < 3e-16); the log-odds
   ln(p / (1 - p)) by splitting p and 1 - p into mantissa and exponent (bit casts) and a degree-6
   polynomial of 2 atanh on the mantissa ratio (|error| < 3e-16). Increments agree with the numpy model
   to ~1e-14.
 - exact (scalar, libm, the numpy model's expressions in its order): for the few cells within 1e-9 of a
   discontinuity of the model (cone edge alpha = beta, r = reach, r = s - w, P = 0 where the cell stops
-  being touched, and the cell at the sensor itself), so that the fast path's rounding cannot put a cell in another region than the numpy
-  model does. Its increment is added right after the fast ones of the same reading: each cell still
-  receives its increments in reading order.
+  being touched) or within 0.1 mm of the sensor, so that the fast path's rounding cannot put a cell in
+  another region than the numpy model does. Its increment is written before the reading's increments are
+  added: each cell still receives its increments in reading order.
 
-Threads: row j of the block is handled by thread ``j mod T``; every thread walks all readings in order, so
-each cell receives its increments in reading order whatever T is: the result does not depend on the number
-of threads (bit for bit).
+Sums: readings walked along rows add into ``out``, those walked along columns into its transpose
+``outT`` (contiguous adds); each is summed in reading order and the caller adds the two.
+
+Threads: the block's rows are cut into bands of about equal work; band t's rows (of ``out``, and the
+same rows of the columns of ``outT``) are written by thread t only, which walks all readings in order:
+the result does not depend on the number of threads (bit for bit). ``fuse_kernel`` runs the bands one
+after another and never starts numba's thread pool; ``fuse_kernel_parallel`` runs them on it.
 """
 from __future__ import annotations
 

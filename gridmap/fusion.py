@@ -14,13 +14,16 @@ back-end's one short-term map per candidate heading); ``clamp=(lo, hi)`` clips t
 the result (sums are formed in float64, then cast); ``pad_cells`` zero cells around the block.
 
 ``fuse_into_grid`` drives it over a whole log into an ``OccupancyGrid`` with the clamp after each chunk
-of readings (the final map of every back-end).
+of readings (the final map of every back-end); ``GridBlocks`` is that per-chunk step.
 
 Means: the kernel is compiled with numba (a PyPI wheel: nothing is compiled at install time; the machine
 code is cached next to this file, so only the first call after an install or an edit pays the
-compilation). ``backend="numpy"`` (or numba missing) runs the numpy model instead: same results, ~50x
-slower. The cells are evaluated with the numpy model's formulae; only their enumeration is cheaper (each
-row of a cone's bounding box cut to the span that meets the cone; see ``_fusion_numba``).
+compilation, ~10-30 s). Why numba: the model is a few dozen arithmetic operations per cell that LLVM
+vectorises once the cells are enumerated as one flat loop, with no build step for users (a C++
+extension would need a compiler at install time or per-platform wheels); precomputed beam templates
+cannot reproduce the model to 1e-6 (a cone's cells depend on the sensor's sub-cell position and yaw).
+``backend="numpy"`` (or $SONARSLAM_FUSION=numpy, or numba missing) runs the numpy model instead: same
+results, ~30x slower. See ``_fusion_numba`` for how cells are enumerated and evaluated.
 """
 from __future__ import annotations
 
