@@ -178,19 +178,25 @@ def test_graph_submaps_equal_graph_fuse_submap(backend):
     anchor-frame sensor poses, far readings' ranges capped and their arcs dropped, free weight, no clamp,
     float32 with the lattice offset (the 16-cell margin of a fresh OccupancyGrid)."""
     from sonarslam.evaluation.sim import simulate
-    from sonarslam.pipeline.backends import graph
     from sonarslam.pipeline.config import Config
     from sonarslam.pipeline.readings import ReadingProjector
     from sonarslam.pipeline.recording import between, compose
+    try:                                     # the graph back-end as a package (submaps.py) ...
+        from sonarslam.pipeline.backends.graph import submaps as graph
+    except ImportError:                      # ... or as one module
+        from sonarslam.pipeline.backends import graph
 
     rec = simulate("open-hall", seed=0, duration_s=40.0)
     config = Config()
     cfg = config.graph
+    sub = getattr(cfg, "submaps", None)      # nested options, or the flat submap_* keys
+    cap = sub.occupied_max_range_m if sub is not None else cfg.submap_occupied_max_range_m
+    free_weight = sub.free_weight if sub is not None else cfg.submap_free_weight
     c = float(config.grid.cell_size_m)
     proj = ReadingProjector(rec, graph.submap_config(config))
     odom_r = rec.reading_poses()
     r_ = rec.range_m
-    far = np.isfinite(r_) & (np.nan_to_num(r_, nan=0.0) >= cfg.submap_occupied_max_range_m)
+    far = np.isfinite(r_) & (np.nan_to_num(r_, nan=0.0) >= cap)
     used = np.flatnonzero(proj.used)
     assert far[used].any() and (~far[used]).any()
     for a, b in ((0, 150), (150, 400)):
@@ -198,9 +204,9 @@ def test_graph_submaps_equal_graph_fuse_submap(backend):
         anchor = odom_r[idx[0]]
         lo_ref, off_ref, _ = graph._fuse_submap(cfg, c, proj, rec, anchor, odom_r, idx, far)
         sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
-        rng = np.where(far[idx], cfg.submap_occupied_max_range_m, rec.range_m[idx])
+        rng = np.where(far[idx], cap, rec.range_m[idx])
         lo, off = fuse_readings(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params, free_only=far[idx],
-                                free_weight=cfg.submap_free_weight, clamp=None, dtype=np.float32,
+                                free_weight=free_weight, clamp=None, dtype=np.float32,
                                 pad_cells=16, backend=backend)
         assert off == off_ref and lo.shape == lo_ref.shape and lo.dtype == lo_ref.dtype
         assert np.abs(lo - lo_ref).max() <= TOL
