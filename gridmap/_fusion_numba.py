@@ -1,0 +1,447 @@
+"""The compiled fusion kernel (numba): readings -> summed log-odds on a dense block of the lattice.
+
+Imported lazily by ``fusion.py`` (numba's import and start-up cost about a second that a run which never
+fuses should not pay).
+
+Enumeration: instead of every cell of a cone's bounding box (the numpy model), each line of the box is cut
+analytically to the span where it meets the sector (the disk of radius ``reach`` intersected with the
+half-planes of the cone's two edges; convex since beta < pi/2), widened by 1 um so that rounding can never
+drop a cell the numpy model keeps. A reading whose axis is nearer the y axis is walked along columns, else
+along rows, so that the lines are long; the cells of all its lines are then evaluated in one flat loop,
+which LLVM vectorises (per line, a 20-cell loop spent most of its time in the scalar tail).
+
+Evaluation, two paths per cell:
+- fast (vectorised, no libm calls): r = sqrt(dx^2 + dy^2); alpha = atan2 of the cell in the sensor frame
+  by a degree-9 polynomial after the usual octant reduction (|error| < 3e-16); the log-odds
+  ln(p / (1 - p)) by splitting p and 1 - p into mantissa and exponent (bit casts) and a degree-6
+  polynomial of 2 atanh on the mantissa ratio (|error| < 3e-16). Increments agree with the numpy model
+  to ~1e-14.
+- exact (scalar, libm, the numpy model's expressions in its order): for the few cells within 1e-9 of a
+  discontinuity of the model (cone edge alpha = beta, r = reach, r = s - w, P = 0 where the cell stops
+  being touched) or within 0.1 mm of the sensor, so that the fast path's rounding cannot put a cell in
+  another region than the numpy model does. Its increment is written before the reading's increments are
+  added: each cell still receives its increments in reading order.
+
+Sums: readings walked along rows add into ``out``, those walked along columns into its transpose
+``outT`` (contiguous adds); each is summed in reading order and the caller adds the two.
+
+Threads: the block's rows are cut into bands of about equal work; band t's rows (of ``out``, and the
+same rows of the columns of ``outT``) are written by thread t only, which walks all readings in order:
+the result does not depend on the number of threads (bit for bit). ``fuse_kernel`` runs the bands one
+after another and never starts numba's thread pool; ``fuse_kernel_parallel`` runs them on it.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange, types
+from numba.extending import intrinsic
+
+_TWO_PI = 2.0 * math.pi
+_SPAN_SLACK_M = 1e-6        # rows' analytic spans widened by this much (>> rounding, << a cell)
+_EDGE = 1e-9                # cells this close (rad, m, or in P) to a discontinuity take the exact path
+_APEX_M = 1e-4              # and cells whose centre is this close to the sensor (atan2 at the apex)
+_TAN_PI_8 = math.tan(math.pi / 8.0)
+_TAN_3PI_8 = math.tan(3.0 * math.pi / 8.0)
+_PI_2 = 0.5 * math.pi
+_PI_4 = 0.25 * math.pi
+_SQRT2 = math.sqrt(2.0)
+_LN2 = math.log(2.0)
+# atan(x) = x + x z A(z), z = x^2, |x| <= tan(pi/8): Chebyshev fit of (atan(x)/x - 1)/z, max error 7e-17
+_A0, _A1, _A2, _A3, _A4 = (-0.3333333333333118, 0.19999999999172588, -0.14285714191749208,
+                           0.11111106173887958, -0.09090765184903149)
+_A5, _A6, _A7, _A8, _A9 = (0.07689759912675671, -0.06638007015069049, 0.056745155944818354,
+                           -0.043032704038523745, 0.02054192647258299)
+# 2 atanh(s) = s (2 + z B(z)), z = s^2, |s| <= (sqrt2 - 1)/(sqrt2 + 1): max error 1.1e-16
+_B0, _B1, _B2, _B3, _B4, _B5, _B6 = (0.6666666666665533, 0.4000000001072187, 0.285714256849866,
+                                     0.22222553654133037, 0.18163497585567892, 0.15858686355794896,
+                                     0.09108642935085241)
+_MANT = 0x000FFFFFFFFFFFFF
+_ONE_BITS = 0x3FF0000000000000
+
+# Fast-path flags: no NaN or inf reaches these expressions (u > 0 is substituted before dividing);
+# 'contract' lets LLVM use FMA (differences of an ulp, inside the stated error).
+_FAST = {"nnan", "ninf", "nsz", "contract"}
+
+
+@intrinsic
+def _f64_bits(typingctx, x):
+    """The IEEE-754 bits of a float64 as int64 (a bit cast, free)."""
+    sig = types.int64(types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.int64))
+    return sig, codegen
+
+
+@intrinsic
+def _bits_f64(typingctx, x):
+    """The float64 whose IEEE-754 bits are the int64 ``x``."""
+    sig = types.float64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.float64))
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True)
+def _cell_exact(i, j, c, xk, yk, yaw, b, Rk, sk, rk, ek, fo, w, max_occupied, lo_p, hi_p):
+    """Cell (i, j)'s increment with the numpy model's expressions, before any free weight (0.0: the cell
+    is not touched)."""
+    dx = (i + 0.5) * c - xk
+    dy = (j + 0.5) * c - yk
+    r = math.hypot(dx, dy)
+    alpha = abs((math.atan2(dy, dx) - yaw + math.pi) % _TWO_PI - math.pi)
+    if alpha > b or r > rk:
+        return 0.0
+    reg1 = False
+    if ek:
+        reg1 = abs(r - sk) <= w
+        if not reg1 and not (r < sk - w):
+            return 0.0
+    if reg1 and fo:
+        return 0.0
+    P = ((Rk - r) / Rk + (b - alpha) / b) * 0.5
+    P = min(max(P, 0.0), 1.0)
+    if reg1:
+        p = 0.5 + 0.5 * P * max_occupied
+    else:
+        p = 0.5 - 0.5 * P
+    p = min(max(p, lo_p), hi_p)
+    return math.log(p) - math.log1p(-p)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def _cells_fast(lbuf, flag, DP, DQ, ncell, cu, su, b, half_inv_b, half_inv_R, s_lo, rk, occ_ok,
+                max_occupied, lo_p, hi_p, free_weight, reduce_octants, check_p):
+    """Fast path over ``ncell`` cells given by their offsets (DP, DQ) from the sensor in a frame where the
+    sensor's axis is (cu, su): lbuf[k] = the weighted increment if certain, else 0 with flag[k] set (a
+    cell near a discontinuity: the caller takes the exact path); returns whether any cell was flagged.
+    ``s_lo`` = s - w (1e300 without an echo): region 2 below, region 1 from it up to ``rk`` = s + w.
+    ``reduce_octants``: beta >= pi/8, the atan needs its octant reduction (else t is capped at tan(pi/8),
+    which puts every cell past it outside the cone). ``check_p``: the cone reaches P = 0 (reach near R
+    or beyond), where cells stop being touched."""
+    anynear = False
+    for k in range(ncell):
+        dp = DP[k]
+        dq = DQ[k]
+        r = math.sqrt(dp * dp + dq * dq)
+        u = dp * cu + dq * su
+        v = abs(dq * cu - dp * su)
+        pos = u > 0.0
+        us = u if pos else 1.0
+        # alpha = atan2(v, us), v >= 0, us > 0
+        if reduce_octants:
+            big = v > _TAN_3PI_8 * us
+            mid = v > _TAN_PI_8 * us
+            num = -us if big else (v - us if mid else v)
+            den = v if big else (v + us if mid else us)
+            off = _PI_2 if big else (_PI_4 if mid else 0.0)
+        else:
+            num = min(v, _TAN_PI_8 * us)
+            den = us
+            off = 0.0
+        xr = num / den
+        z = xr * xr
+        a = _A9
+        a = a * z + _A8
+        a = a * z + _A7
+        a = a * z + _A6
+        a = a * z + _A5
+        a = a * z + _A4
+        a = a * z + _A3
+        a = a * z + _A2
+        a = a * z + _A1
+        a = a * z + _A0
+        alpha = off + (xr + xr * z * a)
+        Praw = 1.0 - r * half_inv_R - alpha * half_inv_b
+        P = min(max(Praw, 0.0), 1.0)
+        free = r < s_lo                        # region 2; region 1 between s_lo and rk
+        keep = pos & (alpha <= b) & (r <= rk) & (free | occ_ok)
+        mul = -1.0 if free else max_occupied
+        p = min(max(0.5 + (0.5 * P) * mul, lo_p), hi_p)
+        q = 1.0 - p
+        # ln(p / q): p = mp 2^ep, q = mq 2^eq, mantissas in [1, 2); ratio brought into [1/sqrt2, sqrt2]
+        bp = _f64_bits(p)
+        bq = _f64_bits(q)
+        mp = _bits_f64((bp & _MANT) | _ONE_BITS)
+        mq = _bits_f64((bq & _MANT) | _ONE_BITS)
+        e = np.float64((bp >> 52) - (bq >> 52))
+        hi = mp > _SQRT2 * mq
+        lo = mq > _SQRT2 * mp
+        mq = mq * 2.0 if hi else mq
+        mp = mp * 2.0 if lo else mp
+        e = e + (1.0 if hi else 0.0) - (1.0 if lo else 0.0)
+        sv = (mp - mq) / (mp + mq)
+        zz = sv * sv
+        bb = _B6
+        bb = bb * zz + _B5
+        bb = bb * zz + _B4
+        bb = bb * zz + _B3
+        bb = bb * zz + _B2
+        bb = bb * zz + _B1
+        bb = bb * zz + _B0
+        dl = sv * (2.0 + zz * bb) + e * _LN2
+        dmin = min(min(abs(alpha - b), abs(r - rk)), abs(r - s_lo))
+        if check_p:
+            dmin = min(dmin, abs(Praw))
+        near = (dmin < _EDGE) | (r < _APEX_M)
+        wdl = dl * (free_weight if free else 1.0)
+        lbuf[k] = wdl if (keep & (not near)) else 0.0
+        flag[k] = near
+        anynear |= near
+    return anynear
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def cone_boxes(x, y, yaw, reach, beta, c):
+    """``sonar_model.cone_bounding_boxes`` (the same expressions) compiled: (4, N) int64 rows
+    i_min, j_min, i_max, j_max."""
+    n = len(x)
+    out = np.empty((4, n), dtype=np.int64)
+    eps = 1e-9
+    for k in range(n):
+        xk = x[k]
+        yk = y[k]
+        rk = reach[k]
+        b = beta[k]
+        a = yaw[k]
+        xmin = xk
+        xmax = xk
+        ymin = yk
+        ymax = yk
+        for e in (a - b, a + b):
+            px = xk + rk * math.cos(e)
+            py = yk + rk * math.sin(e)
+            xmin = min(xmin, px)
+            xmax = max(xmax, px)
+            ymin = min(ymin, py)
+            ymax = max(ymax, py)
+        for m in range(4):
+            phi = 0.5 * math.pi * m if m < 3 else -0.5 * math.pi
+            d = abs((phi - a + math.pi) % _TWO_PI - math.pi)
+            if d <= b:
+                px = xk + rk * math.cos(phi)
+                py = yk + rk * math.sin(phi)
+                xmin = min(xmin, px)
+                xmax = max(xmax, px)
+                ymin = min(ymin, py)
+                ymax = max(ymax, py)
+        out[0, k] = np.int64(math.ceil(xmin / c - 0.5 - eps))
+        out[2, k] = np.int64(math.floor(xmax / c - 0.5 + eps))
+        out[1, k] = np.int64(math.ceil(ymin / c - 0.5 - eps))
+        out[3, k] = np.int64(math.floor(ymax / c - 0.5 + eps))
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w, max_occupied,
+               lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax, touched):
+    """The readings' increments on the rows of band t (see ``fuse_kernel``); one thread's work."""
+    n = len(x)
+    inv_c = 1.0 / c
+    lbuf = np.zeros(amax)
+    flag = np.zeros(amax, dtype=np.bool_)
+    DP = np.zeros(amax)
+    DQ = np.zeros(amax)
+    line_q = np.zeros(lmax, dtype=np.int64)      # per line of the reading: its index, first cell,
+    line_a = np.zeros(lmax, dtype=np.int64)      # cell count and offset in the flat buffers
+    line_n = np.zeros(lmax, dtype=np.int64)
+    line_o = np.zeros(lmax, dtype=np.int64)
+    jlo = band[t]
+    jhi = band[t + 1] - 1
+    ti0 = np.int64(1) << 62
+    tj0 = np.int64(1) << 62
+    ti1 = -(np.int64(1) << 62)
+    tj1 = -(np.int64(1) << 62)
+    n_eval = 0
+    n_exact = 0
+    for k in range(n):
+        if bj1[k] < jlo or bj0[k] > jhi:
+            continue
+        xk = x[k]
+        yk = y[k]
+        yawk = yaw[k]
+        b = beta[k]
+        Rk = R[k]
+        rk = reach[k]
+        ek = echo[k]
+        fo = free_only[k]
+        lk = layer[k]
+        cy = math.cos(yawk)
+        sy = math.sin(yawk)
+        swap = abs(sy) > abs(cy)      # lines along y (columns)
+        if swap:
+            xp, yq, cu, su, yl = yk, xk, sy, cy, 0.5 * math.pi - yawk
+            q0, q1, p0, p1 = bi0[k], bi1[k], max(bj0[k], jlo), min(bj1[k], jhi)
+        else:
+            xp, yq, cu, su, yl = xk, yk, cy, sy, yawk
+            q0, q1, p0, p1 = max(bj0[k], jlo), min(bj1[k], jhi), bi0[k], bi1[k]
+        # the cone's edges as bounds on the line axis: n . (dp, dq) <= 0
+        n1p = -math.sin(yl + b)
+        n1q = math.cos(yl + b)
+        n2p = math.sin(yl - b)
+        n2q = -math.cos(yl - b)
+        g1 = -n1q / n1p if abs(n1p) > 1e-9 else 0.0
+        g2 = -n2q / n2p if abs(n2p) > 1e-9 else 0.0
+        # 1. the lines' spans, and the cells' offsets from the sensor
+        nl = 0
+        tot = 0
+        for iq in range(q0, q1 + 1):
+            dq = (iq + 0.5) * c - yq
+            h2 = rk * rk - dq * dq
+            if h2 < 0.0:
+                if abs(dq) - rk > _SPAN_SLACK_M:
+                    continue
+                h2 = 0.0
+            h = math.sqrt(h2)
+            xa = -h
+            xb = h
+            if n1p > 1e-9:
+                xb = min(xb, g1 * dq)
+            elif n1p < -1e-9:
+                xa = max(xa, g1 * dq)
+            if n2p > 1e-9:
+                xb = min(xb, g2 * dq)
+            elif n2p < -1e-9:
+                xa = max(xa, g2 * dq)
+            xa -= _SPAN_SLACK_M
+            xb += _SPAN_SLACK_M
+            if xa > xb:
+                continue
+            ia = max(p0, np.int64(math.ceil((xp + xa) * inv_c - 0.5)))
+            ib = min(p1, np.int64(math.floor((xp + xb) * inv_c - 0.5)))
+            if ia > ib:
+                continue
+            m = ib - ia + 1
+            line_q[nl] = iq
+            line_a[nl] = ia
+            line_n[nl] = m
+            line_o[nl] = tot
+            nl += 1
+            for kk in range(m):
+                DP[tot + kk] = (ia + kk + 0.5) * c - xp
+                DQ[tot + kk] = dq
+            tot += m
+        if tot == 0:
+            continue
+        n_eval += tot
+        # 2. every cell of the reading in one vectorised pass
+        s_lo = s[k] - w if ek else 1e300
+        anynear = _cells_fast(lbuf, flag, DP, DQ, tot, cu, su, b, 0.5 / b, 0.5 / Rk, s_lo, rk, not fo,
+                              max_occupied, lo_p, hi_p, free_weight, b >= 0.125 * math.pi,
+                              rk >= Rk * (1.0 - 1e-6))
+        # 3. the flagged cells by the numpy model's expressions
+        if anynear:
+            for li in range(nl):
+                o = line_o[li]
+                for kk in range(line_n[li]):
+                    if flag[o + kk]:
+                        n_exact += 1
+                        ip = line_a[li] + kk
+                        iq = line_q[li]
+                        if swap:
+                            dl = _cell_exact(iq, ip, c, xk, yk, yawk, b, Rk, s[k], rk, ek, fo, w,
+                                             max_occupied, lo_p, hi_p)
+                        else:
+                            dl = _cell_exact(ip, iq, c, xk, yk, yawk, b, Rk, s[k], rk, ek, fo, w,
+                                             max_occupied, lo_p, hi_p)
+                        lbuf[o + kk] = free_weight * dl if dl < 0.0 else dl
+        # 4. add each line's touched run to the grid
+        for li in range(nl):
+            o = line_o[li]
+            m = line_n[li]
+            k0 = 0
+            while k0 < m and lbuf[o + k0] == 0.0:
+                k0 += 1
+            if k0 == m:
+                continue
+            k1 = m - 1
+            while lbuf[o + k1] == 0.0:
+                k1 -= 1
+            iq = line_q[li]
+            ia = line_a[li]
+            if swap:
+                base = (lk * nx + iq - oi0) * ny + ia - oj0 - o
+                for kk in range(o + k0, o + k1 + 1):
+                    oTf[base + kk] += lbuf[kk]
+                ti0 = min(ti0, iq)
+                ti1 = max(ti1, iq)
+                tj0 = min(tj0, ia + k0)
+                tj1 = max(tj1, ia + k1)
+            else:
+                base = (lk * ny + iq - oj0) * nx + ia - oi0 - o
+                for kk in range(o + k0, o + k1 + 1):
+                    of[base + kk] += lbuf[kk]
+                ti0 = min(ti0, ia + k0)
+                ti1 = max(ti1, ia + k1)
+                tj0 = min(tj0, iq)
+                tj1 = max(tj1, iq)
+    touched[t, 0] = ti0
+    touched[t, 1] = tj0
+    touched[t, 2] = ti1
+    touched[t, 3] = tj1
+    touched[t, 4] = n_eval
+    touched[t, 5] = n_exact
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def fuse_kernel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
+                c, w, max_occupied, p_floor, free_weight, out, outT, oi0, oj0, band):
+    """Add every reading's increments into ``out`` (L, ny, nx) whose element [l, 0, 0] is global (oi0, oj0),
+    or, for the readings walked along columns, into its transpose ``outT`` (L, nx, ny) (contiguous
+    columns; the caller adds the two).
+
+    Per reading n: sensor (x, y, yaw)[n], range s[n] (used only if echo[n]), beta, R, reach (s + w for an
+    echo, the free range otherwise), free_only[n] (region-1 cells dropped), layer[n] (which of the L
+    grids), cone bounding box bi0..bi1 x bj0..bj1 (inclusive, global). Negative increments are multiplied
+    by ``free_weight``. ``band`` (T + 1,) global row bounds: thread t adds to rows band[t] .. band[t+1]-1.
+    A reading whose axis is nearer the y axis is walked along columns, else along rows (long lines);
+    the cells of all its lines are evaluated in one vectorised pass. Returns (T, 6) int64 per thread: the
+    touched box (i_min, j_min, i_max, j_max) (i_min > i_max if the thread touched nothing), the cells
+    evaluated and those that took the exact path.
+    """
+    n = len(x)
+    nthreads = len(band) - 1
+    L, ny, nx = out.shape
+    of = out.reshape(L * ny * nx)
+    oTf = outT.reshape(L * nx * ny)
+    touched = np.zeros((nthreads, 6), dtype=np.int64)
+    lo_p = p_floor
+    hi_p = 1.0 - p_floor
+    amax = 1
+    lmax = 1
+    for k in range(n):
+        amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
+        lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
+    for t in range(nthreads):
+        _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
+                   max_occupied, lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax,
+                   touched)
+    return touched
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def fuse_kernel_parallel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
+                         c, w, max_occupied, p_floor, free_weight, out, outT, oi0, oj0, band):
+    """``fuse_kernel`` with the bands on numba's threads (the same result). Only for threads > 1: a
+    process that never calls it never starts numba's thread pool (which a fork would inherit)."""
+    n = len(x)
+    nthreads = len(band) - 1
+    L, ny, nx = out.shape
+    of = out.reshape(L * ny * nx)
+    oTf = outT.reshape(L * nx * ny)
+    touched = np.zeros((nthreads, 6), dtype=np.int64)
+    lo_p = p_floor
+    hi_p = 1.0 - p_floor
+    amax = 1
+    lmax = 1
+    for k in range(n):
+        amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
+        lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
+    for t in prange(nthreads):
+        _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
+                   max_occupied, lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax,
+                   touched)
+    return touched
