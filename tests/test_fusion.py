@@ -173,25 +173,36 @@ def test_free_only_free_weight_clamp_dtype_pad(backend):
     assert np.abs(acc - ref).max() <= TOL
 
 
+def _graph_fuse_submap_reference(free_weight, cap, c, proj, recording, anchor, odom_r, idx, far):
+    """The graph back-end's submap fusion as it was before the kernel (numpy model + OccupancyGrid.add, no
+    clamp), kept as the reference: anchor-frame sensor poses, far readings' ranges capped and their arcs
+    dropped, free evidence weighted, float32 with the lattice offset."""
+    from sonarslam.gridmap import OccupancyGrid
+    from sonarslam.gridmap.sonar_model import model_cells
+    from sonarslam.pipeline.recording import between, compose
+    grid = OccupancyGrid(c, -1e6, 1e6)
+    sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
+    rng = np.where(far[idx], cap, recording.range_m[idx])
+    k_, ci, cj, cdl = model_cells(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params)
+    keep_c = (cdl < 0) | ~far[idx[k_]]
+    ci, cj, cdl = ci[keep_c], cj[keep_c], cdl[keep_c]
+    cdl = np.where(cdl < 0, free_weight * cdl, cdl)
+    grid.add(ci, cj, cdl)
+    return grid.logodds.astype(np.float32), (int(grid.offset[0]), int(grid.offset[1]))
+
+
 def test_graph_submaps_equal_graph_fuse_submap(backend):
-    """What the graph back-end's _fuse_submap computes today (its reference), through fuse_readings:
-    anchor-frame sensor poses, far readings' ranges capped and their arcs dropped, free weight, no clamp,
-    float32 with the lattice offset (the 16-cell margin of a fresh OccupancyGrid)."""
+    """The graph back-end's submaps (graph.submaps._fuse_submap, through fuse_readings) against the numpy
+    reference above, on an open-hall run with near and far readings."""
     from sonarslam.evaluation.sim import simulate
+    from sonarslam.pipeline.backends.graph import submaps as graph
     from sonarslam.pipeline.config import Config
     from sonarslam.pipeline.readings import ReadingProjector
-    from sonarslam.pipeline.recording import between, compose
-    try:                                     # the graph back-end as a package (submaps.py) ...
-        from sonarslam.pipeline.backends.graph import submaps as graph
-    except ImportError:                      # ... or as one module
-        from sonarslam.pipeline.backends import graph
 
     rec = simulate("open-hall", seed=0, duration_s=40.0)
     config = Config()
     cfg = config.graph
-    sub = getattr(cfg, "submaps", None)      # nested options, or the flat submap_* keys
-    cap = sub.occupied_max_range_m if sub is not None else cfg.submap_occupied_max_range_m
-    free_weight = sub.free_weight if sub is not None else cfg.submap_free_weight
+    cap, free_weight = cfg.submaps.occupied_max_range_m, cfg.submaps.free_weight
     c = float(config.grid.cell_size_m)
     proj = ReadingProjector(rec, graph.submap_config(config))
     odom_r = rec.reading_poses()
@@ -199,17 +210,23 @@ def test_graph_submaps_equal_graph_fuse_submap(backend):
     far = np.isfinite(r_) & (np.nan_to_num(r_, nan=0.0) >= cap)
     used = np.flatnonzero(proj.used)
     assert far[used].any() and (~far[used]).any()
+    import os
+    old = os.environ.get("SONARSLAM_FUSION")
     for a, b in ((0, 150), (150, 400)):
         idx = used[a:b]
         anchor = odom_r[idx[0]]
-        lo_ref, off_ref, _ = graph._fuse_submap(cfg, c, proj, rec, anchor, odom_r, idx, far)
-        sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
-        rng = np.where(far[idx], cap, rec.range_m[idx])
-        lo, off = fuse_readings(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params, free_only=far[idx],
-                                free_weight=free_weight, clamp=None, dtype=np.float32,
-                                pad_cells=16, backend=backend)
+        lo_ref, off_ref = _graph_fuse_submap_reference(free_weight, cap, c, proj, rec, anchor, odom_r, idx, far)
+        try:
+            os.environ["SONARSLAM_FUSION"] = backend
+            lo, off, pts = graph._fuse_submap(cfg, c, proj, rec, anchor, odom_r, idx, far)
+        finally:
+            if old is None:
+                os.environ.pop("SONARSLAM_FUSION", None)
+            else:
+                os.environ["SONARSLAM_FUSION"] = old
         assert off == off_ref and lo.shape == lo_ref.shape and lo.dtype == lo_ref.dtype
         assert np.abs(lo - lo_ref).max() <= TOL
+        assert len(pts) == int(np.sum(lo_ref >= cfg.submaps.occupied_logodds))
 
 
 def test_render_grid_equals_the_numpy_path():

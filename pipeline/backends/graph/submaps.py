@@ -9,15 +9,15 @@ import numpy as np
 
 from sonarslam.factors.lines import extract_lines
 from sonarslam.factors.odometry import path_increments
-from sonarslam.gridmap import OccupancyGrid
-from sonarslam.gridmap.sonar_model import model_cells
+from sonarslam.gridmap import fuse_readings
 
 from ...readings import ReadingProjector
 from ...recording import Recording, between, compose
 from ..base import ProgressFn, progress_or_null
 
-# Submap grids sum log-odds without a practical clamp.
-SUBMAP_LOGODDS_CLAMP = 1e6
+# Submap grids carry this margin of empty cells around what was fused (a fresh OccupancyGrid's growth
+# margin, which the first generation's grids had).
+SUBMAP_PAD_CELLS = 16
 
 
 @dataclass
@@ -70,31 +70,26 @@ def _fuse_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, an
                  odom_r: np.ndarray, idx: np.ndarray, far: Optional[np.ndarray]
                  ) -> tuple[np.ndarray, tuple[int, int], np.ndarray]:
     """Summed log-odds (float32, offset) and occupied points of readings ``idx`` in the frame of
-    ``anchor``. ``far`` (M,) bool or None: readings whose arcs give free space only."""
-    grid = OccupancyGrid(c, -SUBMAP_LOGODDS_CLAMP, SUBMAP_LOGODDS_CLAMP)
-    # (proj.cells, with the far readings' ranges shortened: ``idx`` holds used readings only)
+    ``anchor`` (``gridmap.fuse_readings``: no clamp, free evidence weighted). ``far`` (M,) bool or None:
+    readings whose arcs give free space only."""
     sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
     rng = recording.range_m[idx]
+    free_only = None
     if far is not None:
-        # Far readings give free space only: their arc is wider than a corridor (2 beta r) and
-        # lies where the nearest surface in the cone happens to be, not on a wall. Their free
-        # cone is used up to submap_occupied_max_range_m only (the cost of a cone grows with
-        # its range squared; the free space near the robot is what carves the arcs' wings).
+        # Far readings give free space only: their arc is wider than a corridor (2 beta r) and lies where
+        # the nearest surface in the cone happens to be, not on a wall. Their free cone is used up to
+        # occupied_max_range_m only (the cost of a cone grows with its range squared; the free space near
+        # the robot is what carves the arcs' wings).
         rng = np.where(far[idx], cfg.submaps.occupied_max_range_m, rng)
-    k_, ci, cj, cdl = model_cells(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params)
-    if far is not None:
-        keep_c = (cdl < 0) | ~far[idx[k_]]
-        ci, cj, cdl = ci[keep_c], cj[keep_c], cdl[keep_c]
-    if cfg.submaps.free_weight != 1.0:
-        # Free evidence down-weighted: a wall at grazing incidence returns no echo (specular), so
-        # the cones of readings that pass it mark it free; its own perpendicular readings must
-        # still win.
-        cdl = np.where(cdl < 0, cfg.submaps.free_weight * cdl, cdl)
-    grid.add(ci, cj, cdl)
-    if grid.empty:
+        free_only = far[idx]
+    # Free evidence down-weighted: a wall at grazing incidence returns no echo (specular), so the cones of
+    # readings that pass it mark it free; its own perpendicular readings must still win.
+    lo, off = fuse_readings(sensor, rng, proj.beta[idx], proj.R[idx], c, proj.params, free_only=free_only,
+                            free_weight=cfg.submaps.free_weight, clamp=None, dtype=np.float32,
+                            pad_cells=SUBMAP_PAD_CELLS)
+    if lo.size == 0:
         return np.zeros((1, 1), dtype=np.float32), (0, 0), np.zeros((0, 2))
-    lo = grid.logodds.astype(np.float32)
-    off = (int(grid.offset[0]), int(grid.offset[1]))
+    off = (int(off[0]), int(off[1]))
     jj, ii = np.nonzero(lo >= cfg.submaps.occupied_logodds)
     pts = np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c]
     return lo, off, pts
