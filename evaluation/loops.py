@@ -24,7 +24,8 @@ Definitions (parameters in ``LoopCriteria``, defaults stated there):
   ``overlap_yaw_rad`` (30 deg) of each other and the reference path from the end of submap i (``anchor_end_t``
   or the next anchor) to anchor j is at least ``min_separation_m`` (8 m, GraphConfig.loop_min_separation_m's
   default): the pairs a loop search should find. recall = overlapping pairs with at least one true accepted
-  loop / overlapping pairs. True accepted loops between pairs that do not overlap are counted beside it.
+  loop / overlapping pairs. True accepted loops between pairs that do not overlap are counted beside it, and
+  the recall with any relative heading (``recall_any_heading``: revisits in the opposite direction count).
 - per-submap yaw error: |relative yaw between consecutive anchors, estimate minus reference| [deg], median
   and 90th percentile, for the optimised anchors and for the raw odometry (``anchor_odom``, or the
   reference's odometry at the anchor stamps when it was given the log).
@@ -32,7 +33,7 @@ Definitions (parameters in ``LoopCriteria``, defaults stated there):
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Optional
 
 import numpy as np
@@ -187,8 +188,9 @@ def score_loops(details: dict, ref: Reference, criteria: LoopCriteria = LoopCrit
         per_loop.append(entry)
     acc = np.array([lp["accepted"] for lp in loops], dtype=bool)
     true = np.array([bool(e["true"]) for e in per_loop], dtype=bool)
-    pairs = overlapping_pairs(anchors, ref, criteria)
-    pair_set = {(int(a), int(b)) for a, b in pairs}
+    pair_set = {(int(a), int(b)) for a, b in overlapping_pairs(anchors, ref, criteria)}
+    any_heading = replace(criteria, overlap_yaw_rad=math.pi)
+    pair_set_any = {(int(a), int(b)) for a, b in overlapping_pairs(anchors, ref, any_heading)}
     found = {(lp["i"], lp["j"]) for lp, t, a in zip(loops, true, acc) if t and a}
     n_acc_scored = int(np.sum(acc & scored))
     n_true_acc = int(np.sum(acc & true))
@@ -203,6 +205,9 @@ def score_loops(details: dict, ref: Reference, criteria: LoopCriteria = LoopCrit
         "overlapping_pairs": len(pair_set), "overlapping_pairs_found": len(found & pair_set),
         "recall": _ratio(len(found & pair_set), len(pair_set)),
         "true_accepted_pairs_not_overlapping": len(found - pair_set),
+        # the same recall with any relative heading (a corridor driven back the other way)
+        "overlapping_pairs_any_heading": len(pair_set_any),
+        "recall_any_heading": _ratio(len(found & pair_set_any), len(pair_set_any)),
         "accepted_error_xy_m_median": float(np.median(acc_err)) if len(acc_err) else float("nan"),
         "criteria": {**asdict(criteria), "true_yaw_deg": math.degrees(criteria.true_yaw_rad),
                      "overlap_yaw_deg": math.degrees(criteria.overlap_yaw_rad)},

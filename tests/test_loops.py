@@ -63,6 +63,9 @@ def test_precision_recall_hand_counted():
     assert m["overlapping_pairs"] == 4 and m["overlapping_pairs_found"] == 2
     assert m["recall"] == pytest.approx(2 / 4)             # (0,4) and (3,7)
     assert m["true_accepted_pairs_not_overlapping"] == 1   # (0,2)
+    # any heading: anchors 90 deg of arc apart are R sqrt(2) = 3.6 m apart, 180 deg 2 R = 5.1 m: still
+    # only the four same-place pairs
+    assert m["overlapping_pairs_any_heading"] == 4 and m["recall_any_heading"] == pytest.approx(0.5)
     e = {(x["i"], x["j"]): x for x in m["per_loop"]}
     assert e[(1, 5)]["error_xy_m"] == pytest.approx(0.5, abs=1e-6) and e[(1, 5)]["true"] is False
     assert e[(4, 8)]["scored"] is False and e[(4, 8)]["true"] is None
