@@ -147,9 +147,13 @@ class InjectedLoop(_Section):
 class LoopsConfig(_Section):
     """Loop closures (``graph.loops``): ``search`` picks the front-end (``graph.loops`` module docstring)."""
     enabled: bool = True
-    # bnb: the last query_distance_m of submaps against every old submap in reach, branch and bound over
-    # grid stacks, window from the odometry uncertainty; local_map: the first generation's search.
-    search: Literal["bnb", "local_map"] = "bnb"
+    # local_map (default): the submap against a local map of the old submaps near its estimate, correlative
+    # search in a window growing with the path since the last tie-down (first generation); bnb: the last
+    # query_distance_m of submaps against every old submap in reach, branch and bound over grid stacks,
+    # window from the odometry uncertainty, pairwise-consistent sets only (graph.loops). Measured 2026-12-16
+    # (docs/experiments.md): local_map better on thesis-room (0.048 vs 0.185 m), loop (0.020 vs 0.030 m) and
+    # intel with a known drift (1.00 vs 2.73 m); bnb finds almost no sonar matches above its score threshold.
+    search: Literal["bnb", "local_map"] = "local_map"
     query_distance_m: float = Field(5.0, gt=0.0)
     # The target of a search: each old submap in reach with its path neighbours (grid stacks cached), or
     # the local map of every old submap in reach together (one search per query, built for it).
