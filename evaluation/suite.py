@@ -229,10 +229,8 @@ def resolve_suite_path(name_or_path: str | Path) -> Path:
 def load_suite(name_or_path: str | Path, datasets_root: Optional[str | Path] = None) -> Suite:
     """Read and validate a suite (file path or built-in name)."""
     p = resolve_suite_path(name_or_path)
-    try:
-        d = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except yaml.YAMLError as e:
-        raise SuiteError(f"suite file {p} is not valid YAML: {e}") from None
+    from sonarslam.pipeline.yaml_file import load_yaml_file
+    d = load_yaml_file(p, "suite file", SuiteError)
     if not isinstance(d, dict):
         raise SuiteError(f"suite file {p}: the top level must be a mapping, got {type(d).__name__}")
     return suite_from_dict(d, str(p), p.resolve().parent, datasets_root, default_name=p.stem)

@@ -61,7 +61,11 @@ def _reader_options(items: Optional[list[str]]) -> dict:
         if "=" not in it:
             raise CliError(f"--reader-option {it!r}: expected key=value")
         k, v = it.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
+        try:
+            out[k.strip()] = yaml.safe_load(v)
+        except yaml.YAMLError as e:
+            from sonarslam.pipeline.yaml_file import yaml_error_text
+            raise CliError(f"--reader-option {it!r}: the value is not a YAML scalar ({yaml_error_text(e)})") from None
     return out
 
 
@@ -130,15 +134,21 @@ def inspect(log: Path = typer.Argument(..., help="Any supported log."),
             fmt: Optional[str] = typer.Option(None, "--format", help="Log format, if not clear from the file."),
             ring: Optional[str] = typer.Option(None, help="Ring preset or YAML file: supplies or overrides the geometry."),
             reader_option: Optional[list[str]] = typer.Option(None, "--reader-option", help=READER_OPTION_HELP),
+            config: Optional[Path] = typer.Option(None, "--config", "-c", help="Config YAML whose grid.max_cells is checked."),
             as_json: bool = typer.Option(False, "--json", help="Print the description as JSON.")):
-    """Show what a log holds (topics or records, counts, duration, rate, ring, units) and what `map` would use."""
+    """Show what a log holds (topics or records, counts, duration, rate, ring, units) and what `map` would use.
+
+    Exits 2, after showing what it could read, when `map` would refuse the file."""
     with _errors():
         from sonarslam.pipeline.inspect_log import format_inspection, inspect_log
         from sonarslam.pipeline.outputs import json_text
         from sonarslam.pipeline.rings import load_ring
+        cfg = _load_config(config, None) if config else None
         d = inspect_log(log, fmt=fmt, ring=load_ring(ring) if ring else None,
-                        options=_reader_options(reader_option))
+                        options=_reader_options(reader_option), config=cfg)
     typer.echo(json_text(d) if as_json else format_inspection(d), nl=not as_json)
+    if d.get("refused"):
+        _fail(CliError(d["refused"]))
 
 
 @app.command()

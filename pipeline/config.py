@@ -8,9 +8,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
-from sonarslam.gridmap.config import GridConfig, SonarModelConfig
+from sonarslam.gridmap.config import GridConfig, SonarModelConfig, StrictModel
 
 from .backends.graph_config import GraphConfig
 from .yaml_file import load_yaml_file
@@ -21,8 +21,7 @@ class ConfigError(ValueError):
     """An unreadable or invalid configuration; the message names the file and the key."""
 
 
-class Config(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class Config(StrictModel):
     backend: Literal["odometry", "thesis", "graph"] = "thesis"
     grid: GridConfig = Field(default_factory=GridConfig)
     sonar_model: SonarModelConfig = Field(default_factory=SonarModelConfig)
@@ -30,12 +29,23 @@ class Config(BaseModel):
     graph: GraphConfig = Field(default_factory=GraphConfig)
 
 
-def _format_validation(e: ValidationError, source: str) -> str:
+def validation_message(e: ValidationError, source: str, key_word: str = "key ", limit: int = 3) -> str:
+    """pydantic's errors as one line: ``SOURCE: key a.b: rule (got VALUE)``, the first ``limit`` of them."""
     parts = []
     for err in e.errors():
-        loc = ".".join(str(x) for x in err["loc"])
-        parts.append(f"{source}: key {loc}: {err['msg']}")
-    return "; ".join(parts)
+        loc = "".join(f"[{x}]" if isinstance(x, int) else f".{x}" for x in err["loc"]).lstrip(".")
+        msg = {"extra_forbidden": "unknown key", "missing": "is required (missing)"}.get(err["type"], err["msg"])
+        msg = msg.replace("Value error, ", "")
+        inp = err.get("input")
+        got = (f" (got {inp!r})" if "input" in err and err["type"] != "missing" and not isinstance(inp, (dict, list))
+               else "")
+        parts.append(f"{source}: {key_word}{loc or '(top level)'}: {msg}{got}")
+    more = f"; and {len(parts) - limit} more" if len(parts) > limit else ""
+    return "; ".join(parts[:limit]) + more
+
+
+def _format_validation(e: ValidationError, source: str) -> str:
+    return validation_message(e, source)
 
 
 def config_from_dict(d: dict[str, Any] | None, source: str = "config") -> Config:

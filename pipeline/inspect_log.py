@@ -6,6 +6,9 @@
 - ``recording``: what the reader makes of it (odometry count, duration, readings per sensor, reading rate,
   no-echo share, ring, rejected counts, units converted, the reader's notes), or ``error`` with the
   reader's message when the log does not load as it is;
+- ``refused``: None, or the one-line reason ``sonarslam map`` would refuse the file (the reader's error,
+  a damaged container, or a map beyond ``grid.max_cells`` of the config given); the CLI then exits 2
+  after printing what it could read;
 ``format_inspection(d) -> str`` renders it for a terminal.
 """
 from __future__ import annotations
@@ -68,19 +71,33 @@ def _contents(path: Path, fmt: str) -> dict[str, Any]:
 
 
 def inspect_log(path: str | Path, fmt: Optional[str] = None, ring: Optional[Ring] = None,
-                options: Optional[dict] = None) -> dict[str, Any]:
+                options: Optional[dict] = None, config: Any = None) -> dict[str, Any]:
     """Describe a log (see the module docstring). Never raises for a log that fails to load: the reader's
-    error is returned in ``recording.error``; an unknown format or a missing file still raises."""
+    error is returned in ``recording.error`` and ``refused``; an unknown format or a missing file still
+    raises. ``config`` (default: the defaults) sets the map-size limit checked."""
+    from .formats import decoding
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: file does not exist")
     fmt = fmt or detect_format(path)
-    d: dict[str, Any] = {"path": str(path), "format": fmt, "contents": _contents(path, fmt)}
+    try:
+        with decoding(path):
+            contents = _contents(path, fmt)
+    except RecordingError as e:
+        contents = {"kind": "unknown", "error": str(e)}
+    d: dict[str, Any] = {"path": str(path), "format": fmt, "contents": contents, "refused": None}
     try:
         rec = load_recording(path, ring=ring, fmt=fmt, options=options)
     except RecordingError as e:
         d["recording"] = {"error": str(e)}
+        d["refused"] = str(e)
         return d
+    from .config import Config
+    from .run import check_map_extent
+    try:
+        check_map_extent(rec, config if config is not None else Config())
+    except RecordingError as e:
+        d["refused"] = str(e)
     per = np.bincount(rec.range_sensor, minlength=len(rec.ring)) if rec.n_readings else np.zeros(len(rec.ring))
     dur = rec.duration_s
     no_echo = float(np.isnan(rec.range_m).mean()) if rec.n_readings else 0.0
@@ -131,6 +148,8 @@ def format_inspection(d: dict[str, Any]) -> str:
     if "error" in r:
         out.append(f"  does not load as it is: {r['error']}")
         return "\n".join(out)
+    if d.get("refused"):
+        out.append(f"  map would refuse it: {d['refused']}")
     rate = f", {r['odometry_rate_hz']} Hz" if r["odometry_rate_hz"] else ""
     out.append(f"  odometry: {r['odometry_poses']} poses{rate}, path {r['odometry_path_m']} m, "
                f"duration {r['duration_s']} s")

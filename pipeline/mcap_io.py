@@ -29,6 +29,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from .formats import FormatError
 from .outputs import atomic_open
 from .recording import Recording, RecordingError, Ring, Sensor, wrap_angle
 
@@ -195,17 +196,50 @@ def _json_default(o):
     raise TypeError(f"metadata value of type {type(o).__name__} is not JSON serialisable")
 
 
+class _PastEndOfFile(FormatError):
+    """A read the file cannot satisfy (raised by ``_SizeCheckedFile`` before anything is allocated)."""
+
+
+class _SizeCheckedFile:
+    """A binary file whose ``read(n)`` refuses, before allocating, an ``n`` beyond the bytes left: a length
+    field read from the file (a record's, a chunk's records length) cannot claim more than the file holds."""
+
+    def __init__(self, f, path: Path):
+        self._f, self._path = f, path
+        self._size = path.stat().st_size
+
+    def read(self, n: int = -1) -> bytes:
+        if n is not None and n > 0:
+            left = self._size - self._f.tell()
+            if n > left:
+                raise _PastEndOfFile(f"{self._path.name}: a record at byte {self._f.tell()} needs {n} bytes but only "
+                                  f"{max(left, 0)} are left in the file (a forged length, or the file is cut "
+                                  f"short); the file is truncated or corrupt")
+        return self._f.read(n)
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
+
+
 def _iter_raw(path: Path, allow_truncated: bool, counts: dict[str, int]) -> Iterable:
     """(schema, channel, message) of every message; a truncated file is an error unless allowed."""
-    with open(path, "rb") as f:
+    with open(path, "rb") as raw:
+        f = _SizeCheckedFile(raw, path)
         magic = f.read(8)
         if magic != b"\x89MCAP0\r\n":
             raise RecordingError(f"{path}: not an MCAP file (bad magic bytes)")
         f.seek(0)
+        # No record can be longer than the file: a forged length is refused before it is allocated.
+        size_limit = max(path.stat().st_size, 1)
         try:
-            reader = make_reader(f, validate_crcs=True)
+            from mcap.reader import SeekingReader
+            reader = SeekingReader(f, validate_crcs=True, record_size_limit=size_limit)
             yield from reader.iter_messages(log_time_order=True)
             return
+        except _PastEndOfFile as e:
+            first_error = e
+        except RecordingError:
+            raise
         except (McapError, EOFError, ValueError, KeyError, AssertionError, OSError) as e:
             first_error = e
         # No usable summary/footer: read the records in file order and stop at the first broken one.
@@ -215,7 +249,8 @@ def _iter_raw(path: Path, allow_truncated: bool, counts: dict[str, int]) -> Iter
             from mcap.records import Channel, Message, Schema
             schemas, channels, out = {}, {}, []
             try:
-                for rec in StreamReader(f, skip_magic=False, validate_crcs=True).records:
+                for rec in StreamReader(f, skip_magic=False, validate_crcs=True,
+                                        record_size_limit=size_limit).records:
                     if isinstance(rec, Schema):
                         schemas[rec.id] = rec
                     elif isinstance(rec, Channel):
@@ -225,8 +260,12 @@ def _iter_raw(path: Path, allow_truncated: bool, counts: dict[str, int]) -> Iter
                         if ch is None:
                             raise RecordingError(f"{path}: message on unknown channel {rec.channel_id}")
                         out.append((schemas.get(ch.schema_id), ch, rec))
-            except RecordingError:
-                raise
+            except RecordingError as e:
+                if not isinstance(e, _PastEndOfFile):
+                    raise
+                if not allow_truncated:
+                    raise
+                counts["truncated_file"] = counts.get("truncated_file", 0) + 1
             except Exception as e:  # the stream ends in a partial record
                 if not allow_truncated:
                     raise RecordingError(f"{path}: truncated or corrupt MCAP file ({type(e).__name__}: {e}); "
@@ -241,8 +280,15 @@ def _iter_raw(path: Path, allow_truncated: bool, counts: dict[str, int]) -> Iter
             raise
 
 
+def open_checked(path: str | Path):
+    """``(raw file, size-checked view)`` of an MCAP file for the mcap reader (see ``_SizeCheckedFile``)."""
+    raw = open(path, "rb")
+    return raw, _SizeCheckedFile(raw, Path(path))
+
+
 def read_metadata(path: str | Path) -> dict[str, str]:
-    with open(path, "rb") as f:
+    raw, f = open_checked(path)
+    with raw:
         try:
             for m in make_reader(f).iter_metadata():
                 if m.name == METADATA_NAME:
@@ -255,11 +301,18 @@ def read_metadata(path: str | Path) -> dict[str, str]:
 def read_recording(path: str | Path, ring: Ring | None = None, allow_truncated: bool = False) -> Recording:
     """Read a Recording written by ``write_recording`` (or by any ROS 2 recorder using the same topics).
 
-    ``ring`` supplies or overrides the sensor geometry (``--ring``). Errors name the file, topic and field.
+    ``ring`` supplies or overrides the sensor geometry (``--ring``). Errors name the file, topic and field;
+    a file the mcap reader or zstd cannot decode is a ``FormatError`` (``formats.decoding``).
     """
+    from .formats import decoding
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: file does not exist")
+    with decoding(path):
+        return _read_recording(path, ring, allow_truncated)
+
+
+def _read_recording(path: Path, ring: Ring | None, allow_truncated: bool) -> Recording:
     ts = typestore()
     rejected: dict[str, int] = defaultdict(int)
     odom, truth = [], []
@@ -322,8 +375,11 @@ def read_recording(path: str | Path, ring: Ring | None = None, allow_truncated: 
             (odom if topic == TOPIC_ODOM else truth).append(row)
     if not odom:
         raise RecordingError(f"{path}: no nav_msgs/msg/Odometry messages on {TOPIC_ODOM}")
+    from .formats import order_odometry
     odom_a = np.array(odom)
-    _check_stream(path, TOPIC_ODOM, odom_a[:, 0])
+    ot, op, _ = order_odometry(path, odom_a[:, 0], odom_a[:, 1:], rejected,
+                               [f"{path}: topic {TOPIC_ODOM} message {k}" for k in range(len(odom_a))])
+    odom_a = np.c_[ot, op]
     if ring is None:
         ring = _ring_from_messages(path, range_geometry, tf_geometry)
     n_sensors = max(readings) + 1 if readings else 0
@@ -358,7 +414,10 @@ def read_recording(path: str | Path, ring: Ring | None = None, allow_truncated: 
                                  f"valid JSON: {e}") from None
         for k, v in json.loads(meta_raw.get("rejected_json", "{}")).items():
             rejected[k] += int(v)
-    metadata.setdefault("source", str(path))
+    # The file read is the source (errors and summary.json name it); the writer's own is kept beside it.
+    if metadata.get("source") not in (None, str(path)):
+        metadata["written_from"] = metadata["source"]
+    metadata["source"] = str(path)
     if unknown_topics:
         metadata["ignored_topics"] = dict(unknown_topics)
     return Recording(odom_a[:, 0], odom_a[:, 1:], range_t, range_sensor, range_m, ring, truth_t, truth_pose,

@@ -38,7 +38,8 @@ def _has_native_layout(path: Path) -> bool:
     reports the damage itself)."""
     from mcap.reader import make_reader
     try:
-        with open(path, "rb") as f:
+        raw, f = mcap_io.open_checked(path)
+        with raw:
             summary = make_reader(f).get_summary()
     except Exception:  # noqa: BLE001 - a damaged file is the native reader's to report
         return True
@@ -120,6 +121,12 @@ for _name, _desc in (("udacity-pioneer8", "sonar_udacity_pioneer8 text files (ms
 def detect_format(path: Path) -> str:
     """The reader for a file: by content where the suffix is ambiguous (.log, .txt, .csv), else by suffix."""
     path = Path(path)
+    from .formats import carmen, columns, decoding, player, rosbag
+    with decoding(path):
+        return _detect_format(path)
+
+
+def _detect_format(path: Path) -> str:
     from .formats import carmen, columns, player, rosbag
     if path.is_dir():
         if (path / "metadata.yaml").exists():
@@ -145,13 +152,16 @@ def detect_format(path: Path) -> str:
 def load_recording(path: str | Path, ring: Ring | None = None, fmt: str | None = None,
                    options: Optional[dict[str, Any]] = None) -> Recording:
     """Read any supported log; ``ring`` supplies or overrides the geometry, ``options`` go to the adapter."""
+    from .formats import decoding
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: file does not exist")
-    name = fmt or detect_format(path)
-    if name not in READERS:
-        raise RecordingError(f"unknown format {name!r}: known formats are {', '.join(sorted(READERS))}")
-    rec = READERS[name].read(path, ring, **(options or {}))
+    if fmt is not None and fmt not in READERS:
+        raise RecordingError(f"unknown format {fmt!r}: known formats are {', '.join(sorted(READERS))}")
+    # The one rule for damaged input: whatever a decoder throws becomes a FormatError naming the file.
+    with decoding(path):
+        name = fmt or detect_format(path)
+        rec = READERS[name].read(path, ring, **(options or {}))
     if ring is not None and rec.ring is not ring:
         rec = rec.with_ring(ring)
     return rec

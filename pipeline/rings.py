@@ -30,7 +30,11 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Optional
 
+from pydantic import Field, ValidationError, model_validator
+
+from sonarslam.gridmap.config import StrictModel
 
 from .yaml_file import load_yaml_file
 from .recording import RADIATION_INFRARED, RADIATION_ULTRASOUND, RecordingError, Ring, Sensor
@@ -86,31 +90,47 @@ def ring_from_name(name: str) -> Ring:
                         f"or give a ring YAML file") from None
 
 
-_SENSOR_KEYS = {"x_m", "y_m", "yaw_rad", "beam_half_angle_rad", "min_range_m", "max_range_m",
-                "radiation_type"}
+class SensorSpec(StrictModel):
+    """One sensor of a ring file (SI, REP-103; the rules of ``gridmap.config.StrictModel``)."""
+
+    x_m: float = Field(ge=-100.0, le=100.0)
+    y_m: float = Field(ge=-100.0, le=100.0)
+    yaw_rad: float = Field(ge=-2 * math.pi, le=2 * math.pi)
+    beam_half_angle_rad: float = Field(gt=0.0, lt=math.pi / 2)
+    min_range_m: float = Field(ge=0.0)
+    max_range_m: float = Field(gt=0.0, le=1000.0)
+    radiation_type: int = Field(RADIATION_ULTRASOUND, ge=RADIATION_ULTRASOUND, le=RADIATION_INFRARED)
+
+    @model_validator(mode="after")
+    def _pairs(self) -> "SensorSpec":
+        self.check_ordered("min_range_m", "max_range_m")
+        return self
+
+
+class RingSpec(StrictModel):
+    """A ring file: an optional name and a non-empty list of sensors."""
+
+    name: Optional[str] = None
+    sensors: list[SensorSpec] = Field(min_length=1)
+
+
+_SENSOR_KEYS = set(SensorSpec.model_fields)
 
 
 def ring_from_dict(d: dict, source: str = "ring") -> Ring:
+    """A Ring from a ring-file mapping; ``RingError`` naming ``source``, the sensor, the key and the rule."""
     if not isinstance(d, dict) or "sensors" not in d:
         raise RingError(f"{source}: a ring needs a 'sensors' list")
-    sensors = []
-    if not isinstance(d["sensors"], list) or not d["sensors"]:
-        raise RingError(f"{source}: 'sensors' must be a non-empty list")
-    for i, s in enumerate(d["sensors"]):
-        if not isinstance(s, dict):
-            raise RingError(f"{source}: sensors[{i}] must be a mapping")
-        unknown = set(s) - _SENSOR_KEYS
-        if unknown:
-            raise RingError(f"{source}: sensors[{i}] has unknown keys {sorted(unknown)} "
-                            f"(allowed: {sorted(_SENSOR_KEYS)})")
-        missing = _SENSOR_KEYS - {"radiation_type"} - set(s)
-        if missing:
-            raise RingError(f"{source}: sensors[{i}] lacks {sorted(missing)}")
-        try:
-            sensors.append(Sensor(**{k: (int(v) if k == "radiation_type" else float(v)) for k, v in s.items()}))
-        except (TypeError, ValueError) as e:
-            raise RingError(f"{source}: sensors[{i}]: {e}") from None
-    return Ring(str(d.get("name", Path(source).stem)), tuple(sensors))
+    try:
+        spec = RingSpec.model_validate(d)
+    except ValidationError as e:
+        from .config import validation_message
+        raise RingError(validation_message(e, source, key_word="")) from None
+    try:
+        sensors = tuple(Sensor(**s.model_dump()) for s in spec.sensors)
+    except RecordingError as e:
+        raise RingError(f"{source}: {e}") from None
+    return Ring(spec.name if spec.name is not None else Path(source).stem, sensors)
 
 
 def ring_to_dict(ring: Ring) -> dict:

@@ -10,9 +10,12 @@ failure leaves no half output.
 """
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Any, Optional
+
+import numpy as np
 
 from sonarslam.gridmap import export
 
@@ -20,12 +23,57 @@ from .backends import get_backend
 from .backends.base import BackendResult, ProgressFn
 from .config import Config, dump_config
 from .outputs import atomic_write_bytes, atomic_write_text, json_text, tum_text
-from .recording import Recording
+from .recording import Recording, RecordingError
 from .writers import g2o_text, write_results_mcap
 
 
+class MapExtentError(RecordingError):
+    """The poses and ranges of a log would grow the map beyond ``grid.max_cells``."""
+
+
+def map_extent(rec: Recording, config: Config) -> tuple[float, float, float, float, float]:
+    """``(x_min, y_min, x_max, y_max, cells)``: a bound on the area the map of ``rec`` can cover.
+
+    The odometry poses' bounding box grown by the farthest any reading can reach: per sensor, its offset
+    from base_link plus its longest echo that the model keeps (clipped to the sensor's and the model's
+    max range) or the no-echo free range, plus the region-1 half-width and a cell. Back-ends correct the
+    poses by far less than the sensor reach, so the bound holds for their maps too.
+    """
+    sm, c = config.sonar_model, config.grid.cell_size_m
+    reach = 0.0
+    for i, s in enumerate(rec.ring.sensors):
+        cut = min(s.max_range_m, sm.model_max_range_m if sm.model_max_range_m is not None else math.inf)
+        r = rec.range_m[rec.range_sensor == i]
+        echo = r[np.isfinite(r)]
+        far = float(np.max(echo[echo <= cut])) if np.any(echo <= cut) else 0.0
+        if sm.no_echo_free_range_m is not None and np.any(np.isnan(r)):
+            far = max(far, min(sm.no_echo_free_range_m, s.max_range_m))
+        reach = max(reach, math.hypot(s.x_m, s.y_m) + far)
+    reach += (sm.region1_half_width_cells + 2.0) * c
+    xy = rec.odom_pose[:, :2]
+    x0, y0 = float(xy[:, 0].min()) - reach, float(xy[:, 1].min()) - reach
+    x1, y1 = float(xy[:, 0].max()) + reach, float(xy[:, 1].max()) + reach
+    cells = (math.floor((x1 - x0) / c) + 2.0) * (math.floor((y1 - y0) / c) + 2.0) \
+        if all(map(math.isfinite, (x0, y0, x1, y1))) else math.inf
+    return x0, y0, x1, y1, cells
+
+
+def check_map_extent(rec: Recording, config: Config) -> None:
+    """Refuse, before any grid is allocated, a log whose map would exceed ``grid.max_cells``."""
+    x0, y0, x1, y1, cells = map_extent(rec, config)
+    limit = config.grid.max_cells
+    if cells > limit:
+        src = rec.metadata.get("source", "the recording")
+        raise MapExtentError(
+            f"{src}: the map would span {x1 - x0:.4g} x {y1 - y0:.4g} m (x {x0:.4g}..{x1:.4g}, y {y0:.4g}..{y1:.4g}: "
+            f"odometry poses plus the sensors' reach) = {cells:.3g} cells of {config.grid.cell_size_m} m, more "
+            f"than grid.max_cells = {limit}; check the log's odometry, or raise grid.max_cells or cell_size_m")
+
+
 def map_recording(rec: Recording, config: Config, progress: Optional[ProgressFn] = None) -> BackendResult:
-    """Run the configured back-end on a Recording (no files written)."""
+    """Run the configured back-end on a Recording (no files written); a map beyond ``grid.max_cells`` is
+    refused first (``check_map_extent``)."""
+    check_map_extent(rec, config)
     backend = get_backend(config.backend)
     t0 = time.perf_counter()
     result = backend(rec, config, progress)

@@ -143,15 +143,19 @@ def test_corrupt_file(tmp_path, small_recording):
 def test_non_monotonic_odometry(tmp_path):
     p = tmp_path / "r.mcap"
     _write_raw(p, odom_stamps=(0.0, 0.2, 0.1))
-    with pytest.raises(RecordingError, match=r"/odom message 2: non-monotonic"):
+    # One of three samples behind an earlier stamp is too many to reorder (formats.order_odometry).
+    with pytest.raises(RecordingError, match=r"/odom message 2: odometry time 0\.100000 goes backwards"):
         read_recording(p)
 
 
 def test_duplicate_odometry_stamp(tmp_path):
+    # The rule shared by every reader (formats.order_odometry): the first sample of a stamp is kept, the
+    # repeat is counted.
     p = tmp_path / "r.mcap"
     _write_raw(p, odom_stamps=(0.0, 0.1, 0.1))
-    with pytest.raises(RecordingError, match=r"/odom message 2: duplicate"):
-        read_recording(p)
+    rec = read_recording(p)
+    assert list(rec.odom_t) == [0.0, 0.1]
+    assert rec.rejected.get("odom_repeated_record", 0) + rec.rejected.get("odom_repeated_stamp", 0) == 1
 
 
 def test_negative_range(tmp_path):

@@ -98,14 +98,22 @@ def test_ring_yaml_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("text, words", [
-    ("sensors: []", "non-empty"),
+    ("sensors: []", "at least 1 item"),
     ("name: x", "needs a 'sensors' list"),
-    ("sensors: [{x_m: 0}]", "lacks"),
+    ("sensors: [{x_m: 0}]", r"sensors\[0\]\.y_m: is required"),
     ("sensors: [{x_m: 0, y_m: 0, yaw_rad: 0, beam_half_angle_rad: 0.2, min_range_m: 0.1, max_range_m: 2, colour: 1}]",
-     "unknown keys"),
+     r"sensors\[0\]\.colour: unknown key"),
     ("sensors: [{x_m: 0, y_m: 0, yaw_rad: 0, beam_half_angle_rad: 2.0, min_range_m: 0.1, max_range_m: 2}]",
      "beam_half_angle_rad"),
-    ("sensors: [", "not valid YAML"),
+    ("sensors: [", "not valid YAML: line 1, column 11"),
+    ("sensors: [{x_m: 0, y_m: 0, yaw_rad: 0, beam_half_angle_rad: 0.2, min_range_m: 0.1, max_range_m: 2, "
+     "radiation_type: .inf}]", r"radiation_type: Input should be a valid integer \(got inf\)"),
+    ("sensors: [{x_m: 0, y_m: 0, yaw_rad: 0, beam_half_angle_rad: 0.2, min_range_m: 0.1, max_range_m: 2, "
+     "radiation_type: 1e999}]", r"radiation_type: Input should be a valid integer \(got '1e999'\)"),
+    ("sensors: [{x_m: true, y_m: 0, yaw_rad: 0, beam_half_angle_rad: 0.2, min_range_m: 0.1, max_range_m: 2}]",
+     r"x_m: Input should be a valid number \(got True\)"),
+    ("sensors: [{x_m: 0, y_m: 0, yaw_rad: 0, beam_half_angle_rad: 0.2, min_range_m: 3, max_range_m: 2}]",
+     r"min_range_m = 3.0 must be < max_range_m = 2.0"),
 ])
 def test_bad_ring_files(tmp_path, text, words):
     p = tmp_path / "bad.yaml"

@@ -3,19 +3,22 @@ from __future__ import annotations
 
 from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field
+import math
+
+from pydantic import Field
+
+from sonarslam.gridmap.config import StrictModel
 
 
-class ThesisConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class ThesisConfig(StrictModel):
     # A short-term map matures after this many valid readings (a count, not a time): readings with an
     # echo that pass every filter of pipeline.readings (no-echo readings used as free space do not count).
     maturity_readings: int = Field(45, ge=1)
     # Pose generator: +-search_xy_cells at 1 cell steps in x and y, +-search_yaw_rad at step_yaw_rad
     # in heading: 3 x 3 x 7 = 63 candidates with the defaults.
-    search_xy_cells: int = Field(1, ge=0)
-    search_yaw_rad: float = Field(0.05235987755982988, ge=0.0)   # 3 deg
-    step_yaw_rad: float = Field(0.017453292519943295, gt=0.0)    # 1 deg
+    search_xy_cells: int = Field(1, ge=0, le=1000)
+    search_yaw_rad: float = Field(0.05235987755982988, ge=0.0, le=math.pi)   # 3 deg
+    step_yaw_rad: float = Field(0.017453292519943295, gt=0.0, le=math.pi)    # 1 deg
     # Score of a candidate over the cells known in both maps (eq. 18 is the sum of |P_LTM - P_STM|):
     # "mean" divides by the number of shared cells, "sum" is eq. 18 as written. The plain sum rewards a
     # candidate that shares fewer cells (fewer terms), e.g. one that pushes the STM off the known map.

@@ -28,21 +28,24 @@ import numpy as np
 from .. import board_packet
 from ..recording import Ring
 from ..rings import ring_from_name
-from . import FormatError, check_times, is_number, make_recording
+from . import FormatError, is_number, make_recording, order_odometry
 
 OPTIONS = {"odometry": None, "packet_period_s": 0.248, "start_time_s": None}
 SUFFIXES = (".sonarcap",)
 ODOM_HEADER = ["t_s", "x_m", "y_m", "yaw_rad"]
 
 
-def read_odometry_csv(path: Path) -> np.ndarray:
-    """(N, 4) rows t, x, y, yaw of an odometry CSV; errors name the line and the rule."""
+def read_odometry_csv(path: Path, rejected: Optional[dict[str, int]] = None) -> np.ndarray:
+    """(N, 4) rows t, x, y, yaw of an odometry CSV, in order (``order_odometry``, counted in ``rejected``);
+    errors name the line and the rule."""
     if not path.exists():
         raise FormatError(f"{path}: odometry CSV does not exist (give --reader-option odometry=PATH)")
-    lines = path.read_text().splitlines()
+    from . import decoding
+    with decoding(path):
+        lines = path.read_text().splitlines()
     if not lines or [c.strip() for c in lines[0].split(",")] != ODOM_HEADER:
         raise FormatError(f"line 1 of {path.name}: the header must be {','.join(ODOM_HEADER)}")
-    rows = []
+    rows, where = [], []
     for n, line in enumerate(lines[1:], 2):
         if not line.strip():
             continue
@@ -53,14 +56,15 @@ def read_odometry_csv(path: Path) -> np.ndarray:
         if bad is not None:
             raise FormatError(f"line {n} of {path.name}: {bad!r} is not a number")
         rows.append([float(x) for x in f])
+        where.append(f"line {n} of {path.name}")
     if len(rows) < 2:
         raise FormatError(f"{path.name}: needs at least two odometry rows")
     a = np.array(rows)
     if not np.all(np.isfinite(a)):
         k = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
         raise FormatError(f"{path.name}: odometry row {k + 1} is not finite")
-    check_times(path, "odometry", a[:, 0], [f"line {k + 2} of {path.name}" for k in range(len(a))])
-    return a
+    t, pose, _ = order_odometry(path, a[:, 0], a[:, 1:4], rejected if rejected is not None else {}, where)
+    return np.c_[t, pose]
 
 
 def packet_slots(packets: list, form_counts: dict[str, int]) -> np.ndarray:
@@ -85,7 +89,8 @@ def read(path: Path | str, ring: Optional[Ring] = None, **options: Any):
         raise FormatError(f"board-capture option packet_period_s must be positive, got {o['packet_period_s']}")
     ring = ring or ring_from_name("thesis-ez0-5")
     odom_path = Path(o["odometry"]) if o["odometry"] else path.with_suffix(".odom.csv")
-    odom = read_odometry_csv(odom_path)
+    odom_rejected: dict[str, int] = {}
+    odom = read_odometry_csv(odom_path, odom_rejected)
     try:
         res = board_packet.read_capture(path, value_count=len(ring))
     except board_packet.BoardPacketError as e:
@@ -107,6 +112,7 @@ def read(path: Path | str, ring: Optional[Ring] = None, **options: Any):
     range_t = np.repeat(t_pkt, n_s)
     range_sensor = np.tile(np.arange(n_s), len(t_pkt))
     rejected = {f"packet_{k}": v for k, v in res.errors.items() if v}
+    rejected.update(odom_rejected)
     if res.lost:
         rejected["packet_lost_by_sequence"] = int(res.lost)
     meta = {"format": "board-capture", "odometry_file": str(odom_path), "packet_forms": forms,

@@ -45,7 +45,7 @@ from ..recording import Recording, Ring, Sensor, between, wrap_angle
 from ..rings import ring_from_name
 from ..virtual_ring import laser_to_readings
 from . import (FormatError, check_times, drop_repeated_odometry, is_number, make_recording,
-               read_text_lines)
+               order_odometry, read_text_lines)
 
 KNOWN = ("ODOM", "FLASER", "RLASER", "ROBOTLASER1", "SONAR", "TRUEPOS", "PARAM")
 OPTIONS = {"flaser_angles": "auto", "laser_offset_m": None, "laser_max_range_m": 80.0,
@@ -268,7 +268,7 @@ def read(path: Path | str, ring: Optional[Ring] = None, **options) -> Recording:
                                 f"or broken; read with time_source=line_order", rep["odom_repeated_stamp"], len(oa))
     for k, v in rep.items():
         rejected[k] += v
-    check_times(path, "ODOM", ot, [w for w, k in zip(where, kept) if k])
+    ot, op, _ = order_odometry(path, ot, op, rejected, [w for w, k in zip(where, kept) if k], what="ODOM")
     op[:, 2] = wrap_angle(op[:, 2])
 
     truth_t = truth_pose = None

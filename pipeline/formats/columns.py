@@ -41,7 +41,7 @@ import yaml
 
 from ..recording import Recording, Ring, wrap_angle
 from ..rings import load_ring, ring_from_dict
-from . import (FormatError, check_times, drop_repeated_odometry, is_number, make_recording,
+from . import (FormatError, check_times, is_number, make_recording, order_odometry,
                read_text_lines)
 
 LENGTH = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
@@ -117,10 +117,8 @@ def preset(name: str) -> dict[str, Any]:
 
 
 def load_description(path: Path) -> dict[str, Any]:
-    try:
-        d = yaml.safe_load(Path(path).read_text())
-    except yaml.YAMLError as e:
-        raise FormatError(f"{Path(path).name}: column description is not valid YAML: {e}") from None
+    from ..yaml_file import load_yaml_file
+    d = load_yaml_file(path, "column description", FormatError)
     if not isinstance(d, dict):
         raise FormatError(f"{Path(path).name}: a column description must be a mapping")
     return d
@@ -266,8 +264,7 @@ def read(path: Path | str, ring: Optional[Ring] = None, description: Any = None,
     else:
         raise FormatError("column description: odometry needs 'pose' or 'increments'")
     pose = np.c_[x, y, wrap_angle(yaw)]
-    ot2, pose2, kept = drop_repeated_odometry(ot, pose, rejected)
-    check_times(otab.path, "odometry", ot2, [otab.where(k) for k in np.flatnonzero(kept)])
+    ot2, pose2, _ = order_odometry(otab.path, ot, pose, rejected, [otab.where(k) for k in range(len(ot))])
 
     rd = desc["ranges"]
     rtab = table(rd)

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..recording import Recording, Ring, wrap_angle
 from ..rings import ring_from_name
-from . import FormatError, check_times, drop_repeated_odometry, make_recording
+from . import FormatError, make_recording, order_odometry
 
 CYCLE_S = 0.05
 
@@ -66,8 +66,8 @@ def read(path: Path | str, ring: Optional[Ring] = None, cycle_s: float = CYCLE_S
         raise FormatError(f"{path.name}: saved_pose row {k + 1} = {p[k]} is not finite")
     pose = np.c_[p[:, 0] / 1000.0, p[:, 1] / 1000.0, wrap_angle(np.radians(p[:, 2]))]
     rejected: dict[str, int] = defaultdict(int)
-    ot, op, kept = drop_repeated_odometry(t, pose, rejected)
-    check_times(path, "saved_time", ot, [f"{path.name}: saved_time row {k + 1}" for k in np.flatnonzero(kept)])
+    ot, op, _ = order_odometry(path, t, pose, rejected, [f"{path.name}: saved_time row {k + 1}" for k in range(len(t))],
+                               what="saved_time")
     if ring is None:
         ring = ring_from_name("pioneer-front8")
         meta["ring_from"] = "pioneer-front8 (the thesis listing's geometry)"

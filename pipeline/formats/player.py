@@ -28,7 +28,7 @@ from typing import Any, Optional
 import numpy as np
 
 from ..recording import Recording, Ring, Sensor, wrap_angle
-from . import (FormatError, check_times, drop_repeated_odometry, is_number, make_recording,
+from . import (FormatError, check_times, is_number, make_recording, order_odometry,
                read_text_lines)
 
 HEADER_RE = re.compile(r"^\d+(\.\d+)?\s+\d+\s+\d+\s+[a-z][a-z0-9_]*\s+\d+\s+\d+\s+\d+")
@@ -154,8 +154,7 @@ def read(path: Path | str, ring: Optional[Ring] = None, device: Optional[str] = 
         raise FormatError(f"{path.name}: {device} has {n} ranges but ring {ring.name!r} has {len(ring)} sensors")
     rejected: dict[str, int] = defaultdict(int)
     oa = np.array(odom)
-    ot, op, kept = drop_repeated_odometry(oa[:, 0], oa[:, 1:], rejected)
-    check_times(path, "position2d", ot, [w for w, k in zip(odom_where, kept) if k])
+    ot, op, _ = order_odometry(path, oa[:, 0], oa[:, 1:], rejected, odom_where, what="position2d")
     op[:, 2] = wrap_angle(op[:, 2])
     t = np.array([x[0] for x in rows])
     check_times(path, device, t, [x[2] for x in rows], strict=False)

@@ -39,7 +39,7 @@ import numpy as np
 from ..recording import Ring, Sensor, compose, wrap_angle
 from ..rings import ring_from_name
 from ..virtual_ring import laser_to_readings
-from . import FormatError, check_times, drop_repeated_odometry, make_recording
+from . import FormatError, check_times, make_recording, order_odometry
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 RAWDATA_TYPE = "infrastructure/msg/RawData"
@@ -344,6 +344,7 @@ def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
     static = _StaticTf()
     odom: list[tuple[float, float, float, float]] = []
     odom_where: list[str] = []
+    odom_seq: list = []                              # ROS 1 header.seq (None in ROS 2)
     tf_pairs: dict[tuple[str, str], list] = defaultdict(list)
     ranges: dict[str, list] = defaultdict(list)     # topic -> [(t, r, k)]
     range_info: dict[str, tuple] = {}
@@ -361,6 +362,7 @@ def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
         elif odom_kind == "topic" and topic == odom_topic:
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
             odom.append((_stamp(msg), p.x, p.y, _yaw(q)))
+            odom_seq.append(getattr(msg.header, "seq", None))
             odom_where.append(f"{path.name}: topic {topic} message {k}")
         elif odom_kind == "tf" and topic == odom_topic:
             for j, tf in enumerate(msg.transforms):
@@ -438,11 +440,8 @@ def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
     if not odom:
         raise FormatError(f"{path.name}: no odometry messages on {odom_topic}")
     oa = np.array(odom, dtype=float)
-    # Some loggers write odometry stamps out of arrival order; the stamps are the truth, so a stamp going
-    # backwards is an error that names the message rather than something we silently re-sort.
-    ot, op, kept = drop_repeated_odometry(oa[:, 0], oa[:, 1:], rejected)
-    where = [w for w, k in zip(odom_where, kept) if k]
-    check_times(path, "odometry", ot, where)
+    seq = odom_seq if odom_seq and len(odom_seq) == len(oa) and None not in odom_seq else None
+    ot, op, _ = order_odometry(path, oa[:, 0], oa[:, 1:], rejected, odom_where, seq=seq)
 
     # --- ranges -----------------------------------------------------------------------------------
     if plan["source"] == "range":
