@@ -388,9 +388,6 @@ def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
             rr = np.asarray(msg.ranges, dtype=float)
             if scan_meta is None:
                 scan_meta = (_frame(msg.header.frame_id), float(msg.range_min), float(msg.range_max), len(rr))
-            if len(rr) != scan_meta[3]:
-                raise FormatError(f"{path.name}: topic {topic} message {k} has {len(rr)} beams, the first scan "
-                                  f"had {scan_meta[3]}: scans of varying size are not supported")
             scan_t.append(_stamp(msg))
             scan_r.append(rr)
             scan_a.append((float(msg.angle_min), float(msg.angle_increment)))
@@ -473,22 +470,29 @@ def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
                                  f"give --ring to choose another")
         st = np.array(scan_t)
         check_times(path, "scan", st, [f"{path.name}: topic {plan['scan_topic']} message {k}" for k in range(len(st))])
-        sa = np.array(scan_a)
-        beams = np.arange(scan_meta[3])
-        if np.all(sa == sa[0]):
-            angles = sa[0, 0] + beams * sa[0, 1]
-        else:
-            angles = sa[:, :1] + beams[None, :] * sa[:, 1:]
+        scans, angles, fovs = _scan_arrays(scan_r, scan_a)
         lp = static.pose_in(scan_meta[0], base)
         if lp is None:
             lp = np.zeros(3)
             meta["laser_pose_note"] = (f"no transform {base} -> {scan_meta[0]}: laser assumed at {base}")
-        rt, rs, rm, rej, notes = laser_to_readings(st, np.vstack(scan_r), angles, lp, ring,
+        rt, rs, rm, rej, notes = laser_to_readings(st, scans, angles, lp, ring,
                                                    laser_range_min_m=scan_meta[1], laser_range_max_m=scan_meta[2])
         for kk, v in rej.items():
             rejected[kk] += v
+        if fovs is not None:
+            # Scans of different fields of view: a cone that one scan does not cover has no reading at
+            # that scan (not a no-echo one); it is refused and counted as for a cone no scan covers.
+            keep = _covered_by_own_scan(st, rt, rs, fovs, lp, ring)
+            if (~keep).any():
+                rejected["outside_laser_fov"] += int((~keep).sum())
+            rt, rs, rm = rt[keep], rs[keep], rm[keep]
+            n_beams = [len(r) for r in scan_r]
+            meta["laser_scan_note"] = (f"scans vary from message to message: {min(n_beams)}..{max(n_beams)} beams, "
+                                       f"{len(set(map(tuple, fovs)))} distinct fields of view; each scan's own "
+                                       f"angle_min and angle_increment are used")
         meta.update(notes)
-        meta.update({"scan_topic": plan["scan_topic"], "laser_scans": len(st), "laser_beams": scan_meta[3],
+        beams_meta = scan_meta[3] if fovs is None else [min(len(r) for r in scan_r), max(len(r) for r in scan_r)]
+        meta.update({"scan_topic": plan["scan_topic"], "laser_scans": len(st), "laser_beams": beams_meta,
                      "laser_range_min_m": scan_meta[1], "laser_range_max_m": scan_meta[2],
                      "laser_angles": "from the LaserScan messages (angle_min + i * angle_increment)"})
     else:
@@ -512,6 +516,41 @@ def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
         meta["ranges_from"] = f"{opts.crazyflie_ranger_topic} raw[0..3] = right, front, left, back [m]"
     meta["units_converted_from"] = "none (ROS messages are SI)"
     return make_recording(path, ot, op, rt, rs, rm, ring, meta, dict(rejected))
+
+
+def _scan_arrays(scan_r: list, scan_a: list) -> tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
+    """(ranges (N, B), beam angles (B,) or (N, B), per-scan fields of view (N, 2) or None) of a scan topic.
+
+    Each LaserScan carries its own beam count, angle_min and angle_increment; scans with fewer beams are
+    padded with NaN ranges at NaN angles, which ``virtual_ring`` never reads as a return or a failed beam.
+    ``fovs`` is None when every scan has the same beams and angles.
+    """
+    n_beams = np.array([len(r) for r in scan_r])
+    sa = np.array(scan_a, dtype=float).reshape(-1, 2)
+    if np.all(n_beams == n_beams[0]) and np.all(sa == sa[0]):
+        return np.vstack(scan_r).reshape(len(scan_r), -1), sa[0, 0] + np.arange(n_beams[0]) * sa[0, 1], None
+    b = int(n_beams.max())
+    ranges = np.full((len(scan_r), b), np.nan)
+    angles = np.full((len(scan_r), b), np.nan)
+    for k, r in enumerate(scan_r):
+        ranges[k, :len(r)] = r
+        angles[k, :len(r)] = sa[k, 0] + np.arange(len(r)) * sa[k, 1]
+    last = sa[:, 0] + np.maximum(n_beams - 1, 0) * sa[:, 1]
+    fovs = np.c_[np.minimum(sa[:, 0], last), np.maximum(sa[:, 0], last)]
+    return ranges, angles, fovs
+
+
+def _covered_by_own_scan(scan_t: np.ndarray, rt: np.ndarray, rs: np.ndarray, fovs: np.ndarray,
+                         laser_pose: np.ndarray, ring: Ring) -> np.ndarray:
+    """Mask of readings whose sensor's cone is (partly) inside the field of view of its own scan."""
+    from ..virtual_ring import cone_coverage
+    k = np.searchsorted(scan_t, rt)
+    keep = np.ones(len(rt), dtype=bool)
+    for fov in np.unique(fovs, axis=0):
+        cov = cone_coverage(ring, laser_pose, float(fov[0]), float(fov[1]))
+        mine = np.all(fovs[k] == fov, axis=1)
+        keep[mine] = cov[rs[mine]] > 0.0
+    return keep
 
 
 def _ring_from_tf(path: Path, rtopics, range_info, static: _StaticTf, base: str) -> Ring:
