@@ -55,13 +55,18 @@ def _contents(path: Path, fmt: str) -> dict[str, Any]:
             if fmt == "carmen":
                 counts[w[0]] += 1
             elif fmt == "player" and len(w) >= 7:
-                counts[f"{w[3]}:{w[4]} {int(w[5])}:{int(w[6])}"] += 1
+                kind = f"{int(w[5])}:{int(w[6])}" if w[5].isdigit() and w[6].isdigit() else "?"
+                counts[f"{w[3]}:{w[4]} {kind}"] += 1
             else:
                 counts["rows"] += 1
         return {"kind": "text records", "records": dict(counts)}
     if fmt == "matlab":
         import scipy.io
+        from .formats.matlab import check_mat5_structure
         try:
+            data = path.read_bytes()
+            if len(data) >= 128 and data[126:128] in (b"IM", b"MI"):
+                check_mat5_structure(path, data)      # scipy must not see a damaged tag (SIGSEGV)
             return {"kind": "matlab variables",
                     "variables": {k: list(np.shape(v)) for k, v in scipy.io.loadmat(path).items()
                                   if not k.startswith("__")}}

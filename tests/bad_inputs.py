@@ -123,3 +123,20 @@ def ring_with_inf(tmp: Path, value: str = ".inf") -> Path:
     p = tmp / "ring.yaml"
     p.write_text(text)
     return p
+
+
+def mat_with_type0_element(tmp: Path) -> Path:
+    """Found by fuzz/run.py matlab: the thesis workspace (written by formats.matlab.write) whose saved_pose
+    values element has data type 0. scipy.io.loadmat 1.17 crashed the interpreter on it (SIGSEGV)."""
+    from sonarslam.pipeline.formats import matlab
+    from sonarslam.pipeline.recording import Recording
+    m = small_sonar_recording(6)
+    rec = Recording(m.odom_t, m.odom_pose, np.repeat(m.odom_t, 5), np.tile(np.arange(5), 6),
+                    np.full(30, 1.5), m.ring)
+    p = tmp / "type0.mat"
+    matlab.write(rec, p)
+    data = bytearray(p.read_bytes())
+    name = data.index(b"saved_pose")          # the name element's data; its 10 bytes are padded to 16
+    struct.pack_into("<I", data, name + 16, 0)
+    p.write_bytes(bytes(data))
+    return p

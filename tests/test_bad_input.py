@@ -31,6 +31,8 @@ SIGNATURES = [
     (B.corrupt_zstd_mcap, ["zstd.mcap", "ZstdError"]),
     (B.short_mcap, ["short.mcap", "truncated or corrupt"]),
     (B.forged_length_mcap, ["forged.mcap", "needs 4611686018427387904 bytes but only"]),
+    # Found by the fuzz harness: a segfault inside scipy.io.loadmat, now refused before scipy reads it.
+    (B.mat_with_type0_element, ["type0.mat", "unknown MAT data type 0"]),
 ]
 
 

@@ -70,5 +70,5 @@ def test_missing_variable_and_truncated_file(tmp_path):
     _workspace(p, np.ones((200, 8)), np.zeros((200, 3)))
     data = p.read_bytes()
     p.write_bytes(data[: len(data) // 2])
-    with pytest.raises(FormatError, match=r"a\.mat: not a readable Matlab \.mat file .*truncated or corrupt"):
+    with pytest.raises(FormatError, match=r"a\.mat: byte \d+: a MAT element claims \d+ bytes, \d+ are left"):
         matlab.read(p)

@@ -14,6 +14,8 @@ setting (``sonar_model.model_max_range_m``), not a reader rule, so such readings
 """
 from __future__ import annotations
 
+import struct
+import zlib
 from collections import defaultdict
 from pathlib import Path
 from typing import Optional
@@ -26,10 +28,71 @@ from . import FormatError, make_recording, order_odometry
 
 CYCLE_S = 0.05
 
+# MAT v5 data types (the MAT-File Format reference, table 1-1); anything else in a tag is damage.
+_MI_TYPES = {1: 1, 2: 1, 3: 2, 4: 2, 5: 4, 6: 4, 7: 4, 9: 8, 12: 8, 13: 8, 14: 0, 15: 0, 16: 1, 17: 2, 18: 4}
+_MI_MATRIX, _MI_COMPRESSED = 14, 15
+_MAX_INFLATE = 1 << 30          # a compressed variable may not inflate beyond 1 GiB
+
+
+def check_mat5_structure(path: Path, data: bytes) -> None:
+    """Walk the data elements of a MAT v5 file and refuse one scipy must not see.
+
+    scipy.io.loadmat (1.17) dereferences what a tag claims: a data element of type 0 inside a matrix
+    crashed the interpreter (SIGSEGV, found by fuzz/run.py matlab). Every tag here must carry a known type
+    and a size inside its parent; matrices are walked recursively, compressed elements are inflated
+    (bounded) and walked too. Raises FormatError naming the byte offset.
+    """
+    if len(data) < 128:
+        raise FormatError(f"{path.name}: a MAT v5 file has a 128-byte header, the file has {len(data)} bytes")
+    endian = {b"IM": "<", b"MI": ">"}.get(data[126:128])
+    if endian is None:
+        raise FormatError(f"{path.name}: bytes 126-127 of a MAT v5 header must be 'IM' or 'MI'")
+
+    def walk(buf: bytes, start: int, end: int, base: int, depth: int) -> None:
+        if depth > 32:
+            raise FormatError(f"{path.name}: byte {base + start}: MAT elements nested more than 32 deep")
+        o = start
+        while o < end:
+            if end - o < 8:
+                raise FormatError(f"{path.name}: byte {base + o}: a MAT data element tag is cut short")
+            typ, n = struct.unpack_from(endian + "II", buf, o)
+            if typ >> 16:                                    # small element: type and size in 4 bytes
+                typ, n = typ & 0xFFFF, typ >> 16
+                if n > 4 or typ not in _MI_TYPES or typ in (_MI_MATRIX, _MI_COMPRESSED):
+                    raise FormatError(f"{path.name}: byte {base + o}: bad small MAT element (type {typ}, {n} bytes)")
+                o += 8
+                continue
+            if typ not in _MI_TYPES:
+                raise FormatError(f"{path.name}: byte {base + o}: unknown MAT data type {typ}")
+            if n > end - o - 8:
+                raise FormatError(f"{path.name}: byte {base + o}: a MAT element claims {n} bytes, "
+                                  f"{end - o - 8} are left")
+            if _MI_TYPES[typ] and n % _MI_TYPES[typ]:
+                raise FormatError(f"{path.name}: byte {base + o}: {n} bytes is not a whole number of type-{typ} values")
+            if typ == _MI_MATRIX:
+                walk(buf, o + 8, o + 8 + n, base, depth + 1)
+            elif typ == _MI_COMPRESSED:
+                d = zlib.decompressobj()
+                try:
+                    inner = d.decompress(buf[o + 8:o + 8 + n], _MAX_INFLATE)
+                except zlib.error as e:
+                    raise FormatError(f"{path.name}: byte {base + o}: compressed MAT element is corrupt ({e})") from None
+                if d.unconsumed_tail:
+                    raise FormatError(f"{path.name}: byte {base + o}: compressed MAT element inflates beyond "
+                                      f"{_MAX_INFLATE} bytes")
+                walk(inner, 0, len(inner), base + o + 8, depth + 1)
+            # Elements are padded to 8 bytes (compressed ones are not); padding may end at the parent's end.
+            o = min(o + 8 + n + (0 if typ == _MI_COMPRESSED else -n % 8), end) if o + 8 + n <= end else end
+
+    walk(data, 128, len(data), 0, 0)
+
 
 def read(path: Path | str, ring: Optional[Ring] = None, cycle_s: float = CYCLE_S) -> Recording:
     import scipy.io
     path = Path(path)
+    data = path.read_bytes()
+    if len(data) >= 128 and data[126:128] in (b"IM", b"MI"):
+        check_mat5_structure(path, data)
     try:
         m = scipy.io.loadmat(path)
     except NotImplementedError:
