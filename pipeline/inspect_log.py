@@ -61,15 +61,16 @@ def _contents(path: Path, fmt: str) -> dict[str, Any]:
                 counts["rows"] += 1
         return {"kind": "text records", "records": dict(counts)}
     if fmt == "matlab":
-        import scipy.io
-        from .formats.matlab import check_mat5_structure
+        from .formats.matlab import mat5_variables
         try:
             data = path.read_bytes()
             if len(data) >= 128 and data[126:128] in (b"IM", b"MI"):
-                check_mat5_structure(path, data)      # scipy must not see a damaged tag (SIGSEGV)
+                # Our own walk of the tags (scipy must not see a damaged one: SIGSEGV).
+                return {"kind": "matlab variables",
+                        "variables": {k: v["dims"] for k, v in mat5_variables(path, data).items()}}
+            import scipy.io
             return {"kind": "matlab variables",
-                    "variables": {k: list(np.shape(v)) for k, v in scipy.io.loadmat(path).items()
-                                  if not k.startswith("__")}}
+                    "variables": {k: list(shape) for k, shape, _ in scipy.io.whosmat(path)}}
         except Exception as e:  # noqa: BLE001
             return {"kind": "matlab variables", "error": str(e)}
     return {"kind": "unknown"}

@@ -20,7 +20,6 @@ import lzma
 import os
 import struct
 import sys
-import traceback
 import zlib
 from pathlib import Path
 from typing import Any, Iterator, Optional
@@ -52,16 +51,18 @@ DECODE_ERRORS = _third_party_decode_errors()
 # type): a decoding failure when the innermost frame is outside sonarslam, a bug of ours otherwise.
 _FOREIGN_ERRORS = (IndexError, KeyError, TypeError, AttributeError, AssertionError, ValueError,
                    NotImplementedError, OSError, SystemError)
-_OWN_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _raised_outside_sonarslam(e: BaseException) -> bool:
-    tb = traceback.extract_tb(e.__traceback__)
-    if not tb:
+    """True if the innermost frame of ``e``'s traceback is in a third-party module (not sonarslam, and not
+    numpy: numpy raising on our own call, np.array of ragged rows say, is ours to fix)."""
+    tb = e.__traceback__
+    if tb is None:
         return False
-    f = os.path.abspath(tb[-1].filename)
-    # numpy raising on our own call (np.array of ragged rows...) is ours to fix, not a decoding failure.
-    return not f.startswith(_OWN_DIR) and "numpy" not in f.split(os.sep)
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    module = str(tb.tb_frame.f_globals.get("__name__", ""))
+    return not module.startswith(("sonarslam.", "numpy.", "__main__")) and module not in ("sonarslam", "numpy")
 
 
 @contextlib.contextmanager

@@ -14,6 +14,7 @@ setting (``sonar_model.model_max_range_m``), not a reader rule, so such readings
 """
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from collections import defaultdict
@@ -28,78 +29,148 @@ from . import FormatError, make_recording, order_odometry
 
 CYCLE_S = 0.05
 
-# MAT v5 data types (the MAT-File Format reference, table 1-1); anything else in a tag is damage.
-_MI_TYPES = {1: 1, 2: 1, 3: 2, 4: 2, 5: 4, 6: 4, 7: 4, 9: 8, 12: 8, 13: 8, 14: 0, 15: 0, 16: 1, 17: 2, 18: 4}
-_MI_MATRIX, _MI_COMPRESSED = 14, 15
+# MAT v5 data types (MAT-File Format reference, table 1-1) and their sizes; 14 = miMATRIX, 15 = miCOMPRESSED.
+_MI_SIZE = {1: 1, 2: 1, 3: 2, 4: 2, 5: 4, 6: 4, 7: 4, 9: 8, 12: 8, 13: 8, 16: 1, 17: 2, 18: 4}
+_MI_MATRIX, _MI_COMPRESSED, _MI_INT8, _MI_INT32, _MI_UINT32 = 14, 15, 1, 5, 6
+_MX_CLASSES = {1: "cell", 2: "struct", 3: "object", 4: "char", 5: "sparse", 6: "double", 7: "single",
+               8: "int8", 9: "uint8", 10: "int16", 11: "uint16", 12: "int32", 13: "uint32", 14: "int64",
+               15: "uint64"}
+_NUMERIC = set(range(6, 16))
 _MAX_INFLATE = 1 << 30          # a compressed variable may not inflate beyond 1 GiB
 
 
-def check_mat5_structure(path: Path, data: bytes) -> None:
-    """Walk the data elements of a MAT v5 file and refuse one scipy must not see.
+def mat5_variables(path: Path, data: bytes) -> dict[str, dict]:
+    """The variables of a MAT v5 file, ``{name: {"class", "dims", "checked"}}``, read by our own walk of
+    its tags, so that scipy only ever sees variables whose every size has been checked.
 
-    scipy.io.loadmat (1.17) dereferences what a tag claims: a data element of type 0 inside a matrix
-    crashed the interpreter (SIGSEGV, found by fuzz/run.py matlab). Every tag here must carry a known type
-    and a size inside its parent; matrices are walked recursively, compressed elements are inflated
-    (bounded) and walked too. Raises FormatError naming the byte offset.
+    scipy.io.loadmat (1.17) trusts what a tag claims: a data element of type 0 and a sparse class over
+    dense data both crashed the interpreter (SIGSEGV, found by fuzz/run.py matlab). Here every tag must
+    carry a known type and a size inside its parent; a variable's array flags, dimensions and name are
+    checked, and for numeric and char variables (``checked``) the real (and imaginary) part must hold
+    exactly prod(dims) values. Compressed variables are inflated (at most 1 GiB). FormatError names the
+    byte offset and the rule.
     """
+    where = path.name
     if len(data) < 128:
-        raise FormatError(f"{path.name}: a MAT v5 file has a 128-byte header, the file has {len(data)} bytes")
-    endian = {b"IM": "<", b"MI": ">"}.get(data[126:128])
-    if endian is None:
-        raise FormatError(f"{path.name}: bytes 126-127 of a MAT v5 header must be 'IM' or 'MI'")
+        raise FormatError(f"{where}: a MAT v5 file has a 128-byte header, the file has {len(data)} bytes")
+    e = {b"IM": "<", b"MI": ">"}.get(data[126:128])
+    if e is None:
+        raise FormatError(f"{where}: bytes 126-127 of a MAT v5 header must be 'IM' or 'MI'")
 
-    def walk(buf: bytes, start: int, end: int, base: int, depth: int) -> None:
-        if depth > 32:
-            raise FormatError(f"{path.name}: byte {base + start}: MAT elements nested more than 32 deep")
-        o = start
-        while o < end:
-            if end - o < 8:
-                raise FormatError(f"{path.name}: byte {base + o}: a MAT data element tag is cut short")
-            typ, n = struct.unpack_from(endian + "II", buf, o)
-            if typ >> 16:                                    # small element: type and size in 4 bytes
-                typ, n = typ & 0xFFFF, typ >> 16
-                if n > 4 or typ not in _MI_TYPES or typ in (_MI_MATRIX, _MI_COMPRESSED):
-                    raise FormatError(f"{path.name}: byte {base + o}: bad small MAT element (type {typ}, {n} bytes)")
-                o += 8
+    def element(buf: bytes, o: int, end: int, base: int) -> tuple[int, int, int, int]:
+        """(type, payload start, payload size, next offset) of the element at o."""
+        if end - o < 8:
+            raise FormatError(f"{where}: byte {base + o}: a MAT data element tag is cut short")
+        typ, n = struct.unpack_from(e + "II", buf, o)
+        if typ >> 16:                                        # small element: type and size in 4 bytes
+            typ, n = typ & 0xFFFF, typ >> 16
+            if n > 4 or typ not in _MI_SIZE:
+                raise FormatError(f"{where}: byte {base + o}: bad small MAT element (type {typ}, {n} bytes)")
+            return typ, o + 4, n, o + 8
+        if typ not in _MI_SIZE and typ not in (_MI_MATRIX, _MI_COMPRESSED):
+            raise FormatError(f"{where}: byte {base + o}: unknown MAT data type {typ}")
+        if n > end - o - 8:
+            raise FormatError(f"{where}: byte {base + o}: a MAT element claims {n} bytes, {end - o - 8} are left")
+        if typ in _MI_SIZE and n % _MI_SIZE[typ]:
+            raise FormatError(f"{where}: byte {base + o}: {n} bytes is not a whole number of type-{typ} values")
+        pad = 0 if typ == _MI_COMPRESSED else -n % 8
+        return typ, o + 8, n, min(o + 8 + n + pad, end)
+
+    def matrix(buf: bytes, o: int, end: int, base: int) -> tuple[str, dict]:
+        at = base + o
+        typ, p, n, o = element(buf, o, end, base)
+        if typ != _MI_UINT32 or n != 8:
+            raise FormatError(f"{where}: byte {at}: a MAT variable starts with its array flags (2 uint32)")
+        flags = struct.unpack_from(e + "I", buf, p)[0]
+        cls, is_complex = flags & 0xFF, bool(flags & 0x800)
+        if cls not in _MX_CLASSES:
+            raise FormatError(f"{where}: byte {at}: unknown MAT array class {cls}")
+        typ, p, n, o = element(buf, o, end, base)
+        if typ != _MI_INT32 or n < 8:
+            raise FormatError(f"{where}: byte {at}: a MAT variable's dimensions are >= 2 int32 values")
+        dims = list(struct.unpack_from(e + f"{n // 4}i", buf, p))
+        if min(dims) < 0:
+            raise FormatError(f"{where}: byte {at}: negative MAT dimension {dims}")
+        typ, p, n, o = element(buf, o, end, base)
+        if typ != _MI_INT8:
+            raise FormatError(f"{where}: byte {at}: a MAT variable's name is int8 text")
+        name = bytes(buf[p:p + n]).decode("ascii", errors="replace")
+        checked = False
+        if cls in _NUMERIC or cls == 4:
+            count = math.prod(dims)
+            for part in ("real", "imaginary")[: 1 + is_complex]:
+                typ, p, n, o = element(buf, o, end, base)
+                if typ not in _MI_SIZE or n != count * _MI_SIZE[typ]:
+                    raise FormatError(f"{where}: byte {at}: variable {name!r} ({'x'.join(map(str, dims))}) needs "
+                                      f"{count} values in its {part} part, its data element holds "
+                                      f"{n // _MI_SIZE.get(typ, 1)} of type {typ}")
+            checked = True
+        return name, {"class": _MX_CLASSES[cls], "dims": dims, "checked": checked}
+
+    out: dict[str, dict] = {}
+    o = 128
+    while o < len(data):
+        at = o
+        typ, p, n, o = element(data, o, len(data), 0)
+        if typ == _MI_COMPRESSED:
+            d = zlib.decompressobj()
+            try:
+                inner = d.decompress(data[p:p + n], _MAX_INFLATE)
+            except zlib.error as err:
+                raise FormatError(f"{where}: byte {at}: compressed MAT variable is corrupt ({err})") from None
+            if d.unconsumed_tail:
+                raise FormatError(f"{where}: byte {at}: compressed MAT variable inflates beyond {_MAX_INFLATE} bytes")
+            t2, p2, n2, _ = element(inner, 0, len(inner), at)
+            if t2 != _MI_MATRIX:
+                raise FormatError(f"{where}: byte {at}: a compressed MAT element must hold a variable (type 14)")
+            name, info = matrix(inner, p2, p2 + n2, at)
+        elif typ == _MI_MATRIX:
+            if n == 0:
                 continue
-            if typ not in _MI_TYPES:
-                raise FormatError(f"{path.name}: byte {base + o}: unknown MAT data type {typ}")
-            if n > end - o - 8:
-                raise FormatError(f"{path.name}: byte {base + o}: a MAT element claims {n} bytes, "
-                                  f"{end - o - 8} are left")
-            if _MI_TYPES[typ] and n % _MI_TYPES[typ]:
-                raise FormatError(f"{path.name}: byte {base + o}: {n} bytes is not a whole number of type-{typ} values")
-            if typ == _MI_MATRIX:
-                walk(buf, o + 8, o + 8 + n, base, depth + 1)
-            elif typ == _MI_COMPRESSED:
-                d = zlib.decompressobj()
-                try:
-                    inner = d.decompress(buf[o + 8:o + 8 + n], _MAX_INFLATE)
-                except zlib.error as e:
-                    raise FormatError(f"{path.name}: byte {base + o}: compressed MAT element is corrupt ({e})") from None
-                if d.unconsumed_tail:
-                    raise FormatError(f"{path.name}: byte {base + o}: compressed MAT element inflates beyond "
-                                      f"{_MAX_INFLATE} bytes")
-                walk(inner, 0, len(inner), base + o + 8, depth + 1)
-            # Elements are padded to 8 bytes (compressed ones are not); padding may end at the parent's end.
-            o = min(o + 8 + n + (0 if typ == _MI_COMPRESSED else -n % 8), end) if o + 8 + n <= end else end
-
-    walk(data, 128, len(data), 0, 0)
+            name, info = matrix(data, p, p + n, 0)
+        else:
+            raise FormatError(f"{where}: byte {at}: a top-level MAT element must be a variable (type 14 or 15), "
+                              f"got type {typ}")
+        out[name] = info
+    return out
 
 
-def read(path: Path | str, ring: Optional[Ring] = None, cycle_s: float = CYCLE_S) -> Recording:
+def check_mat5_structure(path: Path, data: bytes) -> dict[str, dict]:
+    """``mat5_variables`` (kept under this name for the inspect command)."""
+    return mat5_variables(path, data)
+
+
+_WANTED = ("saved_readings", "saved_pose", "saved_time")
+
+
+def _loadmat(path: Path) -> dict:
+    """scipy.io.loadmat of the variables this reader uses, once our own walk has checked them."""
     import scipy.io
-    path = Path(path)
     data = path.read_bytes()
+    names = None
     if len(data) >= 128 and data[126:128] in (b"IM", b"MI"):
-        check_mat5_structure(path, data)
+        variables = mat5_variables(path, data)
+        for k in _WANTED:
+            if k in variables and not variables[k]["checked"]:
+                raise FormatError(f"{path.name}: variable {k} is a {variables[k]['class']} array; it must be a "
+                                  f"numeric matrix")
+        names = [k for k in _WANTED if k in variables]
+        if len(names) < 2:
+            have = sorted(variables)
+            missing = next(k for k in _WANTED[:2] if k not in variables)
+            raise FormatError(f"{path.name}: variable {missing} is missing (variables: {have})")
     try:
-        m = scipy.io.loadmat(path)
+        return scipy.io.loadmat(path, variable_names=names)
     except NotImplementedError:
         raise FormatError(f"{path.name}: a Matlab v7.3 (HDF5) file; save it with -v7 (or -v6)") from None
     except Exception as e:  # noqa: BLE001 - scipy raises ValueError/TypeError/OSError for damaged files
         raise FormatError(f"{path.name}: not a readable Matlab .mat file ({type(e).__name__}: {e}); "
                           f"truncated or corrupt") from None
+
+
+def read(path: Path | str, ring: Optional[Ring] = None, cycle_s: float = CYCLE_S) -> Recording:
+    path = Path(path)
+    m = _loadmat(path)
     for key in ("saved_readings", "saved_pose"):
         if key not in m:
             have = sorted(k for k in m if not k.startswith("__"))
