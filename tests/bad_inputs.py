@@ -140,3 +140,17 @@ def mat_with_type0_element(tmp: Path) -> Path:
     struct.pack_into("<I", data, name + 16, 0)
     p.write_bytes(bytes(data))
     return p
+
+
+def mat_with_sparse_flags(tmp: Path) -> Path:
+    """Found by fuzz/run.py matlab: saved_pose's array flags say sparse (class 5, with the complex, global
+    and logical bits) over dense data; scipy.io.loadmat 1.17 crashed the interpreter on it (SIGSEGV)."""
+    p = mat_with_type0_element(tmp)
+    data = bytearray(p.read_bytes())
+    name = data.index(b"saved_pose")
+    struct.pack_into("<I", data, name + 16, 9)                # undo the type-0 damage
+    flags = name - 8 - 16 - 8                                 # name tag, dims element (16), flags payload
+    struct.pack_into("<I", data, flags, 0xFFFFFF05)
+    p = tmp / "sparse.mat"
+    p.write_bytes(bytes(data))
+    return p

@@ -33,6 +33,7 @@ SIGNATURES = [
     (B.forged_length_mcap, ["forged.mcap", "needs 4611686018427387904 bytes but only"]),
     # Found by the fuzz harness: a segfault inside scipy.io.loadmat, now refused before scipy reads it.
     (B.mat_with_type0_element, ["type0.mat", "unknown MAT data type 0"]),
+    (B.mat_with_sparse_flags, ["sparse.mat", "variable saved_pose is a sparse array"]),
 ]
 
 
