@@ -154,3 +154,13 @@ def mat_with_sparse_flags(tmp: Path) -> Path:
     p = tmp / "sparse.mat"
     p.write_bytes(bytes(data))
     return p
+
+
+def carmen_zero_beam_laser(tmp: Path) -> Path:
+    """Found by fuzz/run.py carmen: a ROBOTLASER1 line with 0 beams reached the virtual ring (numpy
+    ValueError: zero-size array to reduction operation minimum)."""
+    p = tmp / "zero.clf"
+    p.write_text("ODOM 0 0 0 0 0 0 1.0 h 1.0\n"
+                 "ROBOTLASER1 0 -1.5 3.0 0.33 8.0 0.01 0 0 0 0 0 0 0 0 0 0 0 0 0 0 1.05 h 1.05\n"
+                 "ODOM 0.1 0 0 0 0 0 1.2 h 1.2\n")
+    return p

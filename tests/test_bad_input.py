@@ -34,6 +34,7 @@ SIGNATURES = [
     # Found by the fuzz harness: a segfault inside scipy.io.loadmat, now refused before scipy reads it.
     (B.mat_with_type0_element, ["type0.mat", "unknown MAT data type 0"]),
     (B.mat_with_sparse_flags, ["sparse.mat", "variable saved_pose is a sparse array"]),
+    (B.carmen_zero_beam_laser, ["line 2 of zero.clf", "ROBOTLASER1 has 0 beams"]),
 ]
 
 
@@ -169,3 +170,10 @@ def test_inspect_of_a_readable_file_exits_0(tmp_path):
 def test_reader_option_that_is_not_yaml(tmp_path):
     r = runner.invoke(app, ["inspect", str(B.recording_mcap(tmp_path)), "--reader-option", "k=[1"])
     _one_error_line(r, "--reader-option", "not a YAML scalar")
+
+
+def test_scan_topic_without_beams(tmp_path):
+    from builders import ros1_scan_bag
+    p = ros1_scan_bag(tmp_path / "nobeams.bag", scan_t=[10.0, 10.1], odom_t=[10.0, 10.05, 10.1], beams=[0, 0])
+    r = runner.invoke(app, ["map", str(p), "-o", str(tmp_path / "out")])
+    _one_error_line(r, "nobeams.bag", "every message on /scan has 0 beams")

@@ -55,7 +55,7 @@ def test_config_round_trip(tmp_path):
 
 @pytest.mark.parametrize("text, words", [
     ("grid: {cell_size_m: -1}", r"key grid.cell_size_m: .*greater than 0"),
-    ("grid: {cell_size: 0.05}", r"key grid.cell_size: Extra inputs"),
+    ("grid: {cell_size: 0.05}", r"key grid.cell_size: unknown key"),
     ("backend: magic", r"key backend"),
     ("[1, 2]", "top level must be a mapping"),
     ("grid: {", "not valid YAML"),

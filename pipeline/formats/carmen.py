@@ -373,6 +373,8 @@ def _laser(path, p, ring, o, rejected, meta):
         t = np.array([r[0] for r in rows])
         scans = np.vstack([r[2] for r in rows])
     check_times(path, kind, t, [r[-1] for r in rows], strict=False)
+    if n == 0:
+        raise FormatError(f"{rows[0][-1]}: {kind} has 0 beams: a laser log needs beams to map")
     rt, rs, rm, rej, notes = laser_to_readings(t, scans, angles, laser_pose, ring, lmin, lmax)
     for k, v in rej.items():
         rejected[k] += v

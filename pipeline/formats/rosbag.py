@@ -471,6 +471,8 @@ def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
         st = np.array(scan_t)
         check_times(path, "scan", st, [f"{path.name}: topic {plan['scan_topic']} message {k}" for k in range(len(st))])
         scans, angles, fovs = _scan_arrays(scan_r, scan_a)
+        if scans.shape[1] == 0:
+            raise FormatError(f"{path.name}: every message on {plan['scan_topic']} has 0 beams: nothing to map")
         lp = static.pose_in(scan_meta[0], base)
         if lp is None:
             lp = np.zeros(3)
