@@ -29,6 +29,7 @@ def test_dataset_loads_and_maps(rel):
     p = dataset_path(*rel.split("/"))
     d = inspect_log(p)
     assert "error" not in d.get("recording", {}), d
+    assert d["refused"] is None, d["refused"]          # inspect would exit 0: map takes it
     rec = load_recording(p)
     assert rec.n_readings > 0 and len(rec.odom_t) > 1
     t0 = max(rec.odom_t[0], rec.range_t[0] - 1.0)   # some logs drive a while before the first scan
