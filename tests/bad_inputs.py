@@ -164,3 +164,13 @@ def carmen_zero_beam_laser(tmp: Path) -> Path:
                  "ROBOTLASER1 0 -1.5 3.0 0.33 8.0 0.01 0 0 0 0 0 0 0 0 0 0 0 0 0 0 1.05 h 1.05\n"
                  "ODOM 0.1 0 0 0 0 0 1.2 h 1.2\n")
     return p
+
+
+def carmen_bad_param(tmp: Path) -> Path:
+    """Found by fuzz/run.py carmen: PARAM robot_frontlaser_offset that is not a number (ValueError from
+    float())."""
+    p = tmp / "param.clf"
+    beams = " ".join(["2.5"] * 180)
+    p.write_text("PARAM robot_frontlaser_offset 0.0x4\nODOM 0 0 0 0 0 0 1.0 h 1.0\n"
+                 f"FLASER 180 {beams} 0 0 0 0 0 0 1.05 h 1.05\nODOM 0.1 0 0 0 0 0 1.2 h 1.2\n")
+    return p

@@ -294,7 +294,7 @@ def _sonar(path, rows, ring, o, rejected, meta):
     for r in rows:
         if len(r[2]) != n:
             raise FormatError(f"{r[-1]}: SONAR has {len(r[2])} sonars, the first SONAR line had {n}")
-    rmax = float(o["sonar_max_range_m"])
+    rmax = _number_option(o, "sonar_max_range_m")
     if ring is None:
         cone, geom = rows[0][1], rows[0][3]
         ring = Ring("carmen-sonar", tuple(Sensor(float(x), float(y), float(wrap_angle(th)), cone / 2.0, 0.0, rmax)
@@ -310,6 +310,15 @@ def _sonar(path, rows, ring, o, rejected, meta):
     r = np.where(r >= maxes, np.nan, r)          # CARMEN writes the max range for "no echo"
     keep = ~bad.reshape(-1)
     return (np.repeat(t, n)[keep], np.tile(np.arange(n), len(t))[keep], r.reshape(-1)[keep], ring)
+
+
+def _number_option(o: dict, key: str) -> float:
+    """A numeric reader option, finite; FormatError naming it otherwise."""
+    v = o[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float, str)) or not is_number(str(v)) \
+            or not math.isfinite(float(v)):
+        raise FormatError(f"CARMEN reader option {key}={v!r}: must be a finite number")
+    return float(v)
 
 
 def _flaser_angles(n: int, mode: str) -> tuple[np.ndarray, str]:
@@ -334,7 +343,7 @@ def _laser(path, p, ring, o, rejected, meta):
         ring = ring_from_name("pioneer-front8")
         meta["ring_note"] = ("laser log mapped through the default virtual ring 'pioneer-front8'; give --ring "
                              "to choose another")
-    lmin, lmax = float(o["laser_min_range_m"]), float(o["laser_max_range_m"])
+    lmin, lmax = _number_option(o, "laser_min_range_m"), _number_option(o, "laser_max_range_m")
     if kind == "FLASER":
         rows = p["flaser"]
         n = len(rows[0][1])
@@ -344,10 +353,14 @@ def _laser(path, p, ring, o, rejected, meta):
         angles, note = _flaser_angles(n, o["flaser_angles"])
         meta["laser_angles"] = note
         if "robot_frontlaser_offset" in p["params"]:
-            off = float(p["params"]["robot_frontlaser_offset"])
+            off_text = p["params"]["robot_frontlaser_offset"]
+            off = float(off_text) if is_number(off_text) else math.nan
+            if not math.isfinite(off):
+                raise FormatError(f"{path.name}: PARAM robot_frontlaser_offset = {off_text!r} must be a finite "
+                                  f"number of metres")
             meta["laser_offset_from"] = f"PARAM robot_frontlaser_offset = {off} m"
         elif o["laser_offset_m"] is not None:
-            off = float(o["laser_offset_m"])
+            off = _number_option(o, "laser_offset_m")
             meta["laser_offset_from"] = f"option laser_offset_m = {off} m"
         else:
             off = 0.0
