@@ -174,3 +174,16 @@ def carmen_bad_param(tmp: Path) -> Path:
     p.write_text("PARAM robot_frontlaser_offset 0.0x4\nODOM 0 0 0 0 0 0 1.0 h 1.0\n"
                  f"FLASER 180 {beams} 0 0 0 0 0 0 1.05 h 1.05\nODOM 0.1 0 0 0 0 0 1.2 h 1.2\n")
     return p
+
+
+def columns_description_without_key(tmp: Path) -> Path:
+    """Found by fuzz/run.py columns: a description (written by formats.columns.write) whose long ranges
+    table lacks range_column (KeyError)."""
+    import yaml
+    from sonarslam.pipeline.formats import columns
+    columns.write(small_sonar_recording(8), tmp / "log.txt")
+    p = tmp / "log.txt.columns.yaml"
+    d = yaml.safe_load(p.read_text())
+    del d["ranges"]["range_column"]
+    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    return p

@@ -36,6 +36,7 @@ SIGNATURES = [
     (B.mat_with_sparse_flags, ["sparse.mat", "variable saved_pose is a sparse array"]),
     (B.carmen_zero_beam_laser, ["line 2 of zero.clf", "ROBOTLASER1 has 0 beams"]),
     (B.carmen_bad_param, ["param.clf", "PARAM robot_frontlaser_offset = '0.0x4' must be a finite number"]),
+    (B.columns_description_without_key, ["log.txt.columns.yaml", "lacks key 'range_column'"]),
 ]
 
 

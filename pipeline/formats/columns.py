@@ -197,8 +197,23 @@ def _times(tab: _Table, spec: dict, what: str, units: dict) -> np.ndarray:
 
 def read(path: Path | str, ring: Optional[Ring] = None, description: Any = None, **options) -> Recording:
     """Read column-mapped text. ``path`` is a data file (with ``description`` a preset name, a dict or a
-    description YAML path) or a description YAML itself (whose ``file`` keys name the data)."""
-    path = Path(path)
+    description YAML path) or a description YAML itself (whose ``file`` keys name the data).
+
+    A description is user input: a key it lacks or a value of the wrong kind (a list where a mapping is
+    needed, text where a number is) is a FormatError naming the key, not a KeyError/TypeError."""
+    try:
+        return _read(Path(path), ring, description, **options)
+    except KeyError as e:
+        raise FormatError(f"{Path(path).name}: the column description lacks key {e} (see the description "
+                          f"format in pipeline/formats/columns.py)") from None
+    except (TypeError, AttributeError, ValueError) as e:
+        if isinstance(e, FormatError) or type(e).__module__.startswith("sonarslam."):
+            raise
+        raise FormatError(f"{Path(path).name}: a value of the column description has the wrong kind "
+                          f"({type(e).__name__}: {' '.join(str(e).split())[:120]})") from None
+
+
+def _read(path: Path, ring: Optional[Ring], description: Any, **options) -> Recording:
     if options:
         raise FormatError(f"unknown column reader option(s) {sorted(options)}; known: ['description']")
     if description is None:
