@@ -39,8 +39,9 @@ for t in $targets; do
   [ $mode = smoke ] && rm -rf "$corpus"
 done
 echo
-echo "all runs so far (.fuzz/stats.tsv): target, inputs in all, seconds in all, last cov/ft"
-awk -F'\t' 'NR > 1 { n[$2] += $3; s[$2] += $7; c[$2] = $4; f[$2] = $5 }
-            END { for (t in n) printf "  %-16s %10d inputs %7d s  cov %s ft %s\n", t, n[t], s[t], c[t], f[t] }' \
-    .fuzz/stats.tsv | sort
+echo "all runs so far (.fuzz/stats.tsv): inputs and seconds summed over runs, highest cov/ft, runs that crashed"
+awk -F'\t' 'NR > 1 { n[$2] += $3; s[$2] += $7; if ($4 + 0 > c[$2]) c[$2] = $4; if ($5 + 0 > f[$2]) f[$2] = $5
+                     if ($8 == "CRASH") k[$2]++ }
+            END { for (t in n) printf "  %-16s %10d inputs %7d s  cov %5d  ft %5d  crashed runs %d\n",
+                                      t, n[t], s[t], c[t], f[t], k[t] }' .fuzz/stats.tsv | sort
 exit $status
