@@ -61,8 +61,9 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
+from sonarslam.gridmap.config import StrictModel
 from sonarslam.pipeline.backends import BACKENDS
 from sonarslam.pipeline.backends.base import ProgressFn, progress_or_null
 from sonarslam.pipeline.config import Config, ConfigError, apply_overrides
@@ -81,15 +82,16 @@ class SuiteError(ValueError):
 
 
 # --- schema --------------------------------------------------------------------------------------------
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class _Strict(StrictModel):
+    """Suite sections follow the config rules (gridmap.config.StrictModel): strict types, finite floats,
+    no unknown keys."""
 
 
 class _SimModel(_Strict):
     scenario: str
     seed: Optional[int] = Field(default=None, ge=0)
     seeds: Optional[list[int]] = Field(default=None, min_length=1)
-    duration_scale: float = 1.0
+    duration_scale: float = Field(1.0, gt=0.0)
     ring: Optional[str] = None
     overrides: dict[str, Any] = Field(default_factory=dict)
 

@@ -179,3 +179,13 @@ def test_scan_topic_without_beams(tmp_path):
     p = ros1_scan_bag(tmp_path / "nobeams.bag", scan_t=[10.0, 10.1], odom_t=[10.0, 10.05, 10.1], beams=[0, 0])
     r = runner.invoke(app, ["map", str(p), "-o", str(tmp_path / "out")])
     _one_error_line(r, "nobeams.bag", "every message on /scan has 0 beams")
+
+
+@pytest.mark.parametrize("value, words", [(".inf", "finite number"), ("true", "valid number"),
+                                          ("-1.0", "greater than 0")])
+def test_suite_values_strict(tmp_path, value, words):
+    from sonarslam.evaluation.suite import SuiteError, load_suite
+    p = tmp_path / "s.yaml"
+    p.write_text(f"backends: [odometry]\nlogs:\n  - sim: {{scenario: loop, seed: 0, duration_scale: {value}}}\n")
+    with pytest.raises(SuiteError, match=rf"key logs\[0\]\.sim\.duration_scale: .*{words}"):
+        load_suite(p)
