@@ -62,8 +62,13 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 import yaml
+<<<<<<< HEAD
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+=======
+from pydantic import Field, ValidationError
+>>>>>>> robust
 
+from sonarslam.gridmap.config import StrictModel
 from sonarslam.pipeline.backends import BACKENDS
 from sonarslam.pipeline.backends.base import ProgressFn, progress_or_null
 from sonarslam.pipeline.config import Config, ConfigError, apply_overrides
@@ -82,15 +87,16 @@ class SuiteError(ValueError):
 
 
 # --- schema --------------------------------------------------------------------------------------------
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class _Strict(StrictModel):
+    """Suite sections follow the config rules (gridmap.config.StrictModel): strict types, finite floats,
+    no unknown keys."""
 
 
 class _SimModel(_Strict):
     scenario: str
     seed: Optional[int] = Field(default=None, ge=0)
     seeds: Optional[list[int]] = Field(default=None, min_length=1)
-    duration_scale: float = 1.0
+    duration_scale: float = Field(1.0, gt=0.0)
     ring: Optional[str] = None
     overrides: dict[str, Any] = Field(default_factory=dict)
 
@@ -239,10 +245,8 @@ def resolve_suite_path(name_or_path: str | Path) -> Path:
 def load_suite(name_or_path: str | Path, datasets_root: Optional[str | Path] = None) -> Suite:
     """Read and validate a suite (file path or built-in name)."""
     p = resolve_suite_path(name_or_path)
-    try:
-        d = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except yaml.YAMLError as e:
-        raise SuiteError(f"suite file {p} is not valid YAML: {e}") from None
+    from sonarslam.pipeline.yaml_file import load_yaml_file
+    d = load_yaml_file(p, "suite file", SuiteError)
     if not isinstance(d, dict):
         raise SuiteError(f"suite file {p}: the top level must be a mapping, got {type(d).__name__}")
     return suite_from_dict(d, str(p), p.resolve().parent, datasets_root, default_name=p.stem)

@@ -6,6 +6,9 @@
 - ``recording``: what the reader makes of it (odometry count, duration, readings per sensor, reading rate,
   no-echo share, ring, rejected counts, units converted, the reader's notes), or ``error`` with the
   reader's message when the log does not load as it is;
+- ``refused``: None, or the one-line reason ``sonarslam map`` would refuse the file (the reader's error,
+  a damaged container, or a map beyond ``grid.max_cells`` of the config given); the CLI then exits 2
+  after printing what it could read;
 ``format_inspection(d) -> str`` renders it for a terminal.
 """
 from __future__ import annotations
@@ -52,35 +55,55 @@ def _contents(path: Path, fmt: str) -> dict[str, Any]:
             if fmt == "carmen":
                 counts[w[0]] += 1
             elif fmt == "player" and len(w) >= 7:
-                counts[f"{w[3]}:{w[4]} {int(w[5])}:{int(w[6])}"] += 1
+                kind = f"{int(w[5])}:{int(w[6])}" if w[5].isdigit() and w[6].isdigit() else "?"
+                counts[f"{w[3]}:{w[4]} {kind}"] += 1
             else:
                 counts["rows"] += 1
         return {"kind": "text records", "records": dict(counts)}
     if fmt == "matlab":
-        import scipy.io
+        from .formats.matlab import mat5_variables
         try:
+            data = path.read_bytes()
+            if len(data) >= 128 and data[126:128] in (b"IM", b"MI"):
+                # Our own walk of the tags (scipy must not see a damaged one: SIGSEGV).
+                return {"kind": "matlab variables",
+                        "variables": {k: v["dims"] for k, v in mat5_variables(path, data).items()}}
+            import scipy.io
             return {"kind": "matlab variables",
-                    "variables": {k: list(np.shape(v)) for k, v in scipy.io.loadmat(path).items()
-                                  if not k.startswith("__")}}
+                    "variables": {k: list(shape) for k, shape, _ in scipy.io.whosmat(path)}}
         except Exception as e:  # noqa: BLE001
             return {"kind": "matlab variables", "error": str(e)}
     return {"kind": "unknown"}
 
 
 def inspect_log(path: str | Path, fmt: Optional[str] = None, ring: Optional[Ring] = None,
-                options: Optional[dict] = None) -> dict[str, Any]:
+                options: Optional[dict] = None, config: Any = None) -> dict[str, Any]:
     """Describe a log (see the module docstring). Never raises for a log that fails to load: the reader's
-    error is returned in ``recording.error``; an unknown format or a missing file still raises."""
+    error is returned in ``recording.error`` and ``refused``; an unknown format or a missing file still
+    raises. ``config`` (default: the defaults) sets the map-size limit checked."""
+    from .formats import decoding
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: file does not exist")
     fmt = fmt or detect_format(path)
-    d: dict[str, Any] = {"path": str(path), "format": fmt, "contents": _contents(path, fmt)}
+    try:
+        with decoding(path):
+            contents = _contents(path, fmt)
+    except RecordingError as e:
+        contents = {"kind": "unknown", "error": str(e)}
+    d: dict[str, Any] = {"path": str(path), "format": fmt, "contents": contents, "refused": None}
     try:
         rec = load_recording(path, ring=ring, fmt=fmt, options=options)
     except RecordingError as e:
         d["recording"] = {"error": str(e)}
+        d["refused"] = str(e)
         return d
+    from .config import Config
+    from .run import check_map_extent
+    try:
+        check_map_extent(rec, config if config is not None else Config())
+    except RecordingError as e:
+        d["refused"] = str(e)
     per = np.bincount(rec.range_sensor, minlength=len(rec.ring)) if rec.n_readings else np.zeros(len(rec.ring))
     dur = rec.duration_s
     no_echo = float(np.isnan(rec.range_m).mean()) if rec.n_readings else 0.0
@@ -131,6 +154,8 @@ def format_inspection(d: dict[str, Any]) -> str:
     if "error" in r:
         out.append(f"  does not load as it is: {r['error']}")
         return "\n".join(out)
+    if d.get("refused"):
+        out.append(f"  map would refuse it: {d['refused']}")
     rate = f", {r['odometry_rate_hz']} Hz" if r["odometry_rate_hz"] else ""
     out.append(f"  odometry: {r['odometry_poses']} poses{rate}, path {r['odometry_path_m']} m, "
                f"duration {r['duration_s']} s")

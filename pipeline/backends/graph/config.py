@@ -12,11 +12,13 @@ from __future__ import annotations
 
 from typing import Any, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
+
+from sonarslam.gridmap.config import StrictModel
 
 
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class _Section(StrictModel):
+    """A section of the graph config: strict values (finite floats, ints, no unknown keys; StrictModel)."""
 
 
 class SubmapConfig(_Section):
