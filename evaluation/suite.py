@@ -62,11 +62,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 import yaml
-<<<<<<< HEAD
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-=======
-from pydantic import Field, ValidationError
->>>>>>> robust
+from pydantic import Field, ValidationError, model_validator
 
 from sonarslam.gridmap.config import StrictModel
 from sonarslam.pipeline.backends import BACKENDS

@@ -263,14 +263,7 @@ class GraphBuilder:
             return False, None
         # Only loops of the largest mutually consistent set enter the graph (and only once that set holds
         # loops.min_consistent): a corridor's look-alike place cannot agree with the true loops around it.
-        rec = None
-        for q in self.consistent_set():
-            if q not in self._cand_rec:
-                c = self.candidates[q]
-                rec = self._cand_rec[q] = self.graph.add("loop", c.i, c.k, c.z, c.cov)
-                self.loop_records.append(rec)
-                self.loops_added += 1
-        return rec is not None, rec
+        return self._admit_consistent()
 
     def _odometry_chain(self) -> OdometryChain:
         """The anchors as the odometry places them, with each step's noise: what loops are judged against."""
@@ -312,17 +305,33 @@ class GraphBuilder:
         if not r.ok:
             self.reasons[f"loop_{r.reason}"] += 1
             return False, None
-        cov = inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad)
-        rec = self.graph.add("loop", j, k, r.pose, to_between_covariance(r.pose, cov))
+        cov = to_between_covariance(r.pose, inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad))
+        if lc.consistency:
+            # through the same pairwise-consistency selection as the bnb search
+            self.candidates.append(LoopCandidate(j, k, r.pose.copy(), cov, float("nan"), float(r.inlier_fraction),
+                                                 (float("nan"), float("nan"))))
+            return self._admit_consistent()
+        rec = self.graph.add("loop", j, k, r.pose, cov)
         self.loop_records.append(rec)
         self.loops_added += 1
         return True, rec
+
+    def _admit_consistent(self) -> tuple[bool, Optional[FactorRecord]]:
+        """Add to the graph the candidates of the current largest consistent set not in it yet."""
+        rec = None
+        for q in self.consistent_set():
+            if q not in self._cand_rec:
+                c = self.candidates[q]
+                rec = self._cand_rec[q] = self.graph.add("loop", c.i, c.k, c.z, c.cov)
+                self.loop_records.append(rec)
+                self.loops_added += 1
+        return rec is not None, rec
 
     def _reoptimise(self, new_loop: bool) -> None:
         k = len(self._est)
         if self.isam is not None:
             self._est = list(self.isam.step())
-            cal = self.isam.calibration()
+            cal = self.isam.calibration
             if cal is not None:
                 self.c_hat = np.asarray(cal, dtype=float)
         elif new_loop:
@@ -345,7 +354,7 @@ class GraphBuilder:
         if self.isam is not None:
             poses = self.estimate
             return Solution(poses, self.isam.updates, float(pg.graph.error(pg.initial)),
-                            float(pg.graph.error(self.isam.estimate)), pg.loop_weights(poses), self.isam.calibration())
+                            float(pg.graph.error(self.isam.estimate)), pg.loop_weights(poses), self.isam.calibration)
         cal0 = self.c_hat if self.calibration_prior is not None else None
         res = pg.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate, initial_calibration=cal0)
         if self.candidates and self.cfg.loops.prune_chi2 is not None:

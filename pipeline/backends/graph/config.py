@@ -59,7 +59,9 @@ class OdometryConfig(_Section):
     # sparse, kept loops) the calibration is held at zero (measured: open-hall's two sparse factors alone
     # pulled the drift to -2 deg/m, ATE 1.26 m against 0.16 m).
     calibration_min_factors: int = Field(10, ge=0)
-    calibration_passes: int = Field(1, ge=0)
+    # Measured 2026-12-16: one rebuild pass cost fr079 (1.46 -> 1.68 m) and loop seeds 1/2 (0.021 / 0.024
+    # -> 0.031 / 0.043 m): off by default.
+    calibration_passes: int = Field(0, ge=0)
     # Drop samples that leave the path and come back (graph.odometry.despike_odometry).
     despike: bool = False
     despike_tolerance_m: float = Field(0.01, gt=0.0)
@@ -175,6 +177,7 @@ class LoopsConfig(_Section):
     odometry_gate_chi2: Optional[float] = Field(None, gt=0.0)
     # Pairwise consistency (PCM): two loops agree when their cycle through the odometry is within this
     # chi-square (3 dof); only the largest agreeing set enters the graph, once it holds min_consistent.
+    consistency: bool = False          # the local_map search's loops through PCM too (bnb: always)
     consistency_chi2: float = Field(11.34, gt=0.0)
     min_consistent: int = Field(2, ge=1)
     # At the solution, loops whose squared whitened residual exceeds this are dropped, solve again (None = no).
