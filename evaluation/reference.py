@@ -37,6 +37,7 @@ import gtsam
 import numpy as np
 
 from sonarslam.factors.odometry import OdometryNoise, path_increments
+from sonarslam.pipeline.backends.graph.odometry_prep import despike_odometry
 from sonarslam.pipeline.recording import between, compose, interpolate_poses, inverse, wrap_angle
 
 from .relations import Relations, relation_errors
@@ -56,21 +57,7 @@ def despiked(odom_t: np.ndarray, odom_pose: np.ndarray, tol_m: float = 0.01, tol
     """
     t = np.asarray(odom_t, dtype=float)
     poses = np.asarray(odom_pose, dtype=float)
-    keep = np.ones(len(poses), dtype=bool)
-    for _ in range(rounds):
-        idx = np.flatnonzero(keep)
-        if len(idx) < 3:
-            break
-        a, b, c = poses[idx[:-2]], poses[idx[1:-1]], poses[idx[2:]]
-        via = np.hypot(*(b[:, :2] - a[:, :2]).T) + np.hypot(*(c[:, :2] - b[:, :2]).T)
-        direct = np.hypot(*(c[:, :2] - a[:, :2]).T)
-        via_yaw = np.abs(wrap_angle(b[:, 2] - a[:, 2])) + np.abs(wrap_angle(c[:, 2] - b[:, 2]))
-        direct_yaw = np.abs(wrap_angle(c[:, 2] - a[:, 2]))
-        bad = (via > direct + tol_m) | (via_yaw > direct_yaw + tol_rad)
-        bad &= ~np.r_[False, bad[:-1]]
-        if not bad.any():
-            break
-        keep[idx[1:-1][bad]] = False
+    keep = despike_odometry(poses, tol_m, tol_rad, rounds)
     return t[keep], poses[keep]
 
 
