@@ -92,7 +92,7 @@ def main() -> None:
         t0 = time.perf_counter()
         rec = load_recording(root / name / f"{name}.orig.bag", ring_from_name("pioneer-front8"))
         rel = load_relations(root / name / f"{name}.relations")
-        keep = despike_odometry(rec.odom_pose, 0.01, 0.02)        # graph_config's default tolerances
+        keep = despike_odometry(rec.odom_pose, 0.01, 0.02)        # graph.odometry.despike_tolerance_* defaults
         ot, op = rec.odom_t[keep], rec.odom_pose[keep]
         stamps = np.unique(np.r_[rel.t1, rel.t2])
         stamps = stamps[(stamps >= ot[0]) & (stamps <= ot[-1])]

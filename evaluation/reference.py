@@ -24,7 +24,7 @@ Frames: the relations' frame is the one the log's laser poses were corrected in;
 laser at the base (intel, aces) or 4 cm ahead of it (fr079), which this module ignores.
 
 Out-of-order odometry samples (intel's /odom has ~2600) are dropped before the odometry is used
-(``despiked``, the rule of graph_config's ``odometry_despike``).
+(``despiked``: the graph back-end's ``graph.odometry.despike`` rule, ``despike_odometry``).
 """
 from __future__ import annotations
 
