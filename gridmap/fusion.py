@@ -32,7 +32,7 @@ from typing import Optional
 
 import numpy as np
 
-from .sonar_model import SonarModelParams, cone_bounding_boxes, model_cells
+from .sonar_model import SonarModelParams, cone_bounding_boxes, model_cells, prepare_readings
 
 _KERNEL = None
 _BOXES = None
@@ -68,35 +68,6 @@ def _threads(threads: Optional[int]) -> int:
         return int(threads)
     env = os.environ.get("SONARSLAM_FUSION_THREADS")
     return max(1, int(env)) if env else 1
-
-
-def _prepare(sensor_poses_world, ranges_m, beam_half_angle_rad, max_range_m, cell_size_m, params):
-    """Validated (poses, s, beta, R, c, echo, reach) as ``model_cells`` checks and derives them."""
-    poses = np.asarray(sensor_poses_world, dtype=float).reshape(-1, 3)
-    s = np.asarray(ranges_m, dtype=float).ravel()
-    n = len(poses)
-    if len(s) != n:
-        raise ValueError(f"inverse_sonar_model: {n} sensor poses but {len(s)} ranges")
-    beta = np.broadcast_to(np.asarray(beam_half_angle_rad, dtype=float), (n,)).astype(float)
-    R = np.broadcast_to(np.asarray(max_range_m, dtype=float), (n,)).astype(float)
-    c = float(cell_size_m)
-    if not c > 0:
-        raise ValueError(f"cell_size_m must be > 0, got {cell_size_m}")
-    if n and not (np.all((beta > 0) & (beta < np.pi / 2))):
-        raise ValueError("beam_half_angle_rad must be in (0, pi/2)")
-    if n and not np.all(R > 0):
-        raise ValueError("max_range_m must be > 0")
-    if n and not np.all(np.isfinite(poses)):
-        raise ValueError("sensor poses must be finite")
-    if np.any(s[np.isfinite(s)] < 0) or np.any(np.isinf(s)):
-        raise ValueError("ranges must be >= 0, or NaN for no echo")
-    w = params.region1_half_width_cells * c
-    echo = np.isfinite(s)
-    if params.no_echo_free_range_m is not None:
-        reach = np.where(echo, s + w, np.minimum(params.no_echo_free_range_m, R))
-    else:
-        reach = np.where(echo, s + w, np.nan)
-    return poses, s, beta, R, c, w, echo, reach
 
 
 def _empty(n_layers: int, dtype, layered: bool, pad: int):
@@ -141,7 +112,7 @@ def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_hal
     process must not inherit: the evaluation suite forks), so the default stays 1. backend: None (numba if available), "numba" or "numpy".
     """
     p = params if params is not None else SonarModelParams()
-    poses, s, beta, R, c, w, echo, reach = _prepare(sensor_poses_world, ranges_m, beam_half_angle_rad,
+    poses, s, beta, R, c, w, echo, reach = prepare_readings(sensor_poses_world, ranges_m, beam_half_angle_rad,
                                                     max_range_m, cell_size_m, p)
     n = len(poses)
     layered = layer is not None

@@ -95,13 +95,11 @@ def cone_bounding_boxes(sensor_poses_world: np.ndarray, reach_m: np.ndarray, bet
     return i_min, j_min, i_max, j_max
 
 
-def model_cells(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_half_angle_rad, max_range_m,
-                cell_size_m: float, params: SonarModelParams
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Like ``inverse_sonar_model`` but also returns the index of the reading each increment came from.
-
-    Returns (reading, i, j, dl), int64, int64, int64, float64, ordered by reading.
-    """
+def prepare_readings(sensor_poses_world, ranges_m, beam_half_angle_rad, max_range_m, cell_size_m: float,
+                     params: "SonarModelParams"):
+    """The readings checked and broadcast for the model: (poses (n, 3), ranges s, beta, R, c, w = region 1
+    half-width [m], echo (n,) bool, reach (n,) [m], NaN for a reading that paints nothing). Shared by
+    ``model_cells`` and the compiled kernel (``gridmap.fusion``), so both refuse the same input."""
     poses = np.asarray(sensor_poses_world, dtype=float).reshape(-1, 3)
     s = np.asarray(ranges_m, dtype=float).ravel()
     n = len(poses)
@@ -126,6 +124,18 @@ def model_cells(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_half_
         reach = np.where(echo, s + w, np.minimum(params.no_echo_free_range_m, R))
     else:
         reach = np.where(echo, s + w, np.nan)
+    return poses, s, beta, R, c, w, echo, reach
+
+
+def model_cells(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_half_angle_rad, max_range_m,
+                cell_size_m: float, params: SonarModelParams
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Like ``inverse_sonar_model`` but also returns the index of the reading each increment came from.
+
+    Returns (reading, i, j, dl), int64, int64, int64, float64, ordered by reading.
+    """
+    poses, s, beta, R, c, w, echo, reach = prepare_readings(sensor_poses_world, ranges_m, beam_half_angle_rad,
+                                                            max_range_m, cell_size_m, params)
     use = np.isfinite(reach)
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
     if not use.any():
