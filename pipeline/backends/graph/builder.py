@@ -26,14 +26,14 @@ import numpy as np
 
 from sonarslam.factors.calibration import (CalibrationPrior, OdometrySegments, calibrated_increments,
                                            segments_from_increments)
-from sonarslam.factors.consistency import CHI2_3DOF_99, OdometryChain, select_consistent
+from sonarslam.factors.consistency import select_consistent
 from sonarslam.factors.graph import FactorRecord, Isam2Session, PoseGraph
 from sonarslam.factors.lines import match_lines
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import to_between_covariance, transform_points
 
 from ...recording import between, compose
-from .loops import LoopCandidate, LoopSearch, chain_covariance
+from .loops import LoopCandidate, LoopSearch, odometry_chain
 from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
                        odometry_disagreement, reframe)
 from .submaps import Submap
@@ -252,9 +252,10 @@ class GraphBuilder:
             return self._add_loop_local_map(k, sm)
         est = self.estimate
         cands = self.loop_search.candidates(self.submaps, est, k, self._last_tie, self.reasons)
+        chain = odometry_chain(self.submaps, self.noise) if cands and lc.odometry_gate_chi2 is not None else None
         for cand in cands:
-            if lc.odometry_gate_chi2 is not None:
-                cov_chain = chain_covariance(self.submaps, max(cand.i, self._last_tie), k, self.noise)
+            if chain is not None:
+                cov_chain = chain.relative(max(cand.i, self._last_tie), k)[1]
                 if odometry_disagreement(between(est[cand.i], est[k]), cov_chain, cand.z, cand.cov) > lc.odometry_gate_chi2:
                     self.reasons["loop_disagrees_with_odometry"] += 1
                     continue
@@ -265,12 +266,6 @@ class GraphBuilder:
         # loops.min_consistent): a corridor's look-alike place cannot agree with the true loops around it.
         return self._admit_consistent()
 
-    def _odometry_chain(self) -> OdometryChain:
-        """The anchors as the odometry places them, with each step's noise: what loops are judged against."""
-        sm = self.submaps
-        return OdometryChain.from_noise(np.array([s.anchor_odom for s in sm]), self.noise,
-                                        np.array([s.distance_m for s in sm]), np.array([s.rotation_rad for s in sm]))
-
     def consistent_set(self) -> list[int]:
         """Indices into ``candidates`` of the largest pairwise-consistent set (PCM, factors.consistency);
         empty while it is smaller than ``loops.min_consistent``."""
@@ -280,7 +275,7 @@ class GraphBuilder:
         cs = self.candidates
         sel = select_consistent(np.array([c.i for c in cs]), np.array([c.k for c in cs]),
                                 np.array([c.z for c in cs]), np.array([c.cov for c in cs]),
-                                self._odometry_chain(), chi2_threshold=lc.consistency_chi2)
+                                odometry_chain(self.submaps, self.noise), chi2_threshold=lc.consistency_chi2)
         idx = [int(q) for q in sel.indices]
         return idx if len(idx) >= lc.min_consistent else []
 

@@ -26,11 +26,11 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Optional
 
-import gtsam
 import numpy as np
 from scipy.spatial import cKDTree
 
 from sonarslam.factors.branch_bound import GridStack, build_grid_stack, match_branch_bound, refine_match
+from sonarslam.factors.consistency import OdometryChain
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import MatchParams, to_between_covariance, transform_points
 
@@ -50,19 +50,15 @@ class LoopCandidate:
     window: tuple[float, float]   # (xy m, yaw rad) searched
 
 
-def chain_covariance(submaps: list[Submap], start: int, k: int, noise: OdometryNoise) -> np.ndarray:
-    """(3, 3) covariance of start_T_k composed from the odometry between consecutive anchors, each step's
-    noise ``noise.covariance(distance, rotation)``: Sigma <- Ad(z^-1) Sigma Ad(z^-1)^T + Q per step
-    (GTSAM's right-perturbation convention, so it is in k's frame)."""
-    cov = np.zeros((3, 3))
-    for q in range(start + 1, k + 1):
-        z = between(submaps[q - 1].anchor_odom, submaps[q].anchor_odom)
-        ad = gtsam.Pose2(*z).inverse().AdjointMap()
-        cov = ad @ cov @ ad.T + noise.covariance(submaps[q].distance_m, submaps[q].rotation_rad)
-    return cov
+def odometry_chain(submaps: list[Submap], noise: OdometryNoise) -> OdometryChain:
+    """The anchors as the odometry places them, each step with ``noise.covariance(distance, rotation)``:
+    relative poses and their propagated covariance between any two anchors (``factors.consistency``)."""
+    return OdometryChain.from_noise(np.array([s.anchor_odom for s in submaps]), noise,
+                                    np.array([s.distance_m for s in submaps]),
+                                    np.array([s.rotation_rad for s in submaps]))
 
 
-def search_window(cov_k: np.ndarray, z: np.ndarray, loops_cfg) -> tuple[float, float]:
+def search_window(cov_k: np.ndarray, loops_cfg) -> tuple[float, float]:
     """(xy, yaw) half-widths: ``window_sigmas`` times the largest translation sigma (rotated into the
     target frame; the largest eigenvalue does not depend on the frame) and the yaw sigma, clipped."""
     lc = loops_cfg
@@ -121,13 +117,13 @@ class LoopSearch:
         if len(src) < self.params.min_source_points:
             reasons["loop_too_few_query_points"] += 1
             return []
+        chain = odometry_chain(submaps[: k + 1], self.noise)
         if lc.target == "local_map":
-            return self._candidates_local_map(submaps, est, k, last_tie, older, src, reasons)
+            return self._candidates_local_map(submaps, est, k, last_tie, older, src, chain, reasons)
         found = []
         searched = False
         for j in older:
-            cov = chain_covariance(submaps, max(j, last_tie), k, self.noise)
-            wxy, wyaw = search_window(cov, between(est[j], est[k]), lc)
+            wxy, wyaw = search_window(chain.relative(max(j, last_tie), k)[1], lc)
             if np.hypot(*(est[j, :2] - est[k, :2])) > wxy + lc.search_radius_m:
                 continue
             stack, tgt = self._target(submaps, est, j)
@@ -163,15 +159,14 @@ class LoopSearch:
         return out
 
 
-    def _candidates_local_map(self, submaps, est, k, last_tie, older, src, reasons) -> list[LoopCandidate]:
+    def _candidates_local_map(self, submaps, est, k, last_tie, older, src, chain, reasons) -> list[LoopCandidate]:
         """One search of the query against the local map of every old submap in reach (in the frame of the
         nearest one), built for this query: a revisit sees what several old passes saw together."""
         lc = self.lc
         older = np.asarray(older)
         d = np.hypot(est[older, 0] - est[k, 0], est[older, 1] - est[k, 1])
         j = int(older[np.argmin(d)])
-        cov = chain_covariance(submaps, max(j, last_tie), k, self.noise)
-        wxy, wyaw = search_window(cov, between(est[j], est[k]), lc)
+        wxy, wyaw = search_window(chain.relative(max(j, last_tie), k)[1], lc)
         near = older[d <= wxy + lc.search_radius_m]
         if not len(near):
             return []
