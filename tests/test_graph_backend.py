@@ -7,7 +7,7 @@ from sonarslam.pipeline.backends import graph
 from sonarslam.pipeline.backends.graph.config import InjectedLoop
 from sonarslam.pipeline.backends.graph.local_map import local_map
 from sonarslam.pipeline.backends.graph.matching import inflated, loop_search_params, match_params, reframe
-from sonarslam.pipeline.backends.graph.odometry_prep import correct_yaw_bias, despike_odometry, residual_yaw_bias
+from sonarslam.pipeline.backends.graph.odometry_prep import correct_yaw_bias, despike_odometry
 from sonarslam.pipeline.backends.graph.submaps import spaced_readings
 from sonarslam.pipeline.config import Config
 from sonarslam.pipeline.recording import compose
@@ -272,19 +272,6 @@ def test_correct_yaw_bias_turns_a_straight_drive_into_an_arc():
     assert np.allclose(correct_yaw_bias(p, 0.0), p)
 
 
-def test_residual_yaw_bias_recovers_the_drift_between_odometry_and_anchors():
-    # Odometry anchors drifting by -0.05 rad/m against the optimised ones (a square-ish path with turns):
-    # the residual is +0.05 rad/m (exact: the heading difference is linear in the path).
-    steps = np.array([[1.0, 0.0, 0.0]] * 5 + [[1.0, 0.0, np.pi / 2]] + [[1.0, 0.0, 0.0]] * 5)
-    truth = np.zeros((len(steps) + 1, 3))
-    for k, st in enumerate(steps):
-        truth[k + 1] = compose(truth[k], st)
-    odo = correct_yaw_bias(truth, -0.05)
-    path = np.arange(len(truth), dtype=float)
-    assert np.isclose(residual_yaw_bias(odo, truth, path), 0.05, atol=1e-9)
-    assert np.isclose(residual_yaw_bias(truth, truth, path), 0.0)
-
-
 def test_prepared_odometry_gives_poses_at_every_original_stamp():
     # A short simulated run with every 50th odometry sample displaced 0.3 m ahead (out of order): with
     # odometry_despike those samples are dropped (and counted), the result still has one pose per
@@ -310,6 +297,9 @@ def test_a_first_generation_config_file_is_refused_naming_the_new_key(tmp_path):
     p = tmp_path / "old.yaml"
     p.write_text("graph:\n  submap_max_range_m: 3.0\n")
     with pytest.raises(ConfigError, match=r"old\.yaml.*graph\.submap_max_range_m .*use graph\.submaps\.max_range_m"):
+        load_config(p)
+    p.write_text("graph:\n  odometry: {yaw_bias_refine_passes: 2}\n")   # superseded by the calibration
+    with pytest.raises(ConfigError, match=r"yaw_bias_refine_passes is gone.*graph\.odometry\.calibration"):
         load_config(p)
     p.write_text("graph:\n  sequential: true\n")       # the old flat bool, now a section
     with pytest.raises(ConfigError, match=r"use graph\.sequential\.enabled"):

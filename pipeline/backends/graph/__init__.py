@@ -9,9 +9,10 @@
 3. ``builder.GraphBuilder`` (``graph.matching``, ``sequential``, ``sparse``, ``lines``, ``loops``): one
    node per anchor, odometry, sequential or sparse, line and loop factors, added one submap at a time
    (``matching`` registers a submap against a local map);
-4. ``GraphBuilder.solve`` (``graph.solver``): Levenberg-Marquardt (or GNC) over the whole graph, or the
-   last ISAM2 estimate in online mode; with ``odometry.yaw_bias_refine_passes`` the drift left between
-   the solved anchors and the odometry is removed and steps 2-4 run again;
+4. ``GraphBuilder.solve`` (``graph.solver``): Levenberg-Marquardt (or GNC) over the whole graph, with the
+   odometry calibration (``graph.odometry.calibration``) as variables, or the last ISAM2 estimate in online
+   mode; with ``odometry.calibration_passes`` the odometry is corrected by the estimate and steps 2-4 run
+   again;
 5. ``correction.correct_poses``: every odometry pose and every reading's pose corrected through its two
    surrounding anchors; the final grid by ``pipeline.readings.render_grid`` (``graph.render``).
 """

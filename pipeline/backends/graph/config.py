@@ -74,9 +74,17 @@ class OdometryConfig(_Section):
     yaw_bias_step_rad_per_m: float = Field(0.0175, gt=0.0)     # 1 deg/m
     yaw_bias_window_m: float = Field(10.0, gt=0.0)
     yaw_bias_path_m: float = Field(100.0, gt=0.0)
-    # After a solve, remove the drift left between anchors and odometry and solve again, up to this often.
-    yaw_bias_refine_passes: int = Field(0, ge=0)
-    yaw_bias_refine_tol_rad_per_m: float = Field(0.0009, gt=0.0)   # 0.05 deg/m
+
+    @model_validator(mode="before")
+    @classmethod
+    def _refuse_refine_passes(cls, data: Any) -> Any:
+        # The first generation's drift refinement from a solved graph is the calibration variable now.
+        if isinstance(data, dict):
+            for key in ("yaw_bias_refine_passes", "yaw_bias_refine_tol_rad_per_m"):
+                if key in data:
+                    raise ValueError(f"odometry.{key} is gone: the drift is estimated in the graph "
+                                     "(graph.odometry.calibration, calibration_passes)")
+        return data
 
 
 class MatchingConfig(_Section):
@@ -225,8 +233,9 @@ LEGACY_KEYS: dict[str, tuple[str, str]] = {
     **{f"odometry_{k}": ("odometry", k) for k in (
         "floor_xy_m", "xy_var_m2_per_m", "floor_yaw_rad", "yaw_var_rad2_per_m", "yaw_var_rad2_per_rad",
         "despike", "despike_tolerance_m", "despike_tolerance_rad", "yaw_bias_rad_per_m", "yaw_bias_auto",
-        "yaw_bias_max_rad_per_m", "yaw_bias_step_rad_per_m", "yaw_bias_window_m", "yaw_bias_path_m",
-        "yaw_bias_refine_passes", "yaw_bias_refine_tol_rad_per_m")},
+        "yaw_bias_max_rad_per_m", "yaw_bias_step_rad_per_m", "yaw_bias_window_m", "yaw_bias_path_m")},
+    "odometry_yaw_bias_refine_passes": ("odometry", "calibration"),
+    "odometry_yaw_bias_refine_tol_rad_per_m": ("odometry", "calibration"),
     **{k: ("solver", k) for k in ("prior_sigma_xy_m", "prior_sigma_yaw_rad", "online", "max_iterations",
                                   "relative_error_tol")},
     "registration": ("matching", "front_end"),

@@ -1,5 +1,5 @@
-"""Preparing the odometry stream: despiking, and a heading drift per metre removed (given, estimated from
-the sharpness of long submaps, or refined from a solved graph)."""
+"""Preparing the odometry stream: despiking, and a heading drift per metre removed (given, or estimated from
+the sharpness of long submaps)."""
 from __future__ import annotations
 
 import dataclasses
@@ -125,17 +125,3 @@ def prepare_odometry(recording: Recording, config, bias_rad_per_m: Optional[floa
         rec = dataclasses.replace(rec, odom_pose=correct_yaw_bias(rec.odom_pose, bias))
     info["odometry_yaw_bias_rad_per_m"] = bias
     return rec, info
-
-
-def residual_yaw_bias(anchor_odom: np.ndarray, anchors: np.ndarray, path_m: np.ndarray) -> float:
-    """Heading drift per metre of path [rad/m] left between odometry and optimised anchors: the least-squares
-    slope (through the first anchor) of the summed heading difference, optimised minus odometry, step by
-    step (each step's heading change is below pi: a submap closes after submap_max_rotation_rad of turning),
-    against the path from the first anchor."""
-    if len(anchors) < 2:
-        return 0.0
-    d = wrap_angle(np.diff(anchors[:, 2])) - wrap_angle(np.diff(anchor_odom[:, 2]))
-    c = np.cumsum(wrap_angle(d))
-    s = np.asarray(path_m[1:], dtype=float) - float(path_m[0])
-    den = float(np.sum(s * s))
-    return float(np.sum(s * c) / den) if den > 0 else 0.0
