@@ -36,6 +36,7 @@ from sonarslam.factors.registration import MatchParams, to_between_covariance, t
 
 from ...recording import between
 from .local_map import local_map
+from .matching import inflated, overlap_inliers
 from .submaps import Submap
 
 
@@ -153,8 +154,8 @@ class LoopSearch:
             if frac < lc.min_inlier_fraction:
                 reasons["loop_low_inlier_fraction"] += 1
                 continue
-            cov = to_between_covariance(r.pose, _inflated(r.covariance_target, lc.extra_sigma_xy_m,
-                                                          lc.extra_sigma_yaw_rad))
+            cov = to_between_covariance(r.pose, inflated(r.covariance_target, lc.extra_sigma_xy_m,
+                                                         lc.extra_sigma_yaw_rad))
             out.append(LoopCandidate(j, k, r.pose.copy(), cov, float(score), frac, win))
         return out
 
@@ -188,19 +189,12 @@ class LoopSearch:
         if not r.ok:
             reasons[f"loop_{r.reason}"] += 1
             return []
-        at = transform_points(r.pose, src)
-        over = lm.known_at(at)
-        dd, _ = cKDTree(tgt).query(at[over], k=1, distance_upper_bound=self.params.inlier_distance_m + 1e-9)
-        frac = float(np.mean(dd <= self.params.inlier_distance_m)) if over.sum() >= self.params.min_source_points else 0.0
-        if frac < lc.min_inlier_fraction:
+        frac, n_over = overlap_inliers(lm, transform_points(r.pose, src), tgt, self.params.inlier_distance_m)
+        if n_over < self.params.min_source_points or frac < lc.min_inlier_fraction:
             reasons["loop_low_inlier_fraction"] += 1
             return []
-        cov_m = to_between_covariance(r.pose, _inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad))
+        cov_m = to_between_covariance(r.pose, inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad))
         return [LoopCandidate(j, k, r.pose.copy(), cov_m, float(m.score), frac, (wxy, wyaw))]
-
-
-def _inflated(cov: np.ndarray, extra_xy_m: float, extra_yaw_rad: float) -> np.ndarray:
-    return cov + np.diag([extra_xy_m ** 2, extra_xy_m ** 2, extra_yaw_rad ** 2])
 
 
 def _overlap_inliers(pts: np.ndarray, tgt: np.ndarray, inlier_m: float, reach_m: float = 0.5) -> float:

@@ -12,7 +12,7 @@ from sonarslam.factors.registration_correlative import match_correlative
 from sonarslam.factors.registration_icp import match_icp, match_kiss
 
 from ...recording import between
-from .local_map import crop_to_common, local_map, own_map
+from .local_map import LocalMap, crop_to_common, local_map, own_map
 from .submaps import Submap
 
 
@@ -62,11 +62,7 @@ def match_submap(cfg, sm: Submap, targets: list[Submap], target_poses: np.ndarra
             r = register(cfg, src, tgt, guess, dataclasses.replace(params, min_inlier_fraction=0.0))
             if not r.ok:
                 return r
-            at = transform_points(r.pose, src)
-            over = lm.known_at(at)
-            d, _ = cKDTree(tgt).query(at[over], k=1, distance_upper_bound=params.inlier_distance_m + 1e-9)
-            n_over = int(over.sum())
-            frac = float(np.mean(d <= params.inlier_distance_m)) if n_over else 0.0
+            frac, n_over = overlap_inliers(lm, transform_points(r.pose, src), tgt, params.inlier_distance_m)
             r.inlier_fraction = frac
             r.info["overlap_points"] = n_over
             if n_over < params.min_source_points:
@@ -78,6 +74,18 @@ def match_submap(cfg, sm: Submap, targets: list[Submap], target_poses: np.ndarra
         return RegistrationResult(False, guess.copy(), np.full((3, 3), np.nan), reason="low_overlap",
                                   n_source=len(src), n_target=len(tgt))
     return register(cfg, src, tgt, guess, params)
+
+
+def overlap_inliers(lm: LocalMap, pts: np.ndarray, tgt: np.ndarray, inlier_m: float) -> tuple[float, int]:
+    """(fraction of ``pts`` within ``inlier_m`` of ``tgt`` among those on ``lm``'s known area, how many are
+    on it): a match is judged on the overlap, not on all points (a revisit from another side sees things
+    the old submaps never saw)."""
+    over = lm.known_at(pts)
+    n_over = int(over.sum())
+    if not n_over:
+        return 0.0, 0
+    d, _ = cKDTree(tgt).query(pts[over], k=1, distance_upper_bound=inlier_m + 1e-9)
+    return float(np.mean(d <= inlier_m)), n_over
 
 
 def best_support(targets: list[Submap], poses: np.ndarray, pts: np.ndarray, threshold: float,
