@@ -31,7 +31,7 @@ from .calibration import (CALIBRATION_DIM, CalibrationPrior, OdometrySegments, c
                           calibrated_odometry_factor, calibration_key, calibration_prior_factor,
                           concatenate_segments, fit_calibration_relative)
 
-KINDS = ("prior", "odometry", "sequential", "line", "loop", "sparse")
+KINDS = ("prior", "odometry", "sequential", "line", "loop", "sparse", "heading")
 
 
 @dataclass
@@ -170,8 +170,9 @@ class PoseGraph:
             return calibrated_odometry_factor(self.key(rec.i), self.key(rec.j), self.calibration_key(),
                                               rec.segment, rec.covariance,
                                               noise_model=self._noise(rec.covariance, rec.robust))
-        if rec.kind == "prior":
-            return gtsam.PriorFactorPose2(self.key(rec.i), _pose2(rec.measured), self._noise(rec.covariance, False))
+        if rec.kind in ("prior", "heading"):
+            return gtsam.PriorFactorPose2(self.key(rec.i), _pose2(rec.measured),
+                                          self._noise(rec.covariance, rec.robust))
         return gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j), _pose2(rec.measured),
                                         self._noise(rec.covariance, rec.robust))
 

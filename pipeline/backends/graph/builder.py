@@ -36,6 +36,7 @@ from ...recording import between, compose
 from .loops import LoopCandidate, LoopSearch, odometry_chain
 from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
                        odometry_disagreement, reframe)
+from .heading import wrap_quarter
 from .submaps import Submap
 
 
@@ -58,6 +59,17 @@ def injected_loops(loops_cfg, n: int) -> dict[int, list[tuple[int, np.ndarray, n
     return out
 
 
+# A heading factor is a prior on the pose whose position is free: this sigma [m] on x and y.
+HEADING_FREE_XY_M = 1.0e3
+# The heading filter's drift per metre: prior sigma without calibration [rad/m], random walk [rad/m per m].
+HEADING_DRIFT_SIGMA = 0.1
+HEADING_DRIFT_WALK = 1.0e-3
+# ... and its heading error's growth besides the odometry model's: a random walk [rad/sqrt(m)] and a
+# rotation scale error (real odometry is 10-60 times less certain than the default model: docs/experiments.md).
+HEADING_WALK = 0.02
+HEADING_ROTATION_SCALE = 0.03
+
+
 class GraphBuilder:
     """Nodes and factors for submaps added in time order; in online mode ISAM2 runs as it goes.
 
@@ -71,7 +83,8 @@ class GraphBuilder:
         self.seq_params = match_params(cfg, self.c, sequential=True)
         self.sparse_params = dataclasses.replace(self.seq_params, min_inlier_fraction=cfg.sparse.min_inlier_fraction)
         self.loop_params = match_params(cfg, self.c, sequential=False)
-        robust = ("loop", "line", "sparse") + (("sequential",) if cfg.sequential.robust else ())
+        robust = (("loop", "line", "sparse") + (("sequential",) if cfg.sequential.robust else ())
+                  + (("heading",) if cfg.heading.robust else ()))
         self.graph = PoseGraph(cfg.loops.kernel, cfg.loops.kernel_scale, robust)
         oc = cfg.odometry
         self.calibration_prior = (CalibrationPrior(oc.calibration_drift_sigma_rad_per_m,
@@ -95,6 +108,13 @@ class GraphBuilder:
         self.candidates: list[LoopCandidate] = []          # every loop the front-end found (bnb search)
         self._cand_rec: dict[int, FactorRecord] = {}        # candidate index -> its factor, once in the graph
         self.loops_pruned = 0
+        self.building_frame: Optional[float] = None   # heading: Theta, set by the first wall frame
+        # heading filter (_add_heading): drift per metre left in the running estimate, its covariance with
+        # the heading error, and the calibration drift it was last relative to
+        self._hd_drift = 0.0
+        self._hd_P = np.diag([0.0, (cfg.odometry.calibration_drift_sigma_rad_per_m if cfg.odometry.calibration
+                                    else HEADING_DRIFT_SIGMA) ** 2])
+        self._hd_cal = 0.0
 
     # --- the interface ---------------------------------------------------------------------------
     @property
@@ -111,6 +131,8 @@ class GraphBuilder:
         self.submaps.append(sm)
         if k == 0:
             self._add_first(sm)
+            if self.cfg.heading.enabled and self.cfg.heading.factors and sm.wall_frame is not None:
+                self.building_frame = wrap_quarter(self._est[0][2] + sm.wall_frame[0])
             return
         z_odo, cov_odo = self._add_odometry(k, sm, segment)
         t0 = time.perf_counter()
@@ -123,6 +145,8 @@ class GraphBuilder:
         if self.cfg.lines.enabled:
             z_step = self._add_lines(k, sm, z_step, cov_odo)
         self._est[k] = compose(self._est[k - 1], z_step)
+        if self.cfg.heading.enabled and self.cfg.heading.factors:
+            self._add_heading(k, sm, cov_odo)
         self.timings["sequential"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         new_loop, real_loop = self._add_loop(k, sm)
@@ -243,6 +267,67 @@ class GraphBuilder:
                 z_step = _fuse(z_step, cov_odo, m.pose, cov)
         return z_step
 
+    def _add_heading(self, k: int, sm: Submap, cov_odo: np.ndarray) -> None:
+        """The anchor's heading from its wall frame (``heading``), modulo pi/2 about the building frame.
+
+        The running estimate's heading is tracked by a two-state Kalman filter along the path: its error
+        and the drift per metre the odometry (under the running calibration) still has. The drift is
+        what makes the quarter-turn assignment ambiguous after a stretch without walls (3.4 deg/m on
+        intel: 20 deg in 6 m), so it is predicted and learnt from the residuals, and the gate is the
+        filter's own 3 sigmas (at most ``max_residual_rad``, short of the pi/4 ambiguity)."""
+        hc = self.cfg.heading
+        if self.calibration_prior is not None and self.c_hat[0] != self._hd_cal:
+            self._hd_drift -= self.c_hat[0] - self._hd_cal       # the calibration took over that part
+            self._hd_cal = float(self.c_hat[0])
+        ds = sm.distance_m
+        F = np.array([[1.0, ds], [0.0, 1.0]])
+        q_e = float(cov_odo[2, 2]) + HEADING_WALK ** 2 * ds + (HEADING_ROTATION_SCALE * sm.rotation_rad) ** 2
+        P = F @ self._hd_P @ F.T + np.diag([q_e, (HEADING_DRIFT_WALK * ds) ** 2])
+        self._est[k] = self._est[k].copy()
+        self._est[k][2] += self._hd_drift * ds                  # the drift the filter has learnt
+        self._hd_P = P
+        if sm.wall_frame is None:
+            return
+        psi, sigma = sm.wall_frame
+        if self.building_frame is None:
+            self.building_frame = wrap_quarter(self._est[k][2] + psi)
+            return
+        r = wrap_quarter(self._est[k][2] + psi - self.building_frame)
+        sigma = max(sigma, hc.sigma_floor_rad)
+        s2 = P[0, 0] + sigma ** 2
+        if abs(r) > min(hc.max_residual_rad, max(hc.min_gate_rad, 3.0 * np.sqrt(s2))):
+            self.reasons["heading_beyond_residual"] += 1
+            return
+        theta = self._est[k][2] - r
+        self.graph.add("heading", k, k, np.array([self._est[k][0], self._est[k][1], theta]),
+                       np.diag([HEADING_FREE_XY_M ** 2, HEADING_FREE_XY_M ** 2, sigma ** 2]))
+        gain = P[:, 0] / s2
+        self._est[k][2] -= gain[0] * r
+        self._hd_drift -= gain[1] * r
+        self._hd_P = P - np.outer(gain, P[0, :])
+
+    def _frame_near(self, k: int) -> Optional[tuple[float, float]]:
+        """Anchor k's wall frame (psi, sigma), or the nearest one within ``heading.transfer_submaps`` submaps
+        moved to anchor k through the estimate's relative yaw (short: its drift is small)."""
+        hc = self.cfg.heading
+        for dk in range(hc.transfer_submaps + 1):
+            for j in ((k - dk, k + dk) if dk else (k,)):
+                if 0 <= j < len(self.submaps) and self.submaps[j].wall_frame is not None:
+                    psi, sigma = self.submaps[j].wall_frame
+                    path = abs(self.submaps[j].path_m - self.submaps[k].path_m)
+                    return (wrap_quarter(psi + self._est[j][2] - self._est[k][2]),
+                            float(np.hypot(max(sigma, hc.sigma_floor_rad), HEADING_WALK * np.sqrt(path))))
+        return None
+
+    def _walls_agree(self, i: int, k: int, yaw: float) -> bool:
+        """A loop's relative yaw (anchor k in anchor i's frame) against the two anchors' wall frames, modulo
+        pi/2: theta_k - theta_i = psi_i - psi_k. True where either frame is unknown."""
+        fi, fk = self._frame_near(i), self._frame_near(k)
+        if fi is None or fk is None:
+            return True
+        e = wrap_quarter(yaw - fi[0] + fk[0])
+        return abs(e) <= max(self.cfg.heading.min_gate_rad, 3.0 * float(np.hypot(fi[1], fk[1])))
+
     def _add_loop(self, k: int, sm: Submap) -> tuple[bool, Optional[FactorRecord]]:
         """Loop factors for submap k from the configured search (``loops.search``)."""
         lc = self.cfg.loops
@@ -301,6 +386,9 @@ class GraphBuilder:
             self.reasons[f"loop_{r.reason}"] += 1
             return False, None
         cov = to_between_covariance(r.pose, inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad))
+        if self.cfg.heading.enabled and self.cfg.heading.loop_check and not self._walls_agree(j, k, r.pose[2]):
+            self.reasons["loop_walls_disagree"] += 1
+            return False, None
         if lc.consistency:
             # through the same pairwise-consistency selection as the bnb search
             self.candidates.append(LoopCandidate(j, k, r.pose.copy(), cov, float("nan"), float(r.inlier_fraction),
@@ -471,7 +559,7 @@ class GraphBuilder:
         re-optimise with its own kernel), information = covariance^-1."""
         cal = self.c_hat if self.calibration_prior is not None else None
         return [(r.i, r.j, tuple(float(v) for v in self.graph.measured_at(r, cal)), np.linalg.inv(r.covariance))
-                for r in self.graph.records if r.kind != "prior"]
+                for r in self.graph.records if r.kind not in ("prior", "heading")]
 
 
 def _chi2(rec: FactorRecord, poses: np.ndarray) -> float:

@@ -146,6 +146,30 @@ class LinesConfig(_Section):
     max_gap_m: float = Field(3.0, ge=0.0)
 
 
+class HeadingConfig(_Section):
+    """``heading``: walls that meet at right angles fix each submap's heading (a rectilinear building).
+    Off by default: measured mixed on the real logs (docs/experiments.md, 2026-12-16)."""
+    enabled: bool = False                                      # measure the submaps' wall frames
+    factors: bool = True                                       # heading factors from them
+    loop_check: bool = True                                    # loops whose yaw contradicts them refused
+    transfer_submaps: int = Field(2, ge=0)                     # a neighbour's frame serves within this
+    echo_max_range_m: float = Field(3.0, gt=0.0)               # echo points up to this range
+    inlier_m: float = Field(0.05, gt=0.0)                      # a run's points within this of its chord
+    max_rms_m: float = Field(0.02, gt=0.0)                     # ... and this rms of its fitted line
+    min_points: int = Field(5, ge=3)
+    min_line_length_m: float = Field(0.5, gt=0.0)
+    max_gap_m: float = Field(0.3, gt=0.0)                      # between consecutive points of a run
+    max_run_turn_rad: float = Field(0.1, ge=0.0)               # the robot turned at most this along a run
+    min_total_length_m: float = Field(1.0, gt=0.0)             # summed run length a submap needs
+    inlier_angle_rad: float = Field(0.09, gt=0.0)              # runs within this of the mode, folded
+    min_inlier_fraction: float = Field(0.6, gt=0.0, le=1.0)    # ... hold this much of the run length
+    run_sigma_rad: float = Field(0.05, gt=0.0)                 # one run's direction about the wall's
+    sigma_floor_rad: float = Field(0.03, gt=0.0)               # a submap's wall frame, at best
+    min_gate_rad: float = Field(0.15, gt=0.0)                  # the residual gate, at least
+    robust: bool = True                                        # the loops' kernel on heading factors
+    max_residual_rad: float = Field(0.6, gt=0.0, lt=0.785)     # gate cap, short of the pi/4 ambiguity
+
+
 class InjectedLoop(_Section):
     """A loop factor between the submaps nearest to two fractions of the run (0 = first, 1 = last),
     measuring ``pose`` (later anchor in the earlier anchor's frame) with the given sigmas."""
@@ -272,6 +296,7 @@ class GraphConfig(_Section):
     sequential: SequentialConfig = Field(default_factory=SequentialConfig)
     sparse: SparseConfig = Field(default_factory=SparseConfig)
     lines: LinesConfig = Field(default_factory=LinesConfig)
+    heading: HeadingConfig = Field(default_factory=HeadingConfig)
     loops: LoopsConfig = Field(default_factory=LoopsConfig)
     solver: SolverConfig = Field(default_factory=SolverConfig)
     render: RenderConfig = Field(default_factory=RenderConfig)

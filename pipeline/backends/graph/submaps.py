@@ -11,6 +11,8 @@ from sonarslam.factors.lines import extract_lines
 from sonarslam.factors.odometry import path_increments
 from sonarslam.gridmap import fuse_readings
 
+from .heading import wall_frame
+
 from ...readings import ReadingProjector
 from ...recording import Recording, between, compose
 from ..base import ProgressFn, progress_or_null
@@ -39,6 +41,7 @@ class Submap:
     rotation_rad: float           # summed |heading change| since the previous anchor
     lines: list = dataclasses.field(default_factory=list)   # factors.lines.Line walls in the anchor frame
     sparse: bool = False          # built with its far arcs too (too few near points: an open area)
+    wall_frame: Optional[tuple[float, float]] = None   # heading.wall_frame (psi, sigma) or None
 
 
 def submap_config(config):
@@ -93,6 +96,19 @@ def _fuse_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, an
     jj, ii = np.nonzero(lo >= cfg.submaps.occupied_logodds)
     pts = np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c]
     return lo, off, pts
+
+
+def _echo_points(proj: ReadingProjector, recording: Recording, anchor: np.ndarray, odom_r: np.ndarray,
+                 idx: np.ndarray, max_range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The axis points (P, 2) of readings ``idx`` with an echo below ``max_range_m`` in the anchor frame,
+    their sensors (P,) and the robot's heading (P,) in that frame."""
+    rng = recording.range_m[idx]
+    ok = np.isfinite(rng) & (rng < max_range_m)
+    robot = between(anchor, odom_r[idx[ok]])
+    sensor = compose(robot, proj.mount[idx[ok]])
+    r = rng[ok]
+    pts = np.c_[sensor[:, 0] + r * np.cos(sensor[:, 2]), sensor[:, 1] + r * np.sin(sensor[:, 2])]
+    return pts, recording.range_sensor[idx[ok]], robot[:, 2]
 
 
 def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] = None) -> list[Submap]:
@@ -152,10 +168,14 @@ def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] =
             lines = extract_lines(np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c], seed=len(submaps),
                                   inlier_m=cfg.lines.inlier_m, min_points=cfg.lines.min_points,
                                   min_length_m=cfg.lines.min_length_m, max_sagitta_m=cfg.lines.max_sagitta_m)
+        frame = None
+        if cfg.heading.enabled and len(idx):
+            frame = wall_frame(*_echo_points(proj, recording, anchor, odom_r, idx, cfg.heading.echo_max_range_m),
+                               cfg.heading)
         submaps.append(Submap(len(submaps), s, e, float(recording.range_t[s]), anchor.copy(),
                               float(dist_r[s]), float(dist_r[e - 1]), lo, (int(off[0]), int(off[1])), pts,
                               int(len(idx)), float(dist_r[s] - prev_d), float(rot_r[s] - prev_r), lines,
-                              sparse))
+                              sparse, frame))
         prev_d, prev_r = dist_r[s], rot_r[s]
         s = e
         report(s, m, "submaps")

@@ -1,0 +1,121 @@
+"""Wall frames (pipeline/backends/graph/heading.py) and the builder's heading factors and loop check."""
+import types
+
+import numpy as np
+import pytest
+
+from sonarslam.evaluation.sim import simulate
+from sonarslam.pipeline.backends import graph
+from sonarslam.pipeline.backends.graph.builder import GraphBuilder
+from sonarslam.pipeline.backends.graph.config import HeadingConfig
+from sonarslam.pipeline.backends.graph.heading import wall_frame, wall_runs, wrap_quarter
+from sonarslam.pipeline.config import Config, apply_overrides
+from sonarslam.pipeline.recording import interpolate_poses
+
+
+def _trail(angle: float, length: float, offset: np.ndarray, n: int, rng, noise: float = 0.005) -> np.ndarray:
+    t = np.linspace(0.0, length, n)
+    u = np.array([np.cos(angle), np.sin(angle)])
+    return offset + t[:, None] * u + rng.normal(0.0, noise, (n, 2))
+
+
+def _runs(*trails):
+    pts = np.vstack(trails)
+    sensor = np.concatenate([np.full(len(tr), s) for s, tr in enumerate(trails)])
+    return pts, sensor, np.zeros(len(pts))
+
+
+def test_wrap_quarter_folds_into_minus_to_plus_45_degrees():
+    assert wrap_quarter(0.1) == pytest.approx(0.1)
+    assert wrap_quarter(0.1 + np.pi / 2) == pytest.approx(0.1)
+    assert wrap_quarter(-0.1 - 3 * np.pi / 2) == pytest.approx(-0.1)
+    assert -np.pi / 4 <= wrap_quarter(np.pi / 4) < np.pi / 4
+
+
+def test_perpendicular_walls_give_one_frame_and_an_oblique_run_is_left_out():
+    rng = np.random.default_rng(0)
+    hc = HeadingConfig(enabled=True)
+    a = 0.2
+    pts, sensor, heading = _runs(_trail(a, 2.0, np.array([0.0, 1.0]), 25, rng),
+                                 _trail(a + np.pi / 2, 1.5, np.array([3.0, -1.0]), 20, rng),
+                                 _trail(a + 0.6, 0.6, np.array([1.0, -2.0]), 8, rng))
+    frame = wall_frame(pts, sensor, heading, hc)
+    assert frame is not None
+    psi, sigma = frame
+    assert psi == pytest.approx(a, abs=0.01)
+    assert sigma == pytest.approx(hc.run_sigma_rad / np.sqrt(2))
+
+
+def test_walls_that_do_not_meet_at_right_angles_give_no_frame():
+    rng = np.random.default_rng(1)
+    pts, sensor, heading = _runs(*[_trail(a, 1.5, np.array([0.0, 2.0 * s]), 20, rng)
+                                   for s, a in enumerate((0.0, 0.5, 1.0))])
+    assert wall_frame(pts, sensor, heading, HeadingConfig(enabled=True)) is None
+
+
+def test_a_trail_drawn_while_the_robot_turns_is_no_run():
+    rng = np.random.default_rng(2)
+    hc = HeadingConfig(enabled=True)
+    tr = _trail(0.0, 2.0, np.zeros(2), 25, rng)
+    angles, _ = wall_runs(tr, np.zeros(25, int), np.zeros(25), hc)
+    assert len(angles) == 1
+    angles, _ = wall_runs(tr, np.zeros(25, int), np.linspace(0.0, 3 * hc.max_run_turn_rad, 25), hc)
+    assert len(angles) == 0
+
+
+@pytest.fixture(scope="module")
+def hallway_run():
+    rec = simulate("thesis-hallway", seed=1, duration_s=120.0)
+    cfg = apply_overrides(Config(backend="graph"), {"graph": {"heading": {"enabled": True}}})
+    submaps = graph.build_submaps(rec, cfg)
+    return rec, cfg, submaps
+
+
+def test_wall_frames_of_the_simulated_hallway_agree_with_its_axis_aligned_walls(hallway_run):
+    rec, _, submaps = hallway_run
+    framed = [s for s in submaps if s.wall_frame is not None]
+    assert len(framed) >= len(submaps) // 3
+    truth = interpolate_poses(np.array([s.t_anchor for s in framed]), rec.truth_t, rec.truth_pose)
+    odo_err = np.array([s.anchor_odom[2] for s in framed]) - truth[:, 2]
+    # the walls are at 0 and 90 deg: the true heading plus the frame measured in the (odometry) anchor frame,
+    # less the odometry's own heading error, folds to zero
+    err = np.array([wrap_quarter(t + s.wall_frame[0] + e) for t, s, e in zip(truth[:, 2], framed, odo_err)])
+    assert np.median(np.abs(err)) < np.radians(1.5)
+    assert np.mean(np.abs(err) < np.radians(5.0)) > 0.9
+
+
+def test_heading_factors_enter_the_graph_and_keep_the_hallway_on_track(hallway_run):
+    rec, cfg, submaps = hallway_run
+    b = graph.build_graph(submaps, cfg, recording=rec)
+    assert b.graph.counts()["heading"] >= len([s for s in submaps if s.wall_frame is not None]) // 2
+    sol = b.solve()
+    truth = interpolate_poses(np.array([s.t_anchor for s in submaps]), rec.truth_t, rec.truth_pose)
+    yaw_err = np.abs(np.angle(np.exp(1j * (sol.poses[:, 2] - truth[:, 2]))))
+    assert np.max(yaw_err) < np.radians(3.0)
+
+
+def test_a_loop_whose_yaw_contradicts_the_wall_frames_is_refused():
+    cfg = apply_overrides(Config(backend="graph"), {"graph": {"heading": {"enabled": True, "transfer_submaps": 0}}})
+    b = GraphBuilder(cfg)
+    b.submaps = [types.SimpleNamespace(wall_frame=(0.1, 0.03), path_m=0.0),
+                 types.SimpleNamespace(wall_frame=(0.3, 0.03), path_m=20.0)]
+    b._est = [np.zeros(3), np.zeros(3)]
+    # theta_1 - theta_0 = psi_0 - psi_1 = -0.2 rad, modulo a quarter turn
+    assert b._walls_agree(0, 1, -0.2)
+    assert b._walls_agree(0, 1, -0.2 + np.pi / 2)
+    assert not b._walls_agree(0, 1, 0.2)
+    b.submaps[1].wall_frame = None          # an unknown frame decides nothing
+    assert b._walls_agree(0, 1, 0.2)
+
+
+def test_a_neighbours_wall_frame_serves_through_the_estimate_with_a_wider_sigma():
+    cfg = apply_overrides(Config(backend="graph"), {"graph": {"heading": {"enabled": True, "transfer_submaps": 1}}})
+    b = GraphBuilder(cfg)
+    b.submaps = [types.SimpleNamespace(wall_frame=(0.1, 0.03), path_m=0.0),
+                 types.SimpleNamespace(wall_frame=None, path_m=2.0),
+                 types.SimpleNamespace(wall_frame=None, path_m=4.0)]
+    b._est = [np.zeros(3), np.array([2.0, 0.0, 0.25]), np.array([4.0, 0.0, 0.5])]
+    psi, sigma = b._frame_near(1)
+    assert psi == pytest.approx(0.1 - 0.25)
+    assert sigma > 0.03
+    assert b._frame_near(2) is None          # two submaps away: beyond transfer_submaps
