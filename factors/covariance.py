@@ -118,16 +118,6 @@ def mean_score(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_su
     return mean, frac
 
 
-def score_poses(field: LikelihoodField, src: np.ndarray, w: np.ndarray, poses: np.ndarray,
-                bilinear: bool = False) -> np.ndarray:
-    """Summed weighted log-likelihood of ``src`` (N, 2) at each of ``poses`` (K, 3)."""
-    out = np.empty(len(poses))
-    look = field.lookup_bilinear if bilinear else field.lookup
-    for k, p in enumerate(poses):
-        out[k] = float(np.dot(w, look(transform_points(p, src))))
-    return out
-
-
 def inlier_fraction(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.ndarray) -> float:
     v = field.lookup(transform_points(pose, src))
     return float(np.sum(w * (v >= field.inlier_logl)) / max(np.sum(w), 1e-12))

@@ -28,17 +28,6 @@ def _fail(reason: str, guess: np.ndarray, n_source: int, n_target: int) -> Regis
                               n_source=n_source, n_target=n_target)
 
 
-def _block_max(f: np.ndarray, b: int, fill: float) -> np.ndarray:
-    """pooled[y, x] = max of f[y:y+b, x:x+b] (cells past the edge count as ``fill``)."""
-    ny, nx = f.shape
-    g = np.pad(f, ((0, b - 1), (0, b - 1)), mode="constant", constant_values=fill)
-    out = f.copy()
-    for dy in range(b):
-        for dx in range(b):
-            np.maximum(out, g[dy:dy + ny, dx:dx + nx], out=out)
-    return out
-
-
 def prior_penalty(params: MatchParams, w: np.ndarray, prior: np.ndarray | None, dx, dy, dyaw):
     """The prior on the pose (Gaussian about ``prior`` with sigmas ``prior_sigma_xy_m`` /
     ``prior_sigma_yaw_rad``) in units of the mean log-likelihood score: the surface is read as the
