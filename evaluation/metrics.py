@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import ndimage
 
+from sonarslam.factors.odometry import path_length
 from sonarslam.pipeline.recording import between, compose, interpolate_poses, wrap_angle
 
 
@@ -139,7 +140,7 @@ def rpe(t_est: np.ndarray, poses_est: np.ndarray, t_ref: np.ndarray, poses_ref: 
     _, e, r = associate(t_est, poses_est, t_ref, poses_ref)
     if len(e) < 2:
         return RpeResult(float("nan"), float("nan"), float("nan"), float("nan"), 0, float(delta_m))
-    dist = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(r[:, :2], axis=0).T))])
+    dist = path_length(r)
     j = np.searchsorted(dist, dist + delta_m - 1e-12, side="left")
     i = np.flatnonzero(j < len(dist))
     j = j[i]

@@ -40,9 +40,15 @@ class OdometryNoise:
         return np.diag([vxy, vxy, vyaw])
 
 
+def path_length(poses: np.ndarray) -> np.ndarray:
+    """(N,) cumulative path length [m] along the positions of (N, 2+) poses: 0 at the first one."""
+    poses = np.asarray(poses, dtype=float)
+    step = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
+    return np.r_[0.0, np.cumsum(step)]
+
+
 def path_increments(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cumulative path length [m] and cumulative absolute rotation [rad] along (N, 3) poses."""
     poses = np.asarray(poses, dtype=float)
-    step = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
     dyaw = np.abs((np.diff(poses[:, 2]) + np.pi) % (2 * np.pi) - np.pi)
-    return np.r_[0.0, np.cumsum(step)], np.r_[0.0, np.cumsum(dyaw)]
+    return path_length(poses), np.r_[0.0, np.cumsum(dyaw)]

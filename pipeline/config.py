@@ -12,6 +12,7 @@ from pydantic import Field, ValidationError
 
 from sonarslam.gridmap.config import GridConfig, SonarModelConfig, StrictModel
 
+from .backends import BACKENDS
 from .backends.graph.config import GraphConfig
 from .yaml_file import load_yaml_file
 from .backends.thesis_config import ThesisConfig
@@ -22,7 +23,7 @@ class ConfigError(ValueError):
 
 
 class Config(StrictModel):
-    backend: Literal["odometry", "thesis", "graph"] = "graph"
+    backend: Literal[tuple(BACKENDS)] = "graph"      # the registered names (pipeline.backends.BACKENDS)
     grid: GridConfig = Field(default_factory=GridConfig)
     sonar_model: SonarModelConfig = Field(default_factory=SonarModelConfig)
     thesis: ThesisConfig = Field(default_factory=ThesisConfig)
@@ -55,14 +56,17 @@ def config_from_dict(d: dict[str, Any] | None, source: str = "config") -> Config
         raise ConfigError(_format_validation(e, source)) from None
 
 
+def deep_merge(a: dict, b: dict) -> dict:
+    """``a`` updated by ``b``, recursively where both hold a mapping under the same key; neither is changed."""
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def apply_overrides(cfg: Config, overrides: dict[str, Any], source: str = "overrides") -> Config:
     """Deep-merge a nested dict of overrides (e.g. from a suite file) into a config, validated."""
-    def merge(a: dict, b: dict) -> dict:
-        out = dict(a)
-        for k, v in b.items():
-            out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-        return out
-    return config_from_dict(merge(cfg.model_dump(), overrides), source)
+    return config_from_dict(deep_merge(cfg.model_dump(), overrides), source)
 
 
 def load_config(path: str | Path) -> Config:

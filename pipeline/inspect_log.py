@@ -19,6 +19,8 @@ from typing import Any, Optional
 
 import numpy as np
 
+from sonarslam.factors.odometry import path_length
+
 from .readers import detect_format, load_recording
 from .recording import RecordingError, Ring
 
@@ -114,7 +116,7 @@ def inspect_log(path: str | Path, fmt: Optional[str] = None, ring: Optional[Ring
         if len(rec.odom_t) > 1 and rec.odom_t[-1] > rec.odom_t[0] else None,
         "start_s": float(min(rec.odom_t[0], rec.range_t[0] if rec.n_readings else rec.odom_t[0])),
         "duration_s": round(dur, 3),
-        "odometry_path_m": round(float(np.sum(np.hypot(*np.diff(rec.odom_pose[:, :2], axis=0).T))), 3),
+        "odometry_path_m": round(float(path_length(rec.odom_pose)[-1]), 3),
         "readings": int(rec.n_readings),
         "readings_per_sensor": [int(x) for x in per],
         "reading_rate_hz": round(rec.n_readings / dur, 3) if dur > 0 else None,
