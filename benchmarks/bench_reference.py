@@ -17,7 +17,7 @@ from pathlib import Path
 
 from sonarslam.evaluation.reference import reference_summary, solve_reference
 from sonarslam.evaluation.relations import load_relations
-from sonarslam.evaluation.suite import default_datasets_root
+from sonarslam.evaluation.datasets import default_datasets_root
 from sonarslam.pipeline.readers import load_recording
 
 LOGS = ("intel", "aces", "fr079")

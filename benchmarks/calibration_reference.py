@@ -21,12 +21,12 @@ aces -0.01, fr079 about 0.85 deg/m); the distance scale of intel (-4 %) is new.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from sonarslam.evaluation.datasets import default_datasets_root
 from sonarslam.evaluation.relations import load_relations
 from sonarslam.factors import calibration as cal
 from sonarslam.factors.graph import Isam2Session, PoseGraph
@@ -82,9 +82,7 @@ def solve(stamps, segs, rel, calibrate: bool):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("logs", nargs="+")
-    default = os.environ.get("SONARSLAM_DATASETS",
-                             str(Path(__file__).resolve().parents[1].parent / "shared" / "datasets"))
-    ap.add_argument("--datasets", default=default)
+    ap.add_argument("--datasets", default=str(default_datasets_root()))
     ap.add_argument("--max-nodes", type=int, default=0, help="only the first N relation stamps (0: all)")
     a = ap.parse_args()
     root = Path(a.datasets) / "freiburg"

@@ -9,7 +9,6 @@ map.png of `sonarslam map`, shrunk by keeping the darkest pixel of each block so
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
@@ -17,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+from sonarslam.evaluation.datasets import default_datasets_root
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "images"
@@ -38,8 +39,7 @@ def sonarslam(*args: str) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--datasets", type=Path,
-                    default=Path(os.environ.get("SONARSLAM_DATASETS", REPO.parent / "shared" / "datasets")))
+    ap.add_argument("--datasets", type=Path, default=default_datasets_root())
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)

@@ -31,7 +31,8 @@ def compare(suite: str, output: Path, backends: Optional[list[str]] = None, logs
     receives skip / failure messages as they happen. Raises ``SuiteError`` on a bad suite before running.
     """
     from .report import write_report
-    from .suite import load_suite, run_suite
+    from .suite import run_suite
+    from .suite_schema import load_suite
     s = load_suite(suite, datasets_root=datasets)
     result = run_suite(s, backends=backends or None, logs=logs or None, progress=progress, log=log,
                        isolate=isolate)

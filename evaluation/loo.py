@@ -270,7 +270,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     import argparse
     import json
     import sys
-    from .suite import default_datasets_root
+    from .datasets import default_datasets_root
     ap = argparse.ArgumentParser(prog="python -m sonarslam.evaluation.loo", description=__doc__.split("\n")[0])
     ap.add_argument("--datasets", type=Path, default=None, help="datasets root (default $SONARSLAM_DATASETS or "
                                                                 "../shared/datasets)")

@@ -30,7 +30,8 @@ import yaml
 
 from sonarslam.pipeline.outputs import atomic_write_bytes, atomic_write_text, json_text, tum_text
 
-from .suite import METRIC_BY_KEY, METRICS, LogResult, MetricDef, SuiteResult
+from .suite import LogResult, SuiteResult
+from .suite_metrics import METRIC_BY_KEY, METRICS, MetricDef
 
 # Tableau colours, one per back-end in suite order (colour-blind friendly enough and stable across logs).
 COLOURS = ("#4e79a7", "#f28e2b", "#59a14f", "#e15759", "#b07aa1", "#76b7b2", "#edc948", "#9c755f")

@@ -23,7 +23,7 @@ with atheris.instrument_imports(include=["sonarslam", "mcap", "rosbags", "yaml"]
     # The targets import lazily; import here what they reach, so that it is instrumented.
     import sonarslam.evaluation.relations  # noqa: F401
     import sonarslam.evaluation.sim.world  # noqa: F401
-    import sonarslam.evaluation.suite  # noqa: F401
+    import sonarslam.evaluation.suite_schema  # noqa: F401
     import sonarslam.pipeline.board_packet  # noqa: F401
     import sonarslam.pipeline.config  # noqa: F401
     import sonarslam.pipeline.formats.board_capture  # noqa: F401

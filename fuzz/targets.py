@@ -142,7 +142,7 @@ def _world(data: bytes) -> None:
 
 
 def _suite(data: bytes) -> None:
-    from sonarslam.evaluation.suite import load_suite
+    from sonarslam.evaluation.suite_schema import load_suite
     p = scratch() / "suite.yaml"
     p.write_bytes(data)
     load_suite(p, datasets_root=p.parent)

@@ -171,7 +171,7 @@ def evaluate(output: Path = typer.Argument(..., help="A folder written by `sonar
             raise CliError("evaluate needs --truth RECORDING or --relations FILE (or both)")
         if log is not None and relations is None:
             raise CliError("--log is used with --relations only")
-        from sonarslam.pipeline.evaluate import evaluate_output
+        from sonarslam.evaluation.evaluate import evaluate_output
         from sonarslam.pipeline.outputs import json_text
         m = evaluate_output(output, truth, relations, log)
     if as_json:

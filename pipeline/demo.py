@@ -5,10 +5,11 @@ import time
 from pathlib import Path
 from typing import Any, Optional
 
+from sonarslam.evaluation.evaluate import evaluate_arrays
+
 from .backends import BACKENDS
 from .backends.base import ProgressFn, progress_or_null
 from .config import Config, apply_overrides
-from .evaluate import evaluate_arrays
 from .mcap_io import read_recording, write_recording
 from .outputs import atomic_write_text, write_json
 from .run import map_recording, write_outputs

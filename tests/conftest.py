@@ -1,21 +1,22 @@
 """Shared fixtures: small hand-made recordings, dataset location."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from sonarslam.evaluation.datasets import default_datasets_root
 from sonarslam.pipeline.recording import Recording
 from sonarslam.pipeline.rings import ring_from_name
 
 REPO = Path(__file__).resolve().parents[1]
-DATASETS = Path(os.environ.get("SONARSLAM_DATASETS", REPO.parent / "shared" / "datasets"))
+DATASETS = default_datasets_root()
 
 
 def dataset_path(*parts: str) -> Path:
-    """A path inside ../shared/datasets (or $SONARSLAM_DATASETS); skips the test if it is absent."""
+    """A path inside the datasets root ($SONARSLAM_DATASETS, see evaluation.datasets); skips the test if it
+    is absent."""
     p = DATASETS.joinpath(*parts)
     if not p.exists():
         pytest.skip(f"dataset {p} is absent (set SONARSLAM_DATASETS to the datasets folder)")

@@ -184,7 +184,7 @@ def test_scan_topic_without_beams(tmp_path):
 @pytest.mark.parametrize("value, words", [(".inf", "finite number"), ("true", "valid number"),
                                           ("-1.0", "greater than 0")])
 def test_suite_values_strict(tmp_path, value, words):
-    from sonarslam.evaluation.suite import SuiteError, load_suite
+    from sonarslam.evaluation.suite_schema import SuiteError, load_suite
     p = tmp_path / "s.yaml"
     p.write_text(f"backends: [odometry]\nlogs:\n  - sim: {{scenario: loop, seed: 0, duration_scale: {value}}}\n")
     with pytest.raises(SuiteError, match=rf"key logs\[0\]\.sim\.duration_scale: .*{words}"):

@@ -19,8 +19,9 @@ import yaml
 from PIL import Image
 
 from sonarslam.evaluation.relations import load_relations
-from sonarslam.evaluation.suite import (NONDETERMINISTIC_PREFIXES, SuiteError, builtin_suites, load_suite,
-                                        run_suite)
+from sonarslam.evaluation.suite import run_suite
+from sonarslam.evaluation.suite_metrics import NONDETERMINISTIC_PREFIXES
+from sonarslam.evaluation.suite_schema import SuiteError, builtin_suites, load_suite
 from sonarslam.evaluation.report import write_report
 from sonarslam.pipeline.backends import BACKENDS
 from sonarslam.pipeline.recording import between, interpolate_poses

@@ -9,37 +9,34 @@ from typing import Any, Optional
 
 import numpy as np
 
-from sonarslam.evaluation import metrics
 from sonarslam.gridmap.export import load_map_server
+from sonarslam.pipeline.outputs import read_tum, write_json
+from sonarslam.pipeline.readers import load_recording
+from sonarslam.pipeline.recording import Recording, RecordingError
 
-from .outputs import read_tum, write_json
-from .readers import load_recording
-from .recording import Recording, RecordingError
+from .scoring import MapEstimate, score_result
 
 
 def evaluate_arrays(truth: Recording, t: np.ndarray, poses: np.ndarray, occ: Optional[np.ndarray] = None,
                     occ_offset: Optional[tuple[int, int]] = None, cell_size_m: Optional[float] = None,
                     probability: Optional[np.ndarray] = None, tolerance_cells: int = 1) -> dict[str, Any]:
-    """Metrics of a trajectory (and a thresholded map on the global lattice) against ``truth``."""
+    """Metrics of a trajectory (and a thresholded map on the global lattice) against ``truth``, as written
+    to metrics.json (``evaluation.scoring.score_result`` with RPE over 1 m; a part that cannot be scored
+    raises)."""
     if truth.truth_t is None:
         raise RecordingError(f"{truth.metadata.get('source', 'recording')}: has no ground truth "
                              f"(no /ground_truth topic)")
-    ate = metrics.ate(t, poses, truth.truth_t, truth.truth_pose)
-    rpe1 = metrics.rpe(t, poses, truth.truth_t, truth.truth_pose, delta_m=1.0)
+    estimate = MapEstimate(occ, occ_offset, cell_size_m, probability) if occ is not None else None
+    sc = score_result(truth, t, poses, estimate, rpe_deltas_m=(1.0,), tolerance_cells=tolerance_cells,
+                      strict=True)
     out: dict[str, Any] = {
-        "ate_rmse_m": ate.rmse_m, "ate": ate.as_dict(),
-        "rpe_1m": rpe1.as_dict(),
+        "ate_rmse_m": sc.ate.rmse_m, "ate": sc.ate.as_dict(),
+        "rpe_1m": sc.rpe[1.0].as_dict(),
         "alignment": "SE(2) (rotation + translation, no scale, no reflection)",
     }
-    world = truth.metadata.get("world")
-    if occ is not None and world is not None:
-        from sonarslam.evaluation.sim.world import World
-        w = World.from_metadata(world)
-        raster, r_off = w.raster(cell_size_m)
-        mm = metrics.map_prf(occ, occ_offset, raster, r_off, tolerance_cells=tolerance_cells,
-                             cell_size_m=cell_size_m, probability=probability)
-        out["map"] = mm.as_dict()
-        out["f1"] = mm.f1
+    if sc.map is not None:
+        out["map"] = sc.map.as_dict()
+        out["f1"] = sc.map.f1
     return out
 
 
@@ -51,15 +48,15 @@ def evaluate_relations(t: np.ndarray, poses: np.ndarray, relations_path: str | P
     against the reference solved from the same file (``evaluation.reference``; ``log_path``: the recording
     whose odometry links the reference's components). Keys: ``relations``, and ``reference``,
     ``submap_yaw``, ``loops`` where they apply."""
-    from sonarslam.evaluation.relations import load_relations, relation_errors
+    from .relations import load_relations, relation_errors
     rel = load_relations(relations_path)
     out: dict[str, Any] = {"relations": relation_errors(rel, t, poses).as_dict()}
     summary = summary or {}
     details = summary.get("backend_details", summary.get("backend"))   # see evaluation.loops.backend_details
     if not (isinstance(details, dict) and "anchor_t" in details) and log_path is None:
         return out
-    from sonarslam.evaluation.loops import score_loops, submap_yaw_errors
-    from sonarslam.evaluation.reference import reference_summary, solve_reference
+    from .loops import score_loops, submap_yaw_errors
+    from .reference import reference_summary, solve_reference
     odo = load_recording(log_path) if log_path is not None else None
     ref = solve_reference(rel, odo.odom_t if odo else None, odo.odom_pose if odo else None)
     out["reference"] = reference_summary(ref, rel)
