@@ -36,10 +36,9 @@ from typing import Any, Iterable, Optional
 
 import numpy as np
 
-from ..recording import Ring, Sensor, compose, wrap_angle
-from ..rings import ring_from_name
-from ..virtual_ring import laser_to_readings
-from . import FormatError, check_times, make_recording, order_odometry
+from ..recording import Ring, compose
+from . import FormatError, make_recording, order_odometry
+from .rosbag_readings import ScanMessages, crazyflie_readings, range_readings, scan_readings
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 RAWDATA_TYPE = "infrastructure/msg/RawData"
@@ -47,7 +46,6 @@ RAWDATA_TYPE = "infrastructure/msg/RawData"
 RAWDATA_MSGDEF = "std_msgs/Header header\nfloat32[] raw\n"
 CRAZYFLIE_STATE_TOPIC = "/crazyflie2/state_xyzv"
 CRAZYFLIE_RANGER_TOPIC = "/crazyflie2/state_ranger_qxyzw"
-DEFAULT_LASER_RING = "pioneer-front8"
 
 T_ODOM = "nav_msgs/msg/Odometry"
 T_TF = "tf2_msgs/msg/TFMessage"
@@ -326,11 +324,30 @@ def read(path: Path | str, ring: Optional[Ring] = None, **options) -> Any:
 
 
 def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
+    """The Recording of the chosen topics: collect the messages, then odometry, then readings."""
     path = src.path
     rejected: dict[str, int] = defaultdict(int)
     meta: dict[str, Any] = {"format": "ros1-bag" if src.ros1 else "rosbag2",
                             "odometry_from": f"{plan['odometry'][0]} {plan['odometry'][1]}",
                             "range_source": plan["source"]}
+    msgs = _Messages(path, plan, opts, rejected)
+    for topic, k, t_ns, msg in src.messages(_wanted_topics(src, plan, opts)):
+        msgs.add(topic, k, msg)
+    ot, op, base = _odometry(msgs, opts, meta)
+    if plan["source"] == "range":
+        ring, (rt, rs, rm) = range_readings(path, plan["range_topics"], msgs.ranges, msgs.range_info,
+                                            msgs.static, base, ring, meta)
+    elif plan["source"] == "scan":
+        ring, (rt, rs, rm) = scan_readings(path, plan["scan_topic"], msgs.scan, msgs.static, base, ring,
+                                           rejected, meta)
+    else:
+        ring, (rt, rs, rm) = crazyflie_readings(path, opts.crazyflie_ranger_topic, msgs.cf_ranger,
+                                                msgs.cf_state, ring, rejected, meta)
+    meta["units_converted_from"] = "none (ROS messages are SI)"
+    return make_recording(path, ot, op, rt, rs, rm, ring, meta, dict(rejected))
+
+
+def _wanted_topics(src: BagSource, plan: dict, opts: RosOptions) -> set[str]:
     odom_kind, odom_topic = plan["odometry"]
     wanted = {opts.tf_static_topic}
     if odom_kind in ("topic", "tf"):
@@ -341,73 +358,92 @@ def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
     names = {t.name for t in src.topics()}
     if opts.tf_topic in names and (odom_kind == "tf" or opts.tf_static_topic not in names):
         wanted.add(opts.tf_topic)          # without /tf_static, sensor mounts may be on /tf
-    static = _StaticTf()
-    odom: list[tuple[float, float, float, float]] = []
-    odom_where: list[str] = []
-    odom_seq: list = []                              # ROS 1 header.seq (None in ROS 2)
-    tf_pairs: dict[tuple[str, str], list] = defaultdict(list)
-    ranges: dict[str, list] = defaultdict(list)     # topic -> [(t, r, k)]
-    range_info: dict[str, tuple] = {}
-    scan_t, scan_r, scan_a, scan_meta = [], [], [], None
-    cf_state: dict[int, tuple] = {}
-    cf_ranger: dict[int, tuple] = {}
-    for topic, k, t_ns, msg in src.messages(wanted):
+    return wanted
+
+
+class _Messages:
+    """What a read keeps of each message of the chosen topics, in log order (``add``)."""
+
+    def __init__(self, path: Path, plan: dict, opts: RosOptions, rejected: dict[str, int]) -> None:
+        self.path, self.plan, self.opts, self.rejected = path, plan, opts, rejected
+        self.odom_kind, self.odom_topic = plan["odometry"]
+        self.static = _StaticTf()
+        self.odom: list[tuple[float, float, float, float]] = []
+        self.odom_where: list[str] = []
+        self.odom_seq: list = []                              # ROS 1 header.seq (None in ROS 2)
+        self.tf_pairs: dict[tuple[str, str], list] = defaultdict(list)
+        self.ranges: dict[str, list] = defaultdict(list)     # topic -> [(t, r, k)]
+        self.range_info: dict[str, tuple] = {}
+        self.scan = ScanMessages()
+        self.cf_state: dict[int, tuple] = {}
+        self.cf_ranger: dict[int, tuple] = {}
+
+    def add(self, topic: str, k: int, msg) -> None:
+        opts, plan, path = self.opts, self.plan, self.path
         if topic == opts.tf_static_topic:
             for tf in msg.transforms:
-                static.add(tf)
-        elif topic == opts.tf_topic and topic != odom_topic:
+                self.static.add(tf)
+        elif topic == opts.tf_topic and topic != self.odom_topic:
             for tf in msg.transforms:
                 if _frame(tf.child_frame_id) not in ("base_link", "base_footprint"):
-                    static.add(tf)
-        elif odom_kind == "topic" and topic == odom_topic:
+                    self.static.add(tf)
+        elif self.odom_kind == "topic" and topic == self.odom_topic:
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
-            odom.append((_stamp(msg), p.x, p.y, _yaw(q)))
-            odom_seq.append(getattr(msg.header, "seq", None))
-            odom_where.append(f"{path.name}: topic {topic} message {k}")
-        elif odom_kind == "tf" and topic == odom_topic:
-            for j, tf in enumerate(msg.transforms):
+            self.odom.append((_stamp(msg), p.x, p.y, _yaw(q)))
+            self.odom_seq.append(getattr(msg.header, "seq", None))
+            self.odom_where.append(f"{path.name}: topic {topic} message {k}")
+        elif self.odom_kind == "tf" and topic == self.odom_topic:
+            for tf in msg.transforms:
                 pair = (_frame(tf.header.frame_id), _frame(tf.child_frame_id))
                 tr, q = tf.transform.translation, tf.transform.rotation
                 s = tf.header.stamp
-                tf_pairs[pair].append((s.sec + s.nanosec * 1e-9, tr.x, tr.y, _yaw(q), f"{path.name}: topic {topic} message {k}"))
+                self.tf_pairs[pair].append((s.sec + s.nanosec * 1e-9, tr.x, tr.y, _yaw(q),
+                                            f"{path.name}: topic {topic} message {k}"))
         elif topic in plan.get("range_topics", ()):
-            r = float(msg.range)
-            range_info.setdefault(topic, (_frame(msg.header.frame_id), float(msg.field_of_view),
-                                          float(msg.min_range), float(msg.max_range), int(msg.radiation_type)))
-            if math.isnan(r):
-                rejected["range_nan_invalid"] += 1       # REP 117: NaN = invalid measurement
-                continue
-            if r == -math.inf:
-                rejected["range_too_close"] += 1         # REP 117: -inf = too close to measure
-                continue
-            if r < 0:
-                raise FormatError(f"{path.name}: topic {topic} message {k}: field range = {r} is negative "
-                                  f"(REP 117 allows -inf only)")
-            ranges[topic].append((_stamp(msg), math.nan if r == math.inf else r, k))
+            self._add_range(topic, k, msg)
         elif topic == plan.get("scan_topic"):
             rr = np.asarray(msg.ranges, dtype=float)
-            if scan_meta is None:
-                scan_meta = (_frame(msg.header.frame_id), float(msg.range_min), float(msg.range_max), len(rr))
-            scan_t.append(_stamp(msg))
-            scan_r.append(rr)
-            scan_a.append((float(msg.angle_min), float(msg.angle_increment)))
+            if self.scan.meta is None:
+                self.scan.meta = (_frame(msg.header.frame_id), float(msg.range_min), float(msg.range_max), len(rr))
+            self.scan.t.append(_stamp(msg))
+            self.scan.r.append(rr)
+            self.scan.a.append((float(msg.angle_min), float(msg.angle_increment)))
         elif topic == opts.crazyflie_state_topic and "crazyflie_topics" in plan:
             raw = np.asarray(msg.raw, dtype=float)
             if len(raw) < 2:
                 raise FormatError(f"{path.name}: topic {topic} message {k}: field raw has {len(raw)} values, "
                                   f"needs >= 2 (x, y)")
-            cf_state.setdefault(int(msg.header.seq), (_stamp(msg), raw[0], raw[1], k))
+            self.cf_state.setdefault(int(msg.header.seq), (_stamp(msg), raw[0], raw[1], k))
         elif topic == opts.crazyflie_ranger_topic and "crazyflie_topics" in plan:
             raw = np.asarray(msg.raw, dtype=float)
             if len(raw) < 9:
                 raise FormatError(f"{path.name}: topic {topic} message {k}: field raw has {len(raw)} values, "
                                   f"needs >= 9 (4 ranges, up range, quaternion x y z w)")
-            cf_ranger.setdefault(int(msg.header.seq), (_stamp(msg), raw[:4].copy(), raw[5:9].copy(), k))
-    base = _frame(opts.base_frame) if opts.base_frame else None
+            self.cf_ranger.setdefault(int(msg.header.seq), (_stamp(msg), raw[:4].copy(), raw[5:9].copy(), k))
 
-    # --- odometry ---------------------------------------------------------------------------------
-    if odom_kind == "tf":
-        pairs = dict(tf_pairs)
+    def _add_range(self, topic: str, k: int, msg) -> None:
+        r = float(msg.range)
+        self.range_info.setdefault(topic, (_frame(msg.header.frame_id), float(msg.field_of_view),
+                                           float(msg.min_range), float(msg.max_range), int(msg.radiation_type)))
+        if math.isnan(r):
+            self.rejected["range_nan_invalid"] += 1       # REP 117: NaN = invalid measurement
+            return
+        if r == -math.inf:
+            self.rejected["range_too_close"] += 1         # REP 117: -inf = too close to measure
+            return
+        if r < 0:
+            raise FormatError(f"{self.path.name}: topic {topic} message {k}: field range = {r} is negative "
+                              f"(REP 117 allows -inf only)")
+        self.ranges[topic].append((_stamp(msg), math.nan if r == math.inf else r, k))
+
+
+def _odometry(msgs: _Messages, opts: RosOptions, meta: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, str]:
+    """Odometry stamps (N,), poses (N, 3) in time order, and the robot's base frame."""
+    path = msgs.path
+    base = _frame(opts.base_frame) if opts.base_frame else None
+    odom, odom_where = msgs.odom, msgs.odom_where
+    if msgs.odom_kind == "tf":
+        pairs = dict(msgs.tf_pairs)
         if opts.odom_frame or opts.base_frame:
             pair = (_frame(opts.odom_frame or "odom"), base or "base_link")
         else:
@@ -422,153 +458,22 @@ def _read(src: BagSource, plan: dict, opts: RosOptions, ring: Optional[Ring]):
         odom_where = [row[4] for row in pairs[pair]]
         meta["odometry_from"] = f"tf {opts.tf_topic} {pair[0]} -> {pair[1]}"
         base = base or pair[1]
-    elif odom_kind == "crazyflie":
-        for seq in sorted(cf_state):
-            t, x, y, k = cf_state[seq]
-            if seq not in cf_ranger:
-                rejected["state_without_ranger_seq"] += 1
+    elif msgs.odom_kind == "crazyflie":
+        for seq in sorted(msgs.cf_state):
+            t, x, y, k = msgs.cf_state[seq]
+            if seq not in msgs.cf_ranger:
+                msgs.rejected["state_without_ranger_seq"] += 1
                 continue
-            q = cf_ranger[seq][2]
+            q = msgs.cf_ranger[seq][2]
             odom.append((t, x, y, math.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2))))
             odom_where.append(f"{path.name}: topic {opts.crazyflie_state_topic} message {k}")
         meta["odometry_from"] = (f"crazyflie {opts.crazyflie_state_topic} raw[0..1] + yaw of "
                                  f"{opts.crazyflie_ranger_topic} raw[5..8], paired by header.seq")
     base = base or "base_link"
     if not odom:
-        raise FormatError(f"{path.name}: no odometry messages on {odom_topic}")
+        raise FormatError(f"{path.name}: no odometry messages on {msgs.odom_topic}")
     oa = np.array(odom, dtype=float)
+    odom_seq = msgs.odom_seq
     seq = odom_seq if odom_seq and len(odom_seq) == len(oa) and None not in odom_seq else None
-    ot, op, _ = order_odometry(path, oa[:, 0], oa[:, 1:], rejected, odom_where, seq=seq)
-
-    # --- ranges -----------------------------------------------------------------------------------
-    if plan["source"] == "range":
-        rtopics = plan["range_topics"]
-        if ring is None:
-            ring = _ring_from_tf(path, rtopics, range_info, static, base)
-            meta["ring_from"] = "TF + Range message fields"
-        elif len(ring) < len(rtopics):
-            raise FormatError(f"{path.name}: {len(rtopics)} range topics but ring {ring.name!r} has only "
-                              f"{len(ring)} sensors")
-        tt, ss, rr = [], [], []
-        for i, topic in enumerate(rtopics):
-            a = ranges.get(topic, [])
-            if not a:
-                continue
-            arr = np.array([(t, r) for t, r, _ in a])
-            check_times(path, "range", arr[:, 0], [f"{path.name}: topic {topic} message {k}" for _, _, k in a], strict=False)
-            tt.append(arr[:, 0]); rr.append(arr[:, 1]); ss.append(np.full(len(arr), i))
-        meta["range_topics"] = {i: t for i, t in enumerate(rtopics)}
-        rt = np.concatenate(tt) if tt else np.zeros(0)
-        rs = np.concatenate(ss) if ss else np.zeros(0, int)
-        rm = np.concatenate(rr) if rr else np.zeros(0)
-    elif plan["source"] == "scan":
-        if not scan_t:
-            raise FormatError(f"{path.name}: no messages on {plan['scan_topic']}")
-        if ring is None:
-            ring = ring_from_name(DEFAULT_LASER_RING)
-            meta["ring_note"] = (f"laser log mapped through the default virtual ring {DEFAULT_LASER_RING!r}; "
-                                 f"give --ring to choose another")
-        st = np.array(scan_t)
-        check_times(path, "scan", st, [f"{path.name}: topic {plan['scan_topic']} message {k}" for k in range(len(st))])
-        scans, angles, fovs = _scan_arrays(scan_r, scan_a)
-        if scans.shape[1] == 0:
-            raise FormatError(f"{path.name}: every message on {plan['scan_topic']} has 0 beams: nothing to map")
-        lp = static.pose_in(scan_meta[0], base)
-        if lp is None:
-            lp = np.zeros(3)
-            meta["laser_pose_note"] = (f"no transform {base} -> {scan_meta[0]}: laser assumed at {base}")
-        rt, rs, rm, rej, notes = laser_to_readings(st, scans, angles, lp, ring,
-                                                   laser_range_min_m=scan_meta[1], laser_range_max_m=scan_meta[2])
-        for kk, v in rej.items():
-            rejected[kk] += v
-        if fovs is not None:
-            # Scans of different fields of view: a cone that one scan does not cover has no reading at
-            # that scan (not a no-echo one); it is refused and counted as for a cone no scan covers.
-            keep = _covered_by_own_scan(st, rt, rs, fovs, lp, ring)
-            if (~keep).any():
-                rejected["outside_laser_fov"] += int((~keep).sum())
-            rt, rs, rm = rt[keep], rs[keep], rm[keep]
-            n_beams = [len(r) for r in scan_r]
-            meta["laser_scan_note"] = (f"scans vary from message to message: {min(n_beams)}..{max(n_beams)} beams, "
-                                       f"{len(set(map(tuple, fovs)))} distinct fields of view; each scan's own "
-                                       f"angle_min and angle_increment are used")
-        meta.update(notes)
-        beams_meta = scan_meta[3] if fovs is None else [min(len(r) for r in scan_r), max(len(r) for r in scan_r)]
-        meta.update({"scan_topic": plan["scan_topic"], "laser_scans": len(st), "laser_beams": beams_meta,
-                     "laser_range_min_m": scan_meta[1], "laser_range_max_m": scan_meta[2],
-                     "laser_angles": "from the LaserScan messages (angle_min + i * angle_increment)"})
-    else:
-        if ring is None:
-            ring = ring_from_name("crazyflie4")
-        seqs = sorted(cf_ranger)
-        unpaired = [s for s in seqs if s not in cf_state]
-        if unpaired:
-            rejected["ranger_without_state_seq"] += 4 * len(unpaired)
-        seqs = [s for s in seqs if s in cf_state]
-        t = np.array([cf_ranger[s][0] for s in seqs])
-        check_times(path, "ranger", t, [f"{path.name}: topic {opts.crazyflie_ranger_topic} message {cf_ranger[s][3]}"
-                                        for s in seqs], strict=False)
-        r = np.vstack([cf_ranger[s][1] for s in seqs]) if seqs else np.zeros((0, 4))
-        bad = ~np.isfinite(r) | (r < 0)
-        if bad.any():
-            rejected["range_invalid_value"] += int(bad.sum())
-        rt = np.repeat(t, 4)[~bad.reshape(-1)]
-        rs = np.tile(np.arange(4), len(t))[~bad.reshape(-1)]
-        rm = r.reshape(-1)[~bad.reshape(-1)]
-        meta["ranges_from"] = f"{opts.crazyflie_ranger_topic} raw[0..3] = right, front, left, back [m]"
-    meta["units_converted_from"] = "none (ROS messages are SI)"
-    return make_recording(path, ot, op, rt, rs, rm, ring, meta, dict(rejected))
-
-
-def _scan_arrays(scan_r: list, scan_a: list) -> tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
-    """(ranges (N, B), beam angles (B,) or (N, B), per-scan fields of view (N, 2) or None) of a scan topic.
-
-    Each LaserScan carries its own beam count, angle_min and angle_increment; scans with fewer beams are
-    padded with NaN ranges at NaN angles, which ``virtual_ring`` never reads as a return or a failed beam.
-    ``fovs`` is None when every scan has the same beams and angles.
-    """
-    n_beams = np.array([len(r) for r in scan_r])
-    sa = np.array(scan_a, dtype=float).reshape(-1, 2)
-    if np.all(n_beams == n_beams[0]) and np.all(sa == sa[0]):
-        return np.vstack(scan_r).reshape(len(scan_r), -1), sa[0, 0] + np.arange(n_beams[0]) * sa[0, 1], None
-    b = int(n_beams.max())
-    ranges = np.full((len(scan_r), b), np.nan)
-    angles = np.full((len(scan_r), b), np.nan)
-    for k, r in enumerate(scan_r):
-        ranges[k, :len(r)] = r
-        angles[k, :len(r)] = sa[k, 0] + np.arange(len(r)) * sa[k, 1]
-    last = sa[:, 0] + np.maximum(n_beams - 1, 0) * sa[:, 1]
-    fovs = np.c_[np.minimum(sa[:, 0], last), np.maximum(sa[:, 0], last)]
-    return ranges, angles, fovs
-
-
-def _covered_by_own_scan(scan_t: np.ndarray, rt: np.ndarray, rs: np.ndarray, fovs: np.ndarray,
-                         laser_pose: np.ndarray, ring: Ring) -> np.ndarray:
-    """Mask of readings whose sensor's cone is (partly) inside the field of view of its own scan."""
-    from ..virtual_ring import cone_coverage
-    k = np.searchsorted(scan_t, rt)
-    keep = np.ones(len(rt), dtype=bool)
-    for fov in np.unique(fovs, axis=0):
-        cov = cone_coverage(ring, laser_pose, float(fov[0]), float(fov[1]))
-        mine = np.all(fovs[k] == fov, axis=1)
-        keep[mine] = cov[rs[mine]] > 0.0
-    return keep
-
-
-def _ring_from_tf(path: Path, rtopics, range_info, static: _StaticTf, base: str) -> Ring:
-    sensors = []
-    for i, topic in enumerate(rtopics):
-        if topic not in range_info:
-            raise FormatError(f"{path.name}: topic {topic} has no messages, so sensor {i}'s beam is unknown; "
-                              f"give --ring NAME|FILE")
-        frame, fov, rmin, rmax, rad = range_info[topic]
-        pose = static.pose_in(frame, base)
-        if pose is None:
-            raise FormatError(f"{path.name}: no static transform {base} -> {frame} (frame of {topic}), so "
-                              f"sensor {i}'s pose is unknown; give --ring NAME|FILE")
-        try:
-            sensors.append(Sensor(float(pose[0]), float(pose[1]), float(wrap_angle(pose[2])), fov / 2.0,
-                                  max(rmin, 0.0), rmax, rad))
-        except Exception as e:  # noqa: BLE001 - Sensor raises RecordingError naming the field
-            raise FormatError(f"{path.name}: topic {topic}: {e}") from None
-    return Ring("from-tf", tuple(sensors))
+    ot, op, _ = order_odometry(path, oa[:, 0], oa[:, 1:], msgs.rejected, odom_where, seq=seq)
+    return ot, op, base
