@@ -216,6 +216,63 @@ def read(path: Path | str, ring: Optional[Ring] = None, description: Any = None,
 def _read(path: Path, ring: Optional[Ring], description: Any, **options) -> Recording:
     if options:
         raise FormatError(f"unknown column reader option(s) {sorted(options)}; known: ['description']")
+    desc, tables = _description(path, description)
+    units: dict[str, str] = {}
+    rejected: dict[str, int] = defaultdict(int)
+    od = desc["odometry"]
+    otab = tables.table(od)
+    ot = _times(otab, od, "odometry", units)
+    pose = _odometry_pose(otab, od, units)
+    ot2, pose2, _ = order_odometry(otab.path, ot, pose, rejected, [otab.where(k) for k in range(len(ot))])
+    rd = desc["ranges"]
+    rtab = tables.table(rd)
+    if "time" in rd or "rate_hz" in rd:
+        rt = _times(rtab, rd, "ranges", units)
+    elif rtab is otab:
+        rt = ot
+    else:
+        raise FormatError("column description: ranges in another file than the odometry need 'time' or 'rate_hz'")
+    check_times(rtab.path, "ranges", rt, [rtab.where(k) for k in range(len(rt))], strict=False)
+    n_sensors, tt, ss, rr = _readings(rtab, rd, rt, units, rejected)
+    if ring is None:
+        r = desc.get("ring")
+        if r is None:
+            raise FormatError(f"column description {desc.get('name', '')!r}: no 'ring'; give --ring")
+        ring = ring_from_dict(r, desc.get("name", "ring")) if isinstance(r, dict) else load_ring(str(r))
+    if len(ring) < n_sensors:
+        raise FormatError(f"{rtab.path.name}: {n_sensors} range columns but ring {ring.name!r} has {len(ring)}")
+    meta = {"format": f"columns:{desc.get('name', 'custom')}", "units_converted_from": units,
+            "files": [str(p) for p in tables.tables]}
+    if desc.get("notes"):
+        meta["assumptions"] = desc["notes"]
+    return make_recording(otab.path, ot2, pose2, np.concatenate(tt), np.concatenate(ss), np.concatenate(rr),
+                          ring, meta, dict(rejected))
+
+
+class _Tables:
+    """The data files a description names, each parsed once (``table(section)``)."""
+
+    def __init__(self, desc: dict, base_dir: Path, data: Optional[Path]) -> None:
+        self.desc, self.base_dir, self.data = desc, base_dir, data
+        self.tables: dict[Path, _Table] = {}
+
+    def table(self, spec: dict) -> _Table:
+        f = spec.get("file")
+        # A preset naming a file ("poses.txt") applies to that file's folder: the data path given may be
+        # either of the two files.
+        p = (self.base_dir / f) if f else self.data
+        if p is None:
+            raise FormatError("column description: no data file given and no 'file' key")
+        if not p.exists():
+            raise FormatError(f"{p}: data file named by the column description does not exist")
+        if p not in self.tables:
+            self.tables[p] = _Table(p, self.desc)
+        return self.tables[p]
+
+
+def _description(path: Path, description: Any) -> tuple[dict, _Tables]:
+    """The description (a preset name, a mapping, a YAML path, or ``path`` itself when it is the YAML)
+    and the data files it applies to."""
     if description is None:
         if path.suffix.lower() in (".yaml", ".yml"):
             desc, base_dir, data = load_description(path), path.parent, None
@@ -233,26 +290,11 @@ def _read(path: Path, ring: Optional[Ring], description: Any, **options) -> Reco
     for key in ("odometry", "ranges"):
         if not isinstance(desc.get(key), dict):
             raise FormatError(f"column description {desc.get('name', '')!r}: needs a '{key}' mapping")
-    units: dict[str, str] = {}
-    tables: dict[Path, _Table] = {}
+    return desc, _Tables(desc, base_dir, data)
 
-    def table(spec: dict) -> _Table:
-        f = spec.get("file")
-        # A preset naming a file ("poses.txt") applies to that file's folder: the data path given may be
-        # either of the two files.
-        p = (base_dir / f) if f else data
-        if p is None:
-            raise FormatError("column description: no data file given and no 'file' key")
-        if not p.exists():
-            raise FormatError(f"{p}: data file named by the column description does not exist")
-        if p not in tables:
-            tables[p] = _Table(p, desc)
-        return tables[p]
 
-    rejected: dict[str, int] = defaultdict(int)
-    od = desc["odometry"]
-    otab = table(od)
-    ot = _times(otab, od, "odometry", units)
+def _odometry_pose(otab: _Table, od: dict, units: dict[str, str]) -> np.ndarray:
+    """(N, 3) odometry poses [m, m, rad] from pose columns or from encoder increments and a heading."""
     if "pose" in od:
         ps = od["pose"]
         try:
@@ -278,18 +320,13 @@ def _read(path: Path, ring: Optional[Ring], description: Any, **options) -> Reco
                       f"{inc['yaw'].get('unit', 'rad')} x sign {inc['yaw'].get('sign', 1)}"})
     else:
         raise FormatError("column description: odometry needs 'pose' or 'increments'")
-    pose = np.c_[x, y, wrap_angle(yaw)]
-    ot2, pose2, _ = order_odometry(otab.path, ot, pose, rejected, [otab.where(k) for k in range(len(ot))])
+    return np.c_[x, y, wrap_angle(yaw)]
 
-    rd = desc["ranges"]
-    rtab = table(rd)
-    if "time" in rd or "rate_hz" in rd:
-        rt = _times(rtab, rd, "ranges", units)
-    elif rtab is otab:
-        rt = ot
-    else:
-        raise FormatError("column description: ranges in another file than the odometry need 'time' or 'rate_hz'")
-    check_times(rtab.path, "ranges", rt, [rtab.where(k) for k in range(len(rt))], strict=False)
+
+def _readings(rtab: _Table, rd: dict, rt: np.ndarray, units: dict[str, str],
+              rejected: dict[str, int]) -> tuple[int, list, list, list]:
+    """The number of range columns, and the readings' stamps, sensor indices and ranges [m] (lists of
+    arrays): a wide table (a column per sensor) or a long one (``long``: a row per reading)."""
     if rd.get("long"):
         # Long table: one row per reading, with the sensor index in its own column.
         sidx = rtab.col(rd["sensor_column"], "ranges.sensor_column")
@@ -298,24 +335,22 @@ def _read(path: Path, ring: Optional[Ring], description: Any, **options) -> Reco
             raise FormatError(f"{rtab.where(k)}: sensor index {sidx[k]} is not a whole number >= 0")
         n_s = int(sidx.max()) + 1 if len(sidx) else 0
         raw = rtab.col(rd["range_column"], "ranges.range_column")
-        sensors = [{"column": None}] * n_s
         v = raw * _scale(rd, LENGTH, "ranges", "m")
         v = np.where(np.isin(raw, rd.get("no_echo", [])), np.nan, v)
         inv = np.isin(raw, rd.get("invalid", [])) | (raw < 0)
         if inv.any():
             rejected["range_invalid_value"] += int(inv.sum())
-        tt, ss, rr = [rt[~inv]], [sidx[~inv].astype(np.int64)], [v[~inv]]
         units["ranges"] = rd.get("unit", "m")
-    elif "sensors" in rd:
+        return n_s, [rt[~inv]], [sidx[~inv].astype(np.int64)], [v[~inv]]
+    if "sensors" in rd:
         sensors = rd["sensors"]
     elif "columns" in rd:
         sensors = [{"column": c, "unit": rd.get("unit", "m"), "no_echo": rd.get("no_echo", []),
                     "invalid": rd.get("invalid", [])} for c in rd["columns"]]
     else:
         raise FormatError("column description: ranges need 'columns' or 'sensors'")
-    if not rd.get("long"):
-        tt, ss, rr = [], [], []
-    for i, s in enumerate(sensors if not rd.get("long") else []):
+    tt, ss, rr = [], [], []
+    for i, s in enumerate(sensors):
         raw = rtab.col(s["column"], f"ranges sensor {i}")
         v = raw * _scale(s, LENGTH, f"ranges sensor {i}", "m")
         inv = np.isin(raw, s.get("invalid", [])) | ~np.isfinite(raw) | (raw < 0)
@@ -324,19 +359,7 @@ def _read(path: Path, ring: Optional[Ring], description: Any, **options) -> Reco
         v = np.where(np.isin(raw, s.get("no_echo", [])), np.nan, v)
         tt.append(rt[~inv]); ss.append(np.full(int((~inv).sum()), i)); rr.append(v[~inv])
         units[f"ranges.{i}"] = s.get("unit", "m") + (f", no echo = {s['no_echo']}" if s.get("no_echo") else "")
-    if ring is None:
-        r = desc.get("ring")
-        if r is None:
-            raise FormatError(f"column description {desc.get('name', '')!r}: no 'ring'; give --ring")
-        ring = ring_from_dict(r, desc.get("name", "ring")) if isinstance(r, dict) else load_ring(str(r))
-    if len(ring) < len(sensors):
-        raise FormatError(f"{rtab.path.name}: {len(sensors)} range columns but ring {ring.name!r} has {len(ring)}")
-    meta = {"format": f"columns:{desc.get('name', 'custom')}", "units_converted_from": units,
-            "files": [str(p) for p in tables]}
-    if desc.get("notes"):
-        meta["assumptions"] = desc["notes"]
-    return make_recording(otab.path, ot2, pose2, np.concatenate(tt), np.concatenate(ss), np.concatenate(rr),
-                          ring, meta, dict(rejected))
+    return len(sensors), tt, ss, rr
 
 
 def sniff_preset(path: Path) -> Optional[str]:

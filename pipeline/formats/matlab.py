@@ -56,9 +56,45 @@ def mat5_variables(path: Path, data: bytes) -> dict[str, dict]:
     e = {b"IM": "<", b"MI": ">"}.get(data[126:128])
     if e is None:
         raise FormatError(f"{where}: bytes 126-127 of a MAT v5 header must be 'IM' or 'MI'")
+    walk = _Mat5Walk(where, e)
+    out: dict[str, dict] = {}
+    o = 128
+    while o < len(data):
+        at = o
+        typ, p, n, o = walk.element(data, o, len(data), 0)
+        if typ == _MI_COMPRESSED:
+            d = zlib.decompressobj()
+            try:
+                inner = d.decompress(data[p:p + n], _MAX_INFLATE)
+            except zlib.error as err:
+                raise FormatError(f"{where}: byte {at}: compressed MAT variable is corrupt ({err})") from None
+            if d.unconsumed_tail:
+                raise FormatError(f"{where}: byte {at}: compressed MAT variable inflates beyond {_MAX_INFLATE} bytes")
+            t2, p2, n2, _ = walk.element(inner, 0, len(inner), at)
+            if t2 != _MI_MATRIX:
+                raise FormatError(f"{where}: byte {at}: a compressed MAT element must hold a variable (type 14)")
+            name, info = walk.matrix(inner, p2, p2 + n2, at)
+        elif typ == _MI_MATRIX:
+            if n == 0:
+                continue
+            name, info = walk.matrix(data, p, p + n, 0)
+        else:
+            raise FormatError(f"{where}: byte {at}: a top-level MAT element must be a variable (type 14 or 15), "
+                              f"got type {typ}")
+        out[name] = info
+    return out
 
-    def element(buf: bytes, o: int, end: int, base: int) -> tuple[int, int, int, int]:
+
+class _Mat5Walk:
+    """The checked reading of MAT v5 tags in one file (``where`` names it; ``e`` is its byte order);
+    ``base`` is the offset in the file of the buffer read (a compressed variable is its own buffer)."""
+
+    def __init__(self, where: str, e: str) -> None:
+        self.where, self.e = where, e
+
+    def element(self, buf: bytes, o: int, end: int, base: int) -> tuple[int, int, int, int]:
         """(type, payload start, payload size, next offset) of the element at o."""
+        where, e = self.where, self.e
         if end - o < 8:
             raise FormatError(f"{where}: byte {base + o}: a MAT data element tag is cut short")
         typ, n = struct.unpack_from(e + "II", buf, o)
@@ -76,7 +112,9 @@ def mat5_variables(path: Path, data: bytes) -> dict[str, dict]:
         pad = 0 if typ == _MI_COMPRESSED else -n % 8
         return typ, o + 8, n, min(o + 8 + n + pad, end)
 
-    def matrix(buf: bytes, o: int, end: int, base: int) -> tuple[str, dict]:
+    def matrix(self, buf: bytes, o: int, end: int, base: int) -> tuple[str, dict]:
+        """The name and ``{"class", "dims", "checked"}`` of the variable whose payload is buf[o:end]."""
+        where, e, element = self.where, self.e, self.element
         at = base + o
         typ, p, n, o = element(buf, o, end, base)
         if typ != _MI_UINT32 or n != 8:
@@ -106,33 +144,6 @@ def mat5_variables(path: Path, data: bytes) -> dict[str, dict]:
                                       f"{n // _MI_SIZE.get(typ, 1)} of type {typ}")
             checked = True
         return name, {"class": _MX_CLASSES[cls], "dims": dims, "checked": checked}
-
-    out: dict[str, dict] = {}
-    o = 128
-    while o < len(data):
-        at = o
-        typ, p, n, o = element(data, o, len(data), 0)
-        if typ == _MI_COMPRESSED:
-            d = zlib.decompressobj()
-            try:
-                inner = d.decompress(data[p:p + n], _MAX_INFLATE)
-            except zlib.error as err:
-                raise FormatError(f"{where}: byte {at}: compressed MAT variable is corrupt ({err})") from None
-            if d.unconsumed_tail:
-                raise FormatError(f"{where}: byte {at}: compressed MAT variable inflates beyond {_MAX_INFLATE} bytes")
-            t2, p2, n2, _ = element(inner, 0, len(inner), at)
-            if t2 != _MI_MATRIX:
-                raise FormatError(f"{where}: byte {at}: a compressed MAT element must hold a variable (type 14)")
-            name, info = matrix(inner, p2, p2 + n2, at)
-        elif typ == _MI_MATRIX:
-            if n == 0:
-                continue
-            name, info = matrix(data, p, p + n, 0)
-        else:
-            raise FormatError(f"{where}: byte {at}: a top-level MAT element must be a variable (type 14 or 15), "
-                              f"got type {typ}")
-        out[name] = info
-    return out
 
 
 def check_mat5_structure(path: Path, data: bytes) -> dict[str, dict]:
