@@ -315,11 +315,7 @@ def read_recording(path: str | Path, ring: Ring | None = None, allow_truncated: 
 def _read_recording(path: Path, ring: Ring | None, allow_truncated: bool) -> Recording:
     ts = typestore()
     rejected: dict[str, int] = defaultdict(int)
-    odom, truth = [], []
-    readings: dict[int, list[tuple[float, float]]] = defaultdict(list)
-    range_geometry: dict[int, tuple[float, float, float, int]] = {}
-    tf_geometry: dict[int, tuple[float, float, float]] = {}
-    unknown_topics: dict[str, int] = defaultdict(int)
+    got = _Messages(path, rejected)
     expected_types = {TOPIC_ODOM: "nav_msgs/msg/Odometry", TOPIC_TRUTH: "nav_msgs/msg/Odometry",
                       TOPIC_TF_STATIC: "tf2_msgs/msg/TFMessage"}
     for schema, channel, message in _iter_raw(path, allow_truncated, rejected):
@@ -327,7 +323,7 @@ def _read_recording(path: Path, ring: Ring | None, allow_truncated: bool) -> Rec
         m = SONAR_TOPIC_RE.match(topic)
         want = "sensor_msgs/msg/Range" if m else expected_types.get(topic)
         if want is None:
-            unknown_topics[topic] += 1
+            got.unknown_topics[topic] += 1
             continue
         if schema is None or schema.name != want:
             raise RecordingError(f"{path}: topic {topic} has type {schema.name if schema else None!r}, "
@@ -341,51 +337,89 @@ def _read_recording(path: Path, ring: Ring | None, allow_truncated: bool) -> Rec
             raise RecordingError(f"{path}: topic {topic} message {message.sequence} (log time "
                                  f"{message.log_time} ns) does not decode as {want}: {e}") from None
         if m:
-            i = int(m.group(1))
-            t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-            r = float(msg.range)
-            geom = (float(msg.field_of_view) / 2.0, float(msg.min_range), float(msg.max_range),
-                    int(msg.radiation_type))
-            range_geometry.setdefault(i, geom)
-            if math.isnan(r):
-                rejected["range_nan_invalid"] += 1       # REP 117: NaN = invalid measurement
-                continue
-            if r == -math.inf:
-                rejected["range_too_close"] += 1         # REP 117: -inf = object too close to measure
-                continue
-            if r < 0:
-                raise RecordingError(f"{path}: topic {topic} message {message.sequence}: field range = {r} "
-                                     f"is negative (REP 117 allows -inf only)")
-            readings[i].append((t, math.nan if r == math.inf else r))
+            got.add_range(int(m.group(1)), topic, message.sequence, msg)
         elif topic == TOPIC_TF_STATIC:
-            for tf in msg.transforms:
-                mm = re.match(r"^sonar_(\d+)$", tf.child_frame_id)
-                if mm and tf.header.frame_id.lstrip("/") == "base_link":
-                    q = tf.transform.rotation
-                    tf_geometry[int(mm.group(1))] = (float(tf.transform.translation.x),
-                                                    float(tf.transform.translation.y),
-                                                    quaternion_to_yaw(q.x, q.y, q.z, q.w))
+            got.add_tf_static(msg)
         else:
-            t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-            p, q = msg.pose.pose.position, msg.pose.pose.orientation
-            row = (t, float(p.x), float(p.y), quaternion_to_yaw(q.x, q.y, q.z, q.w))
-            if not all(math.isfinite(v) for v in row):
-                raise RecordingError(f"{path}: topic {topic} message {message.sequence}: pose {row[1:]} at "
-                                     f"t={row[0]} is not finite")
-            (odom if topic == TOPIC_ODOM else truth).append(row)
-    if not odom:
+            got.add_pose(topic, message.sequence, msg)
+    if not got.odom:
         raise RecordingError(f"{path}: no nav_msgs/msg/Odometry messages on {TOPIC_ODOM}")
     from .formats import order_odometry
-    odom_a = np.array(odom)
+    odom_a = np.array(got.odom)
     ot, op, _ = order_odometry(path, odom_a[:, 0], odom_a[:, 1:], rejected,
                                [f"{path}: topic {TOPIC_ODOM} message {k}" for k in range(len(odom_a))])
     odom_a = np.c_[ot, op]
     if ring is None:
-        ring = _ring_from_messages(path, range_geometry, tf_geometry)
-    n_sensors = max(readings) + 1 if readings else 0
+        ring = _ring_from_messages(path, got.range_geometry, got.tf_geometry)
+    n_sensors = max(got.readings) + 1 if got.readings else 0
     if n_sensors > len(ring):
         raise RecordingError(f"{path}: topic /sonar/{n_sensors - 1} has no sensor in ring {ring.name!r} "
                              f"({len(ring)} sensors)")
+    range_t, range_sensor, range_m = _range_arrays(path, got.readings)
+    truth_t = truth_pose = None
+    if got.truth:
+        ta = np.array(got.truth)
+        _check_stream(path, TOPIC_TRUTH, ta[:, 0])
+        truth_t, truth_pose = ta[:, 0], ta[:, 1:]
+    metadata = _file_metadata(path, rejected)
+    if got.unknown_topics:
+        metadata["ignored_topics"] = dict(got.unknown_topics)
+    return Recording(odom_a[:, 0], odom_a[:, 1:], range_t, range_sensor, range_m, ring, truth_t, truth_pose,
+                     metadata, dict(rejected))
+
+
+class _Messages:
+    """What a read keeps of the decoded messages: odometry and truth rows, readings per sensor, the
+    geometry from the Range fields and from /tf_static, and the count of messages on other topics."""
+
+    def __init__(self, path: Path, rejected: dict[str, int]) -> None:
+        self.path, self.rejected = path, rejected
+        self.odom: list[tuple] = []
+        self.truth: list[tuple] = []
+        self.readings: dict[int, list[tuple[float, float]]] = defaultdict(list)
+        self.range_geometry: dict[int, tuple[float, float, float, int]] = {}
+        self.tf_geometry: dict[int, tuple[float, float, float]] = {}
+        self.unknown_topics: dict[str, int] = defaultdict(int)
+
+    def add_range(self, i: int, topic: str, seq: int, msg) -> None:
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        r = float(msg.range)
+        geom = (float(msg.field_of_view) / 2.0, float(msg.min_range), float(msg.max_range),
+                int(msg.radiation_type))
+        self.range_geometry.setdefault(i, geom)
+        if math.isnan(r):
+            self.rejected["range_nan_invalid"] += 1       # REP 117: NaN = invalid measurement
+            return
+        if r == -math.inf:
+            self.rejected["range_too_close"] += 1         # REP 117: -inf = object too close to measure
+            return
+        if r < 0:
+            raise RecordingError(f"{self.path}: topic {topic} message {seq}: field range = {r} "
+                                 f"is negative (REP 117 allows -inf only)")
+        self.readings[i].append((t, math.nan if r == math.inf else r))
+
+    def add_tf_static(self, msg) -> None:
+        for tf in msg.transforms:
+            mm = re.match(r"^sonar_(\d+)$", tf.child_frame_id)
+            if mm and tf.header.frame_id.lstrip("/") == "base_link":
+                q = tf.transform.rotation
+                self.tf_geometry[int(mm.group(1))] = (float(tf.transform.translation.x),
+                                                      float(tf.transform.translation.y),
+                                                      quaternion_to_yaw(q.x, q.y, q.z, q.w))
+
+    def add_pose(self, topic: str, seq: int, msg) -> None:
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        row = (t, float(p.x), float(p.y), quaternion_to_yaw(q.x, q.y, q.z, q.w))
+        if not all(math.isfinite(v) for v in row):
+            raise RecordingError(f"{self.path}: topic {topic} message {seq}: pose {row[1:]} at "
+                                 f"t={row[0]} is not finite")
+        (self.odom if topic == TOPIC_ODOM else self.truth).append(row)
+
+
+def _range_arrays(path: Path, readings: dict[int, list[tuple[float, float]]]
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stamps, sensor indices and ranges of every sensor's readings, in (time, sensor) order."""
     rt, rs, rm = [], [], []
     for i in sorted(readings):
         a = np.array(readings[i])
@@ -393,17 +427,16 @@ def _read_recording(path: Path, ring: Ring | None, allow_truncated: bool) -> Rec
         rt.append(a[:, 0])
         rm.append(a[:, 1])
         rs.append(np.full(len(a), i))
-    if rt:
-        range_t, range_sensor, range_m = np.concatenate(rt), np.concatenate(rs), np.concatenate(rm)
-        order = np.lexsort((range_sensor, range_t))
-        range_t, range_sensor, range_m = range_t[order], range_sensor[order], range_m[order]
-    else:
-        range_t, range_sensor, range_m = np.zeros(0), np.zeros(0, dtype=int), np.zeros(0)
-    truth_t = truth_pose = None
-    if truth:
-        ta = np.array(truth)
-        _check_stream(path, TOPIC_TRUTH, ta[:, 0])
-        truth_t, truth_pose = ta[:, 0], ta[:, 1:]
+    if not rt:
+        return np.zeros(0), np.zeros(0, dtype=int), np.zeros(0)
+    range_t, range_sensor, range_m = np.concatenate(rt), np.concatenate(rs), np.concatenate(rm)
+    order = np.lexsort((range_sensor, range_t))
+    return range_t[order], range_sensor[order], range_m[order]
+
+
+def _file_metadata(path: Path, rejected: dict[str, int]) -> dict[str, Any]:
+    """The recording's metadata record (its counts of rejected readings added to ``rejected``), with
+    ``source`` set to the file read."""
     meta_raw = read_metadata(path) if not rejected.get("truncated_file") else {}
     metadata: dict[str, Any] = {}
     if "metadata_json" in meta_raw:
@@ -418,10 +451,7 @@ def _read_recording(path: Path, ring: Ring | None, allow_truncated: bool) -> Rec
     if metadata.get("source") not in (None, str(path)):
         metadata["written_from"] = metadata["source"]
     metadata["source"] = str(path)
-    if unknown_topics:
-        metadata["ignored_topics"] = dict(unknown_topics)
-    return Recording(odom_a[:, 0], odom_a[:, 1:], range_t, range_sensor, range_m, ring, truth_t, truth_pose,
-                     metadata, dict(rejected))
+    return metadata
 
 
 def _check_stream(path: Path, topic: str, t: np.ndarray, strict: bool = True) -> None:

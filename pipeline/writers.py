@@ -102,8 +102,6 @@ def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: n
                        occupied_prob: float, free_prob: float, pose_rate_hz: float = 20.0) -> None:
     """Write the map, trajectories and readings of a result (see the module docstring). Atomic."""
     _register_foxglove()
-    T = typestore().types
-    header, odometry, transform, range_msg = _msg_builders()
     path = Path(path)
     t0_ns = _stamp_ns(float(t[0]))
     with atomic_open(path, "wb") as f:
@@ -120,71 +118,86 @@ def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: n
             w.channel(topic, typ, latched=latched)
         for i in range(len(rec.ring)):
             w.channel(f"/sonar/{i}", "sensor_msgs/msg/Range")
-        # --- static: map, grid, paths, sensor transforms
-        occ = grid.thresholded(occupied_prob, free_prob)
-        ny, nx = occ.shape
-        ox, oy = (float(v) for v in grid.origin_xy)
-        c = float(grid.cell_size_m)
-        info = T["nav_msgs/msg/MapMetaData"](map_load_time=header(t0_ns, "").stamp, resolution=c, width=nx,
-                                             height=ny, origin=_pose_msg(T, ox, oy, 0.0))
-        w.write("/map", T["nav_msgs/msg/OccupancyGrid"](header=header(t0_ns, "map"), info=info,
-                                                        data=occ.astype(np.int8).ravel()), t0_ns)
-        prob = grid.probability().astype("<f4")
-        field = T["foxglove_msgs/msg/PackedElementField"](name="occupancy_probability", offset=0, type=7)
-        w.write("/map_grid", T["foxglove_msgs/msg/Grid"](
-            timestamp=header(t0_ns, "").stamp, frame_id="map", pose=_pose_msg(T, ox, oy, 0.0),
-            column_count=nx, cell_size=T["foxglove_msgs/msg/Vector2"](x=c, y=c), row_stride=4 * nx,
-            cell_stride=4, fields=[field], data=np.frombuffer(prob.tobytes(), dtype=np.uint8)), t0_ns)
-        for topic, frame, traj in (("/trajectory", "map", poses), ("/odometry_path", "odom", rec.odom_pose)):
-            stamped = [T["geometry_msgs/msg/PoseStamped"](header=header(_stamp_ns(ti), frame),
-                                                          pose=_pose_msg(T, *p)) for ti, p in zip(t, traj)]
-            w.write(topic, T["nav_msgs/msg/Path"](header=header(t0_ns, frame), poses=stamped), t0_ns)
-        w.write("/tf_static", T["tf2_msgs/msg/TFMessage"](transforms=[
-            transform(t0_ns, "base_link", f"sonar_{i}", s.x_m, s.y_m, s.yaw_rad)
-            for i, s in enumerate(rec.ring.sensors)]), t0_ns)
-        # --- over time: TF, poses, readings, echo points (time order)
-        odom_at_t = np.array([np.interp(t, rec.odom_t, rec.odom_pose[:, 0]),
-                              np.interp(t, rec.odom_t, rec.odom_pose[:, 1]),
-                              np.interp(t, rec.odom_t, np.unwrap(rec.odom_pose[:, 2]))]).T
-        correction = compose(poses, inverse(odom_at_t))        # map -> odom at each stamp
-        keep = _decimate(t, pose_rate_hz)
-        events: list[tuple[int, int, int]] = [(_stamp_ns(t[k]), 0, k) for k in keep]
-        events += [(_stamp_ns(tt), 1, k) for k, tt in enumerate(rec.range_t)]
-        events.sort()
-        from .recording import interpolate_poses
-        rp_raw = rec.reading_poses()
-        rp_cor = interpolate_poses(rec.range_t, t, poses)
-        sp = rec.ring.poses()[rec.range_sensor]
-        ok = np.isfinite(rec.range_m)
-        end_local = np.c_[sp[:, 0] + np.cos(sp[:, 2]) * np.nan_to_num(rec.range_m),
-                          sp[:, 1] + np.sin(sp[:, 2]) * np.nan_to_num(rec.range_m), np.zeros(len(sp))]
-        end_raw, end_cor = compose(rp_raw, end_local)[:, :2], compose(rp_cor, end_local)[:, :2]
-        last_cloud_k = 0
-        range_ns = np.round(rec.range_t * 1e9).astype(np.int64)
-        range_bytes = [_RangeBytes(w.ts, range_msg, f"sonar_{i}", s) for i, s in enumerate(rec.ring.sensors)]
-        topics = [f"/sonar/{i}" for i in range(len(rec.ring))]
-        sensor_of = rec.range_sensor.tolist()
-        range_of = np.where(np.isnan(rec.range_m), np.inf, rec.range_m).tolist()
-        for t_ns, kind, k in events:
-            if kind == 0:
-                w.write("/tf", T["tf2_msgs/msg/TFMessage"](transforms=[
-                    transform(t_ns, "map", "odom", *correction[k]),
-                    transform(t_ns, "odom", "base_link", *odom_at_t[k])]), t_ns)
-                w.write("/pose", T["geometry_msgs/msg/PoseStamped"](header=header(t_ns, "map"),
-                                                                    pose=_pose_msg(T, *poses[k])), t_ns)
-                # echo points since the previous pose message, one cloud each
-                # the last cloud also takes the readings after the last pose stamp
-                hi = (len(range_ns) if k == keep[-1] else
-                      int(np.searchsorted(range_ns, t_ns, side="right")))
-                idx = np.flatnonzero(ok[last_cloud_k:hi]) + last_cloud_k
-                if len(idx):
-                    w.write("/sonar/points_raw", _cloud(T, header(t_ns, "odom"), end_raw[idx]), t_ns)
-                    w.write("/sonar/points_corrected", _cloud(T, header(t_ns, "map"), end_cor[idx]), t_ns)
-                last_cloud_k = max(last_cloud_k, hi)
-            else:
-                i = sensor_of[k]
-                _write_bytes(w, topics[i], range_bytes[i].encode(t_ns, range_of[k]), t_ns)
+        _write_latched(w, rec, t, poses, grid, occupied_prob, free_prob, t0_ns)
+        _write_timeline(w, rec, t, poses, pose_rate_hz)
         w.finish()
+
+
+def _write_latched(w: "_RosMcapWriter", rec: Recording, t: np.ndarray, poses: np.ndarray, grid: Any,
+                   occupied_prob: float, free_prob: float, t0_ns: int) -> None:
+    """The messages written once, at the first pose stamp: map, grid, paths, sensor transforms."""
+    T = typestore().types
+    header, _, transform, _ = _msg_builders()
+    occ = grid.thresholded(occupied_prob, free_prob)
+    ny, nx = occ.shape
+    ox, oy = (float(v) for v in grid.origin_xy)
+    c = float(grid.cell_size_m)
+    info = T["nav_msgs/msg/MapMetaData"](map_load_time=header(t0_ns, "").stamp, resolution=c, width=nx,
+                                         height=ny, origin=_pose_msg(T, ox, oy, 0.0))
+    w.write("/map", T["nav_msgs/msg/OccupancyGrid"](header=header(t0_ns, "map"), info=info,
+                                                    data=occ.astype(np.int8).ravel()), t0_ns)
+    prob = grid.probability().astype("<f4")
+    field = T["foxglove_msgs/msg/PackedElementField"](name="occupancy_probability", offset=0, type=7)
+    w.write("/map_grid", T["foxglove_msgs/msg/Grid"](
+        timestamp=header(t0_ns, "").stamp, frame_id="map", pose=_pose_msg(T, ox, oy, 0.0),
+        column_count=nx, cell_size=T["foxglove_msgs/msg/Vector2"](x=c, y=c), row_stride=4 * nx,
+        cell_stride=4, fields=[field], data=np.frombuffer(prob.tobytes(), dtype=np.uint8)), t0_ns)
+    for topic, frame, traj in (("/trajectory", "map", poses), ("/odometry_path", "odom", rec.odom_pose)):
+        stamped = [T["geometry_msgs/msg/PoseStamped"](header=header(_stamp_ns(ti), frame),
+                                                      pose=_pose_msg(T, *p)) for ti, p in zip(t, traj)]
+        w.write(topic, T["nav_msgs/msg/Path"](header=header(t0_ns, frame), poses=stamped), t0_ns)
+    w.write("/tf_static", T["tf2_msgs/msg/TFMessage"](transforms=[
+        transform(t0_ns, "base_link", f"sonar_{i}", s.x_m, s.y_m, s.yaw_rad)
+        for i, s in enumerate(rec.ring.sensors)]), t0_ns)
+
+
+def _write_timeline(w: "_RosMcapWriter", rec: Recording, t: np.ndarray, poses: np.ndarray,
+                    pose_rate_hz: float) -> None:
+    """The messages over time, in time order: TF and pose (decimated to ``pose_rate_hz``), the echo
+    points since the previous pose (raw and corrected), each reading."""
+    T = typestore().types
+    header, _, transform, range_msg = _msg_builders()
+    odom_at_t = np.array([np.interp(t, rec.odom_t, rec.odom_pose[:, 0]),
+                          np.interp(t, rec.odom_t, rec.odom_pose[:, 1]),
+                          np.interp(t, rec.odom_t, np.unwrap(rec.odom_pose[:, 2]))]).T
+    correction = compose(poses, inverse(odom_at_t))        # map -> odom at each stamp
+    keep = _decimate(t, pose_rate_hz)
+    events: list[tuple[int, int, int]] = [(_stamp_ns(t[k]), 0, k) for k in keep]
+    events += [(_stamp_ns(tt), 1, k) for k, tt in enumerate(rec.range_t)]
+    events.sort()
+    from .recording import interpolate_poses
+    rp_raw = rec.reading_poses()
+    rp_cor = interpolate_poses(rec.range_t, t, poses)
+    sp = rec.ring.poses()[rec.range_sensor]
+    ok = np.isfinite(rec.range_m)
+    end_local = np.c_[sp[:, 0] + np.cos(sp[:, 2]) * np.nan_to_num(rec.range_m),
+                      sp[:, 1] + np.sin(sp[:, 2]) * np.nan_to_num(rec.range_m), np.zeros(len(sp))]
+    end_raw, end_cor = compose(rp_raw, end_local)[:, :2], compose(rp_cor, end_local)[:, :2]
+    last_cloud_k = 0
+    range_ns = np.round(rec.range_t * 1e9).astype(np.int64)
+    range_bytes = [_RangeBytes(w.ts, range_msg, f"sonar_{i}", s) for i, s in enumerate(rec.ring.sensors)]
+    topics = [f"/sonar/{i}" for i in range(len(rec.ring))]
+    sensor_of = rec.range_sensor.tolist()
+    range_of = np.where(np.isnan(rec.range_m), np.inf, rec.range_m).tolist()
+    for t_ns, kind, k in events:
+        if kind == 0:
+            w.write("/tf", T["tf2_msgs/msg/TFMessage"](transforms=[
+                transform(t_ns, "map", "odom", *correction[k]),
+                transform(t_ns, "odom", "base_link", *odom_at_t[k])]), t_ns)
+            w.write("/pose", T["geometry_msgs/msg/PoseStamped"](header=header(t_ns, "map"),
+                                                                pose=_pose_msg(T, *poses[k])), t_ns)
+            # echo points since the previous pose message, one cloud each
+            # the last cloud also takes the readings after the last pose stamp
+            hi = (len(range_ns) if k == keep[-1] else
+                  int(np.searchsorted(range_ns, t_ns, side="right")))
+            idx = np.flatnonzero(ok[last_cloud_k:hi]) + last_cloud_k
+            if len(idx):
+                w.write("/sonar/points_raw", _cloud(T, header(t_ns, "odom"), end_raw[idx]), t_ns)
+                w.write("/sonar/points_corrected", _cloud(T, header(t_ns, "map"), end_cor[idx]), t_ns)
+            last_cloud_k = max(last_cloud_k, hi)
+        else:
+            i = sensor_of[k]
+            _write_bytes(w, topics[i], range_bytes[i].encode(t_ns, range_of[k]), t_ns)
 
 
 def _decimate(t: np.ndarray, rate_hz: float) -> np.ndarray:
