@@ -193,24 +193,8 @@ def solve_reference(rel: Relations, odom_t: Optional[np.ndarray] = None, odom_po
     edges = [(int(i), int(j), rel.motion[r]) for r, (i, j) in enumerate(zip(a, b))]
     bridges: list[tuple[int, int, np.ndarray, float, float]] = []
     if odom_t is not None:
-        ot, op = np.asarray(odom_t, dtype=float).reshape(-1), np.asarray(odom_pose, dtype=float)
-        if op.shape != (len(ot), 3) or len(ot) < 2:
-            raise ReferenceError(f"{rel.source}: odometry must be (M,) stamps and (M, 3) poses, M >= 2; got "
-                                 f"{ot.shape} and {op.shape}")
-        if np.any(np.diff(ot) <= 0):
-            raise ReferenceError(f"{rel.source}: odometry stamps must strictly increase")
-        if stamps[0] < ot[0] or stamps[-1] > ot[-1]:
-            raise ReferenceError(f"{rel.source}: relation stamps [{stamps[0]:.3f}, {stamps[-1]:.3f}] are not "
-                                 f"inside the odometry's span [{ot[0]:.3f}, {ot[-1]:.3f}]")
-        if despike:
-            ot, op = despiked(ot, op)
-        cum_d, cum_r = path_increments(op)
-        at = interpolate_poses(stamps, ot, op)
-        d_at, r_at = np.interp(stamps, ot, cum_d), np.interp(stamps, ot, cum_r)
-        noise = OdometryNoise()
-        for i in np.flatnonzero(comp[1:] != comp[:-1]):
-            bridges.append((int(i), int(i + 1), between(at[i], at[i + 1]),
-                            float(d_at[i + 1] - d_at[i]), float(r_at[i + 1] - r_at[i])))
+        ot, op, bridges = _odometry_bridges(rel, stamps, comp, odom_t, odom_pose, despike)
+    noise = OdometryNoise()
     graph = gtsam.NonlinearFactorGraph()
     rel_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_xy_m, sigma_xy_m, sigma_yaw_rad]))
     for i, j, m in edges:
@@ -218,24 +202,11 @@ def solve_reference(rel: Relations, odom_t: Optional[np.ndarray] = None, odom_po
     for i, j, m, d, r in bridges:
         graph.add(gtsam.BetweenFactorPose2(i, j, gtsam.Pose2(*m),
                                            gtsam.noiseModel.Gaussian.Covariance(noise.covariance(d, r))))
-    # initial guess: breadth-first over relations (and bridges) from each gauge node
-    adj: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(n)]
-    for i, j, m, *_ in edges + bridges:
-        adj[i].append((j, np.asarray(m, float)))
-        adj[j].append((i, inverse(np.asarray(m, float))))
-    init = np.full((n, 3), np.nan)
     roots = [0] if bridges or n_comp == 1 else [int(np.flatnonzero(comp == c)[0]) for c in range(n_comp)]
     prior_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))
     for r in roots:
-        init[r] = 0.0
         graph.add(gtsam.PriorFactorPose2(r, gtsam.Pose2(0.0, 0.0, 0.0), prior_noise))
-        queue = deque([r])
-        while queue:
-            u = queue.popleft()
-            for v, m in adj[u]:
-                if np.isnan(init[v, 0]):
-                    init[v] = compose(init[u], m)
-                    queue.append(v)
+    init = _initial_guess(n, roots, edges + bridges)
     values = gtsam.Values()
     for i in range(n):
         values.insert(i, gtsam.Pose2(*init[i]))
@@ -262,6 +233,48 @@ def solve_reference(rel: Relations, odom_t: Optional[np.ndarray] = None, odom_po
     }
     return Reference(stamps, poses, comp, bool(bridges) or n_comp == 1, rel.source, float(max_gap_s), ot, op,
                      info)
+
+
+def _odometry_bridges(rel: Relations, stamps: np.ndarray, comp: np.ndarray, odom_t: np.ndarray,
+                      odom_pose: np.ndarray, despike: bool) -> tuple[np.ndarray, np.ndarray, list]:
+    """The odometry (checked, despiked if asked) and one bridge per pair of consecutive stamps in
+    different components: (i, j, odometry motion, path length [m], summed |rotation| [rad])."""
+    ot, op = np.asarray(odom_t, dtype=float).reshape(-1), np.asarray(odom_pose, dtype=float)
+    if op.shape != (len(ot), 3) or len(ot) < 2:
+        raise ReferenceError(f"{rel.source}: odometry must be (M,) stamps and (M, 3) poses, M >= 2; got "
+                             f"{ot.shape} and {op.shape}")
+    if np.any(np.diff(ot) <= 0):
+        raise ReferenceError(f"{rel.source}: odometry stamps must strictly increase")
+    if stamps[0] < ot[0] or stamps[-1] > ot[-1]:
+        raise ReferenceError(f"{rel.source}: relation stamps [{stamps[0]:.3f}, {stamps[-1]:.3f}] are not "
+                             f"inside the odometry's span [{ot[0]:.3f}, {ot[-1]:.3f}]")
+    if despike:
+        ot, op = despiked(ot, op)
+    cum_d, cum_r = path_increments(op)
+    at = interpolate_poses(stamps, ot, op)
+    d_at, r_at = np.interp(stamps, ot, cum_d), np.interp(stamps, ot, cum_r)
+    bridges = [(int(i), int(i + 1), between(at[i], at[i + 1]), float(d_at[i + 1] - d_at[i]),
+                float(r_at[i + 1] - r_at[i])) for i in np.flatnonzero(comp[1:] != comp[:-1])]
+    return ot, op, bridges
+
+
+def _initial_guess(n: int, roots: list[int], edges: list[tuple]) -> np.ndarray:
+    """(n, 3) poses: breadth-first over the edges (i, j, motion, ...) from each root (at the origin)."""
+    adj: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(n)]
+    for i, j, m, *_ in edges:
+        adj[i].append((j, np.asarray(m, float)))
+        adj[j].append((i, inverse(np.asarray(m, float))))
+    init = np.full((n, 3), np.nan)
+    for r in roots:
+        init[r] = 0.0
+        queue = deque([r])
+        while queue:
+            u = queue.popleft()
+            for v, m in adj[u]:
+                if np.isnan(init[v, 0]):
+                    init[v] = compose(init[u], m)
+                    queue.append(v)
+    return init
 
 
 def reference_summary(ref: Reference, rel: Relations) -> dict:

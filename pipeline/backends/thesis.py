@@ -103,6 +103,7 @@ reading poses (the same poses the LTM was built from).
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
@@ -249,6 +250,63 @@ def localisation_config(config):
     return loc
 
 
+@dataclass(frozen=True)
+class _Search:
+    """The candidate corrections of an STM: headings ``yaws`` (Ky,) [rad] about its first pose, lattice
+    shifts ``shifts`` (Ks, 2) of up to ``n_sh`` cells; ``zero_y`` / ``zero_s``: the no-correction ones."""
+    yaws: np.ndarray
+    shifts: np.ndarray
+    n_sh: int
+    zero_y: int
+    zero_s: int
+    cell_size_m: float
+
+
+@dataclass
+class _StmStats:
+    corrections: int = 0           # STMs whose chosen candidate is not the zero one
+    no_overlap: int = 0            # mature STMs for which no candidate overlapped the LTM enough
+    empty: int = 0                 # STMs with no cell
+    immature: int = 0              # STMs added uncorrected: too few echoes to register
+    offsets: list = field(default_factory=list)    # (|translation| [m], |yaw| [rad]) of each choice
+
+
+def _register_stm(proj: ReadingProjector, ltm, ridx: np.ndarray, poses: np.ndarray, mature: bool,
+                  search: _Search, tcfg, stats: _StmStats) -> np.ndarray:
+    """Fuse the STM of readings ``ridx`` at ``poses`` once per candidate heading, choose the candidate
+    that best matches the LTM (a mature STM only), add that STM to the LTM and return the correction."""
+    yaws, shifts, n_sh, c = search.yaws, search.shifts, search.n_sh, search.cell_size_m
+    n = len(ridx)
+    D_y = rotation_about(poses[0, :2], yaws)                          # (Ky, 3)
+    stacked = compose(D_y[:, None, :], poses[None, :, :]).reshape(-1, 3)
+    # one STM per candidate heading, summed on one common block of the lattice
+    stm, (i0, j0) = proj.fuse(np.tile(ridx, len(yaws)), stacked,
+                              layer=np.repeat(np.arange(len(yaws)), n), n_layers=len(yaws))
+    if stm.size == 0:
+        stats.empty += 1
+        return np.zeros(3)
+    choice = None
+    h, w = stm.shape[1:]
+    if mature:
+        ltm_pad = ltm.window(i0 - n_sh, j0 - n_sh, w + 2 * n_sh, h + 2 * n_sh)
+        score, overlap = score_candidates(stm, ltm_pad, shifts, tcfg.score_cells)
+        choice = choose_candidate(score, overlap, yaws, shifts, tcfg.score, tcfg.min_overlap_cells,
+                                  tcfg.min_relative_improvement)
+        if choice is None:
+            stats.no_overlap += 1
+    else:
+        stats.immature += 1
+    y, s = choice if choice is not None else (search.zero_y, search.zero_s)
+    di, dj = (int(v) for v in shifts[s])
+    D = compose(np.array([di * c, dj * c, 0.0]), D_y[y])
+    ltm.add_window(i0 + di, j0 + dj, stm[y])
+    if (y, s) != (search.zero_y, search.zero_s):
+        stats.corrections += 1
+    if choice is not None:
+        stats.offsets.append((np.hypot(di * c, dj * c), abs(float(yaws[y]))))
+    return D
+
+
 def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:
     """Continuous localisation (see the module docstring); poses at every odometry stamp + final map."""
     prog = progress_or_null(progress)
@@ -270,9 +328,9 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     corrected_r = odom_r.copy()
     seg_t: list[float] = []                       # start time of each STM, and its correction
     seg_C: list[np.ndarray] = []
-    n_corr = n_noov = n_empty = n_immature = 0
-    offsets = []
+    stats = _StmStats()
     t_reg = 0.0
+    search = _Search(yaws, shifts, n_sh, zero_y, zero_s, c)
     for g, ridx in enumerate(groups):
         poses = compose(C[None], odom_r[ridx])
         mature = int(echo_used[ridx].sum()) >= tcfg.maturity_readings
@@ -280,41 +338,15 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
             proj.integrate(ltm, ridx, poses)       # the first STM initialises the LTM
         else:
             t0 = time.perf_counter()
-            n = len(ridx)
-            D_y = rotation_about(poses[0, :2], yaws)                          # (Ky, 3)
-            stacked = compose(D_y[:, None, :], poses[None, :, :]).reshape(-1, 3)
-            # one STM per candidate heading, summed on one common block of the lattice
-            stm, (i0, j0) = proj.fuse(np.tile(ridx, len(yaws)), stacked,
-                                      layer=np.repeat(np.arange(len(yaws)), n), n_layers=len(yaws))
-            D = np.zeros(3)
-            choice = None
-            if stm.size == 0:
-                n_empty += 1
-            else:
-                h, w = stm.shape[1:]
-                if mature:
-                    ltm_pad = ltm.window(i0 - n_sh, j0 - n_sh, w + 2 * n_sh, h + 2 * n_sh)
-                    score, overlap = score_candidates(stm, ltm_pad, shifts, tcfg.score_cells)
-                    choice = choose_candidate(score, overlap, yaws, shifts, tcfg.score, tcfg.min_overlap_cells,
-                                              tcfg.min_relative_improvement)
-                    if choice is None:
-                        n_noov += 1
-                else:
-                    n_immature += 1
-                y, s = choice if choice is not None else (zero_y, zero_s)
-                di, dj = (int(v) for v in shifts[s])
-                D = compose(np.array([di * c, dj * c, 0.0]), D_y[y])
-                ltm.add_window(i0 + di, j0 + dj, stm[y])
-                if (y, s) != (zero_y, zero_s):
-                    n_corr += 1
-                if choice is not None:
-                    offsets.append((np.hypot(di * c, dj * c), abs(float(yaws[y]))))
+            D = _register_stm(proj, ltm, ridx, poses, mature, search, tcfg, stats)
             C = compose(D, C)
             t_reg += time.perf_counter() - t0
         corrected_r[ridx] = compose(C[None], odom_r[ridx])
         seg_t.append(float(recording.range_t[ridx[0]]))
         seg_C.append(C.copy())
         prog(g + 1, len(groups), "continuous localisation")
+    n_corr, n_noov, n_empty, n_immature, offsets = (stats.corrections, stats.no_overlap, stats.empty,
+                                                    stats.immature, stats.offsets)
 
     # Correction in force at any time: that of the last STM started at or before it.
     def correction_at(t: np.ndarray) -> np.ndarray:
