@@ -40,7 +40,7 @@ import time
 import numpy as np
 
 from sonarslam.factors import calibration as cal
-from sonarslam.factors.graph import Isam2Session, PoseGraph
+from sonarslam.factors.pose_graph import Isam2Session, PoseGraph
 from sonarslam.factors.odometry import OdometryNoise
 
 DEG = np.pi / 180.0

@@ -48,7 +48,7 @@ def timed(fn, runs: int) -> tuple[float, float, float, object]:
 def reference_render(rec, poses, config):
     """render_grid as it was before the kernel: model_cells + OccupancyGrid.add per chunk."""
     from sonarslam.gridmap import model_cells
-    from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, new_grid
+    from sonarslam.pipeline.render import RENDER_CHUNK_READINGS, ReadingProjector, new_grid
     from sonarslam.pipeline.recording import compose
     proj = ReadingProjector(rec, config)
     idx = np.flatnonzero(proj.used)
@@ -80,7 +80,7 @@ def bench_input(label: str, rec, runs: int) -> None:
     from sonarslam.gridmap import fuse_readings
     from sonarslam.gridmap import fusion as fusion_mod
     from sonarslam.pipeline.config import Config
-    from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
+    from sonarslam.pipeline.render import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
     from sonarslam.pipeline.recording import compose
 
     config = Config()
@@ -136,9 +136,9 @@ def first_call_cost() -> None:
 def intel_fixed_costs(path: Path, rec, runs: int) -> None:
     from sonarslam.pipeline.config import Config
     from sonarslam.pipeline.readers import load_recording
-    from sonarslam.pipeline.readings import render_grid
+    from sonarslam.pipeline.render import render_grid
     from sonarslam.pipeline.rings import ring_from_name
-    from sonarslam.pipeline.writers import write_results_mcap
+    from sonarslam.pipeline.result_mcap import write_results_mcap
     print(f"\nintel fixed costs ({runs} runs):")
     m, mn, cpu, _ = timed(lambda: load_recording(path, ring=ring_from_name("pioneer-front8")), runs)
     print(f"  read the bag ({path.stat().st_size / 1e6:.1f} MB)       wall med {m:.2f} s (min {mn:.2f}), CPU {cpu:.2f} s")

@@ -29,7 +29,7 @@ import numpy as np
 from sonarslam.evaluation.datasets import default_datasets_root
 from sonarslam.evaluation.relations import load_relations
 from sonarslam.factors import calibration as cal
-from sonarslam.factors.graph import Isam2Session, PoseGraph
+from sonarslam.factors.pose_graph import Isam2Session, PoseGraph
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.pipeline.readers import load_recording
 from sonarslam.pipeline.recording import between

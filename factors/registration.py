@@ -4,7 +4,7 @@ A front-end aligns a *source* point set (the occupied cells of one submap, in th
 frame) to a *target* point set (one or several submaps, in the target anchor frame). The result is the
 pose of the source frame in the target frame, ``target_T_source = (x m, y m, yaw rad)``, such that
 ``p_target = R(yaw) @ p_source + (x, y)``, with a 3x3 covariance over (x, y, yaw) perturbations of
-that pose expressed in the *target* frame (``covariance_target``). ``factors.graph`` turns this into a
+that pose expressed in the *target* frame (``covariance_target``). ``factors.pose_graph`` turns this into a
 ``BetweenFactorPose2`` (whose tangent space is the source frame; see ``to_between_covariance``).
 
 A registration that cannot be trusted returns ``ok=False`` and a ``reason`` from ``REASONS``; the

@@ -22,9 +22,10 @@ from sonarslam.gridmap import export
 from .backends import get_backend
 from .backends.base import BackendResult, ProgressFn
 from .config import Config, dump_config
+from .g2o import g2o_text
 from .outputs import atomic_write_bytes, atomic_write_text, json_text, tum_text
 from .recording import Recording, RecordingError
-from .writers import g2o_text, write_results_mcap
+from .result_mcap import write_results_mcap
 
 
 class MapExtentError(RecordingError):
@@ -83,7 +84,7 @@ def map_recording(rec: Recording, config: Config, progress: Optional[ProgressFn]
 
 def _reading_counts(counts: dict[str, Any]) -> dict[str, Any]:
     """Group the back-end's reading counts: used, rejected by reason, and the rest."""
-    from .readings import REASONS
+    from .render import REASONS
     out = {k: v for k, v in counts.items() if k not in REASONS}
     out["rejected"] = {k: int(counts.get(k, 0)) for k in REASONS}
     return out

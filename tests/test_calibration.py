@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sonarslam.factors import calibration as cal
-from sonarslam.factors.graph import Isam2Session, PoseGraph
+from sonarslam.factors.pose_graph import Isam2Session, PoseGraph
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.pipeline.recording import between, compose, wrap_angle
 

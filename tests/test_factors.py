@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sonarslam.factors.graph import Isam2Session, PoseGraph
+from sonarslam.factors.pose_graph import Isam2Session, PoseGraph
 from sonarslam.factors.odometry import OdometryNoise, path_increments
 from sonarslam.factors.registration import (REASON_TOO_FEW_SOURCE_POINTS, MatchParams, RegistrationError,
                                             to_between_covariance, transform_points)

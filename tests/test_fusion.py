@@ -197,7 +197,7 @@ def test_graph_submaps_equal_graph_fuse_submap(backend):
     from sonarslam.evaluation.sim import simulate
     from sonarslam.pipeline.backends.graph import submaps as graph
     from sonarslam.pipeline.config import Config
-    from sonarslam.pipeline.readings import ReadingProjector
+    from sonarslam.pipeline.render import ReadingProjector
 
     rec = simulate("open-hall", seed=0, duration_s=40.0)
     config = Config()
@@ -233,7 +233,7 @@ def test_render_grid_equals_the_numpy_path():
     """The final map of a simulated corridor log: render_grid (kernel) vs model_cells + grid.add per chunk."""
     from sonarslam.evaluation.sim import simulate
     from sonarslam.pipeline.config import Config
-    from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
+    from sonarslam.pipeline.render import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
     from sonarslam.pipeline.recording import compose
 
     rec = simulate("thesis-hallway", seed=0, duration_s=60.0)

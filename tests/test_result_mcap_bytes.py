@@ -1,4 +1,4 @@
-"""result.mcap's Range messages are patched into a template (pipeline/writers._RangeBytes) instead of being
+"""result.mcap's Range messages are patched into a template (pipeline/result_mcap._RangeBytes) instead of being
 serialised one by one: the bytes must be exactly what rosbags' serialize_cdr gives."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 
 from sonarslam.pipeline.mcap_io import _msg_builders, typestore
 from sonarslam.pipeline.rings import ring_from_name
-from sonarslam.pipeline.writers import _RangeBytes
+from sonarslam.pipeline.result_mcap import _RangeBytes
 
 
 def test_range_bytes_equal_serialize_cdr():

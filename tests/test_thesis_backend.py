@@ -10,7 +10,7 @@ from sonarslam.pipeline.backends import BACKENDS, UnknownBackendError, get_backe
 from sonarslam.pipeline.backends import thesis as th
 from sonarslam.pipeline.backends.thesis_config import ThesisConfig
 from sonarslam.pipeline.config import Config
-from sonarslam.pipeline.readings import render_grid
+from sonarslam.pipeline.render import render_grid
 from sonarslam.pipeline.recording import Recording, compose
 from sonarslam.pipeline.rings import ring_from_name
 

@@ -8,8 +8,9 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from sonarslam.gridmap import OccupancyGrid
+from sonarslam.pipeline.g2o import g2o_text, parse_g2o
 from sonarslam.pipeline.recording import compose
-from sonarslam.pipeline.writers import g2o_text, parse_g2o, write_results_mcap
+from sonarslam.pipeline.result_mcap import write_results_mcap
 
 
 def test_results_mcap(tmp_path, small_recording):

@@ -4,7 +4,7 @@ from __future__ import annotations
 import time
 from typing import Optional
 
-from ..readings import render_grid
+from ..render import render_grid
 from ..recording import Recording
 from .base import BackendResult, ProgressFn
 

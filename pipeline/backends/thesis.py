@@ -3,7 +3,7 @@ Adams and Yamauchi), not as its listing does it.
 
 1. A short-term map (STM) is built from consecutive readings placed at the current corrected odometry
    pose C (+) odom(t). It matures after ``maturity_readings`` valid readings (readings with an echo that
-   pass every filter of ``pipeline.readings``; a count, not a time, so STMs in open areas live longer).
+   pass every filter of ``pipeline.render``; a count, not a time, so STMs in open areas live longer).
 2. The first STM initialises the long-term map (LTM) as it is.
 3. Every later STM is registered against the LTM. The pose generator proposes offsets
    (dx, dy, dyaw) on +-search_xy_cells cells x +-search_yaw_rad at 1 cell / step_yaw_rad (3 x 3 x 7 = 63).
@@ -97,7 +97,7 @@ offsets were all zero; it returned the best score for maps sharing no known cell
 x and y and had another scale than the map.
 
 Output: the corrected pose at every odometry stamp (the correction of the STM whose first reading is at or
-before the stamp); the final map is rendered by ``pipeline.readings.render_grid`` from the corrected
+before the stamp); the final map is rendered by ``pipeline.render.render_grid`` from the corrected
 reading poses (the same poses the LTM was built from).
 """
 from __future__ import annotations
@@ -110,7 +110,7 @@ import numpy as np
 
 from sonarslam.gridmap import logodds_to_prob
 
-from ..readings import ReadingProjector, new_grid, render_grid
+from ..render import ReadingProjector, new_grid, render_grid
 from ..recording import Recording, compose
 from .base import BackendResult, ProgressFn, progress_or_null
 

@@ -12,7 +12,7 @@ from sonarslam.gridmap.config import StrictModel
 
 class ThesisConfig(StrictModel):
     # A short-term map matures after this many valid readings (a count, not a time): readings with an
-    # echo that pass every filter of pipeline.readings (no-echo readings used as free space do not count).
+    # echo that pass every filter of pipeline.render (no-echo readings used as free space do not count).
     maturity_readings: int = Field(45, ge=1)
     # Pose generator: +-search_xy_cells at 1 cell steps in x and y, +-search_yaw_rad at step_yaw_rad
     # in heading: 3 x 3 x 7 = 63 candidates with the defaults.

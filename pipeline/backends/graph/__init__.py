@@ -27,7 +27,7 @@ import numpy as np
 from sonarslam.factors.calibration import correct_odometry, segments_from_odometry
 from sonarslam.factors.odometry import path_increments
 
-from ...readings import classify_readings, render_grid
+from ...render import classify_readings, render_grid
 from ...recording import Recording, interpolate_poses
 from ..base import BackendResult, ProgressFn, progress_or_null
 from .builder import GraphBuilder

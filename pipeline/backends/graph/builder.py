@@ -27,7 +27,7 @@ import numpy as np
 from sonarslam.factors.calibration import (CalibrationPrior, OdometrySegments, calibrated_increments,
                                            segments_from_increments)
 from sonarslam.factors.consistency import select_consistent
-from sonarslam.factors.graph import FactorRecord, Isam2Session, PoseGraph
+from sonarslam.factors.pose_graph import FactorRecord, Isam2Session, PoseGraph
 from sonarslam.factors.lines import match_lines
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import to_between_covariance, transform_points

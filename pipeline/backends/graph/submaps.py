@@ -11,7 +11,7 @@ from sonarslam.factors.lines import extract_lines
 from sonarslam.factors.odometry import path_increments
 from sonarslam.gridmap import fuse_readings
 
-from ...readings import ReadingProjector
+from ...render import ReadingProjector
 from ...recording import Recording, between, compose
 from ..base import ProgressFn, progress_or_null
 

@@ -1,4 +1,4 @@
-"""pipeline.readings: the one filter and projector of readings."""
+"""pipeline.render: the one filter and projector of readings."""
 from __future__ import annotations
 
 import math
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from sonarslam.gridmap import SonarModelParams, inverse_sonar_model
-from sonarslam.pipeline import readings as readings_mod
+from sonarslam.pipeline import render as render_mod
 from sonarslam.pipeline.config import Config
-from sonarslam.pipeline.readings import ReadingProjector, classify_readings, render_grid
+from sonarslam.pipeline.render import ReadingProjector, classify_readings, render_grid
 from sonarslam.pipeline.recording import Recording, Ring, Sensor, compose
 
 BETA = math.radians(12.0)
@@ -43,7 +43,7 @@ def test_classify_counts_each_reason_once():
     used, counts = classify_readings(rec, cfg2)
     assert used.tolist() == [True, False, False, True, True, True, True]
     assert counts["used_no_echo"] == 1 and counts["no_echo"] == 0 and counts["beyond_model_range"] == 0
-    assert counts["used"] + sum(counts[r] for r in readings_mod.REASONS) == counts["total"]
+    assert counts["used"] + sum(counts[r] for r in render_mod.REASONS) == counts["total"]
 
 
 def test_render_grid_equals_the_model_at_the_given_poses():
@@ -80,7 +80,7 @@ def test_render_grid_chunking_does_not_change_the_map(monkeypatch):
     cfg.grid.logodds_min, cfg.grid.logodds_max = -1e6, 1e6
     poses = rec.reading_poses()
     g_big, _ = render_grid(rec, poses, cfg)
-    monkeypatch.setattr(readings_mod, "RENDER_CHUNK_READINGS", 7)
+    monkeypatch.setattr(render_mod, "RENDER_CHUNK_READINGS", 7)
     calls = []
     g_small, _ = render_grid(rec, poses, cfg, progress=lambda d, tot, s: calls.append(d))
     i0, j0 = g_big.offset
@@ -112,7 +112,7 @@ def test_projector_beam_and_R_overrides_and_incremental_integration():
     cfg.sonar_model.evidence_max_range_m = 4.0
     p = ReadingProjector(rec, cfg)
     assert np.all(p.beta == 0.05) and np.all(p.R == 4.0)
-    g = readings_mod.new_grid(cfg)
+    g = render_mod.new_grid(cfg)
     poses = rec.reading_poses()
     assert p.integrate(g, np.array([0]), poses[:1]) == 1
     assert p.integrate(g, np.array([1]), poses[1:]) == 1
