@@ -1,7 +1,7 @@
 """Where the public datasets are: the one lookup of the datasets root.
 
-The root is the folder that holds ``freiburg/``, ``sparse-gslam/``, ``udacity-sonar/`` ... (README.md,
-"Datasets", says where to get each one). First match: an explicit path (``--datasets``), the environment
+The root is the folder that holds ``freiburg/``, ``sparse_tof_crazyflie/``, ``sonar_udacity_pioneer8/`` ...
+(README.md, "Datasets", says where to get each one). First match: an explicit path (``--datasets``), the environment
 variable ``SONARSLAM_DATASETS``, then ``shared/datasets`` beside the working directory's parent or beside
 the repository (the lab machine's layout).
 """

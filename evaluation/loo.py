@@ -25,7 +25,7 @@ errors as zero-mean, so a drift shows up as variance there. ``folds`` is the gen
 (any fit, any score) for other numbers fitted to logs.
 
 ``python -m sonarslam.evaluation.loo`` prints the table for the Freiburg logs (intel, aces, fr079 under
-the datasets root: ``--datasets``, ``$SONARSLAM_DATASETS`` or ../shared/datasets).
+the datasets root: ``--datasets``, else ``$SONARSLAM_DATASETS``; README.md, "Datasets").
 """
 from __future__ import annotations
 
@@ -272,8 +272,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     import sys
     from .datasets import default_datasets_root
     ap = argparse.ArgumentParser(prog="python -m sonarslam.evaluation.loo", description=__doc__.split("\n")[0])
-    ap.add_argument("--datasets", type=Path, default=None, help="datasets root (default $SONARSLAM_DATASETS or "
-                                                                "../shared/datasets)")
+    ap.add_argument("--datasets", type=Path, default=None, help="datasets root (default $SONARSLAM_DATASETS; "
+                                                                "README.md, \"Datasets\")")
     ap.add_argument("--max-path-m", type=float, default=3.0, help="use relations spanning less path [m]")
     ap.add_argument("--json", action="store_true", help="print the report as JSON")
     a = ap.parse_args(argv)

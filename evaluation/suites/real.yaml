@@ -1,7 +1,7 @@
 # Built-in suite `real`: the Freiburg laser logs through a virtual sonar ring, scored with the
 # Kuemmerle et al. 2009 relation files, plus the real sonar / ToF logs mapped without ground truth.
-# Paths are relative to the datasets root (../shared/datasets or $SONARSLAM_DATASETS); a missing
-# file is skipped with a message. Schema: see the docstring of sonarslam.evaluation.suite.
+# Paths are relative to the datasets root ($SONARSLAM_DATASETS or --datasets; README.md, "Datasets");
+# a missing file is skipped with a message. Schema: see the docstring of sonarslam.evaluation.suite_schema.
 name: real
 description: >
   Freiburg intel, aces and fr079 (ROS 1 bags converted from the original CARMEN logs; stamps match the

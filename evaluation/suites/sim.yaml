@@ -1,6 +1,6 @@
 # Built-in suite `sim`: every simulated scenario x 3 seeds, every back-end, against ground truth
 # (trajectory: ATE / RPE; map: precision / recall / F1, nearest-wall distances, cross-entropy, coverage).
-# Schema: see the docstring of sonarslam.evaluation.suite.
+# Schema: see the docstring of sonarslam.evaluation.suite_schema.
 name: sim
 description: >
   Every built-in scenario of the simulator (evaluation/sim) with seeds 0, 1 and 2, mapped by each
