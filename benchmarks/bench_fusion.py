@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_fusion.py [--runs 3] [--no-intel]
 
 Inputs: the simulated corridor log ``thesis-hallway`` (seed 0, thesis-ez0-5 ring, 15 deg half-cone) and,
-if /work/shared/datasets/freiburg/intel/intel.orig.bag (or --intel PATH) exists, the Intel lab log
+if freiburg/intel/intel.orig.bag under the datasets root (or --intel PATH) exists, the Intel lab log
 (pioneer-front8 ring), both with the default configuration (35 mm cells, 2 m model range); readings
 placed at their odometry poses. "Fused readings" are the readings that pass ``classify_readings``.
 
@@ -31,7 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-INTEL = Path("/work/shared/datasets/freiburg/intel/intel.orig.bag")
+from sonarslam.evaluation.datasets import default_datasets_root
+
+INTEL = default_datasets_root() / "freiburg" / "intel" / "intel.orig.bag"
 
 
 def timed(fn, runs: int) -> tuple[float, float, float, object]:

@@ -1,6 +1,6 @@
 """Regenerate the README's map pictures (docs/images/) from the current code (not a test).
 
-    .venv/bin/python benchmarks/readme_figures.py [--datasets ../shared/datasets]
+    .venv/bin/python benchmarks/readme_figures.py [--datasets DIR]     # default: $SONARSLAM_DATASETS
 
 Maps the simulated thesis hallway (seed 0) with every back-end, and the real logs (Crazyflie ToF:
 rice, olsson-demo; Udacity 8-sonar Pioneer-style log) with the graph back-end; each picture is the

@@ -1,4 +1,4 @@
-"""Every log in ../shared/datasets loads through `sonarslam inspect` and maps through the library as it
+"""Every log in the datasets root ($SONARSLAM_DATASETS) loads through `sonarslam inspect` and maps through the library as it
 is (no hand conversion, default reader options); skipped where the datasets are absent."""
 import numpy as np
 import pytest
