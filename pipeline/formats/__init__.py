@@ -17,9 +17,7 @@ from __future__ import annotations
 import contextlib
 import gzip
 import lzma
-import os
 import struct
-import sys
 import zlib
 from pathlib import Path
 from typing import Any, Iterator, Optional
@@ -93,13 +91,6 @@ def _decode_message(path: Path | str, what: str, e: BaseException) -> str:
         return f"{where}: a size claimed by the file does not fit in memory (MemoryError); the file is corrupt"
     kind = type(e).__name__ if type(e).__name__ != "error" else f"{type(e).__module__}.error"   # zlib, struct
     return f"{where}: cannot be decoded ({kind}{': ' + msg if msg else ''}); the file is truncated or corrupt"
-
-
-def check_file_size(path: Path | str, claimed: int, what: str) -> None:
-    """Refuse a length read from a file that is larger than the file itself, before allocating it."""
-    size = os.path.getsize(path)
-    if claimed < 0 or claimed > size:
-        raise FormatError(f"{Path(path).name}: {what} claims {claimed} bytes but the file has {size}")
 
 
 def check_times(path: Path | str, what: str, t: np.ndarray, where: Optional[list] = None,

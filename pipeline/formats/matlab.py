@@ -146,11 +146,6 @@ class _Mat5Walk:
         return name, {"class": _MX_CLASSES[cls], "dims": dims, "checked": checked}
 
 
-def check_mat5_structure(path: Path, data: bytes) -> dict[str, dict]:
-    """``mat5_variables`` (kept under this name for the inspect command)."""
-    return mat5_variables(path, data)
-
-
 _WANTED = ("saved_readings", "saved_pose", "saved_time")
 
 
