@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_fusion.py [--runs 3] [--no-intel]
 
 Inputs: the simulated corridor log ``thesis-hallway`` (seed 0, thesis-ez0-5 ring, 15 deg half-cone) and,
-if /work/shared/datasets/freiburg/intel/intel.orig.bag (or --intel PATH) exists, the Intel lab log
+if freiburg/intel/intel.orig.bag under the datasets root (or --intel PATH) exists, the Intel lab log
 (pioneer-front8 ring), both with the default configuration (35 mm cells, 2 m model range); readings
 placed at their odometry poses. "Fused readings" are the readings that pass ``classify_readings``.
 
@@ -31,7 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-INTEL = Path("/work/shared/datasets/freiburg/intel/intel.orig.bag")
+from sonarslam.evaluation.datasets import default_datasets_root
+
+INTEL = default_datasets_root() / "freiburg" / "intel" / "intel.orig.bag"
 
 
 def timed(fn, runs: int) -> tuple[float, float, float, object]:
@@ -48,7 +50,7 @@ def timed(fn, runs: int) -> tuple[float, float, float, object]:
 def reference_render(rec, poses, config):
     """render_grid as it was before the kernel: model_cells + OccupancyGrid.add per chunk."""
     from sonarslam.gridmap import model_cells
-    from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, new_grid
+    from sonarslam.pipeline.render import RENDER_CHUNK_READINGS, ReadingProjector, new_grid
     from sonarslam.pipeline.recording import compose
     proj = ReadingProjector(rec, config)
     idx = np.flatnonzero(proj.used)
@@ -80,7 +82,7 @@ def bench_input(label: str, rec, runs: int) -> None:
     from sonarslam.gridmap import fuse_readings
     from sonarslam.gridmap import fusion as fusion_mod
     from sonarslam.pipeline.config import Config
-    from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
+    from sonarslam.pipeline.render import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
     from sonarslam.pipeline.recording import compose
 
     config = Config()
@@ -136,9 +138,9 @@ def first_call_cost() -> None:
 def intel_fixed_costs(path: Path, rec, runs: int) -> None:
     from sonarslam.pipeline.config import Config
     from sonarslam.pipeline.readers import load_recording
-    from sonarslam.pipeline.readings import render_grid
+    from sonarslam.pipeline.render import render_grid
     from sonarslam.pipeline.rings import ring_from_name
-    from sonarslam.pipeline.writers import write_results_mcap
+    from sonarslam.pipeline.result_mcap import write_results_mcap
     print(f"\nintel fixed costs ({runs} runs):")
     m, mn, cpu, _ = timed(lambda: load_recording(path, ring=ring_from_name("pioneer-front8")), runs)
     print(f"  read the bag ({path.stat().st_size / 1e6:.1f} MB)       wall med {m:.2f} s (min {mn:.2f}), CPU {cpu:.2f} s")

@@ -1,6 +1,6 @@
 """Regenerate the README's map pictures (docs/images/) from the current code (not a test).
 
-    .venv/bin/python benchmarks/readme_figures.py [--datasets ../shared/datasets]
+    .venv/bin/python benchmarks/readme_figures.py [--datasets DIR]     # default: $SONARSLAM_DATASETS
 
 Maps the simulated thesis hallway (seed 0) with every back-end, and the real logs (Crazyflie ToF:
 rice, olsson-demo; Udacity 8-sonar Pioneer-style log) with the graph back-end; each picture is the
@@ -9,7 +9,6 @@ map.png of `sonarslam map`, shrunk by keeping the darkest pixel of each block so
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
@@ -17,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+from sonarslam.evaluation.datasets import default_datasets_root
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "images"
@@ -38,8 +39,7 @@ def sonarslam(*args: str) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--datasets", type=Path,
-                    default=Path(os.environ.get("SONARSLAM_DATASETS", REPO.parent / "shared" / "datasets")))
+    ap.add_argument("--datasets", type=Path, default=default_datasets_root())
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)

@@ -14,7 +14,7 @@
    mode; with ``odometry.calibration_passes`` the odometry is corrected by the estimate and steps 2-4 run
    again;
 5. ``correction.correct_poses``: every odometry pose and every reading's pose corrected through its two
-   surrounding anchors; the final grid by ``pipeline.readings.render_grid`` (``graph.render``).
+   surrounding anchors; the final grid by ``pipeline.render.render_grid`` (``graph.render``).
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ import numpy as np
 from sonarslam.factors.calibration import correct_odometry, segments_from_odometry
 from sonarslam.factors.odometry import path_increments
 
-from ...readings import classify_readings, render_grid
+from ...render import classify_readings, render_grid
 from ...recording import Recording, interpolate_poses
 from ..base import BackendResult, ProgressFn, progress_or_null
 from .builder import GraphBuilder

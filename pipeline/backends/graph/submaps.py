@@ -11,11 +11,10 @@ from sonarslam.factors.lines import extract_lines
 from sonarslam.factors.odometry import path_increments
 from sonarslam.gridmap import fuse_readings
 
-from .heading import wall_frame
-
-from ...readings import ReadingProjector
 from ...recording import Recording, between, compose
+from ...render import ReadingProjector
 from ..base import ProgressFn, progress_or_null
+from .heading import wall_frame
 
 # Submap grids carry this margin of empty cells around what was fused (a fresh OccupancyGrid's growth
 # margin, which the first generation's grids had).
