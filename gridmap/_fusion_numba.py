@@ -46,7 +46,6 @@ _TAN_PI_8 = math.tan(math.pi / 8.0)
 _TAN_3PI_8 = math.tan(3.0 * math.pi / 8.0)
 _PI_2 = 0.5 * math.pi
 _PI_4 = 0.25 * math.pi
-_SQRT2 = math.sqrt(2.0)
 _LN2 = math.log(2.0)
 # atan(x) = x + x z A(z), z = x^2, |x| <= tan(pi/8): Chebyshev fit of (atan(x)/x - 1)/z, max error 7e-17
 _A0, _A1, _A2, _A3, _A4 = (-0.3333333333333118, 0.19999999999172588, -0.14285714191749208,
@@ -57,8 +56,7 @@ _A5, _A6, _A7, _A8, _A9 = (0.07689759912675671, -0.06638007015069049, 0.05674515
 _B0, _B1, _B2, _B3, _B4, _B5, _B6 = (0.6666666666665533, 0.4000000001072187, 0.285714256849866,
                                      0.22222553654133037, 0.18163497585567892, 0.15858686355794896,
                                      0.09108642935085241)
-_MANT = 0x000FFFFFFFFFFFFF
-_ONE_BITS = 0x3FF0000000000000
+_SQRT_HALF_BITS = 0x3FE6A09E667F3BCD   # the IEEE-754 bits of sqrt(1/2)
 
 # Fast-path flags: no NaN or inf reaches these expressions (u > 0 is substituted before dividing);
 # 'contract' lets LLVM use FMA (differences of an ulp, inside the stated error).
@@ -113,24 +111,29 @@ def _cell_exact(i, j, c, xk, yk, yaw, b, Rk, sk, rk, ek, fo, w, max_occupied, lo
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
-def _cells_fast(lbuf, flag, DP, DQ, ncell, cu, su, b, half_inv_b, half_inv_R, s_lo, rk, occ_ok,
-                max_occupied, lo_p, hi_p, free_weight, reduce_octants, check_p):
-    """Fast path over ``ncell`` cells given by their offsets (DP, DQ) from the sensor in a frame where the
-    sensor's axis is (cu, su): lbuf[k] = the weighted increment if certain, else 0 with flag[k] set (a
-    cell near a discontinuity: the caller takes the exact path); returns whether any cell was flagged.
+def _cells_fast(lbuf, flag, U, V, ncell, b, half_inv_b, half_inv_R, s_lo, rk, occ_ok,
+                max_occupied, x_max, free_weight, reduce_octants, check_p):
+    """Fast path over ``ncell`` cells given by their coordinates (U, V) in the sensor's frame (U along
+    the acoustic axis): lbuf[k] = the weighted increment if certain, else 0 with flag[k] set (a cell near
+    a discontinuity: the caller takes the exact path); returns whether any cell was flagged.
     ``s_lo`` = s - w (1e300 without an echo): region 2 below, region 1 from it up to ``rk`` = s + w.
-    ``reduce_octants``: beta >= pi/8, the atan needs its octant reduction (else t is capped at tan(pi/8),
-    which puts every cell past it outside the cone). ``check_p``: the cone reaches P = 0 (reach near R
-    or beyond), where cells stop being touched."""
+    ``x_max`` = 1 - 2 p_floor. ``reduce_octants``: beta >= pi/8, the atan needs its octant reduction
+    (else t is capped at tan(pi/8), which puts every cell past it outside the cone). ``check_p``: the cone
+    reaches P = 0 (reach near R or beyond), where cells stop being touched.
+
+    The increment ln(p / (1 - p)), p = 0.5 +- 0.5 x (x = P Max_occupied in region 1, P in region 2,
+    capped at x_max: the probability floor), is +-ln(y), y = (1 + x) / (1 - x) in [1, 99]: y = 2^k m with
+    m in [1/sqrt2, sqrt2) by integer operations on its bits (k = (bits(y) - bits(sqrt(1/2))) >> 52), then
+    ln m = 2 atanh((m - 1) / (m + 1)). Two divisions instead of one, but no mantissa juggling: the loop is
+    bound by its instruction count, not by the divider (replacing every division by a product does not
+    make it faster)."""
     anynear = False
     for k in range(ncell):
-        dp = DP[k]
-        dq = DQ[k]
-        r = math.sqrt(dp * dp + dq * dq)
-        u = dp * cu + dq * su
-        v = abs(dq * cu - dp * su)
-        pos = u > 0.0
-        us = u if pos else 1.0
+        u = U[k]
+        vs = V[k]
+        r = math.sqrt(u * u + vs * vs)
+        v = abs(vs)
+        us = max(u, 1e-300)        # u <= 0: alpha comes out >= pi/8 > b (or 0 at the apex: flagged)
         # alpha = atan2(v, us), v >= 0, us > 0
         if reduce_octants:
             big = v > _TAN_3PI_8 * us
@@ -155,25 +158,17 @@ def _cells_fast(lbuf, flag, DP, DQ, ncell, cu, su, b, half_inv_b, half_inv_R, s_
         a = a * z + _A1
         a = a * z + _A0
         alpha = off + (xr + xr * z * a)
-        Praw = 1.0 - r * half_inv_R - alpha * half_inv_b
-        P = min(max(Praw, 0.0), 1.0)
+        Praw = 1.0 - r * half_inv_R - alpha * half_inv_b       # <= 1: r, alpha >= 0
+        P = max(Praw, 0.0)
         free = r < s_lo                        # region 2; region 1 between s_lo and rk
-        keep = pos & (alpha <= b) & (r <= rk) & (free | occ_ok)
-        mul = -1.0 if free else max_occupied
-        p = min(max(0.5 + (0.5 * P) * mul, lo_p), hi_p)
-        q = 1.0 - p
-        # ln(p / q): p = mp 2^ep, q = mq 2^eq, mantissas in [1, 2); ratio brought into [1/sqrt2, sqrt2]
-        bp = _f64_bits(p)
-        bq = _f64_bits(q)
-        mp = _bits_f64((bp & _MANT) | _ONE_BITS)
-        mq = _bits_f64((bq & _MANT) | _ONE_BITS)
-        e = np.float64((bp >> 52) - (bq >> 52))
-        hi = mp > _SQRT2 * mq
-        lo = mq > _SQRT2 * mp
-        mq = mq * 2.0 if hi else mq
-        mp = mp * 2.0 if lo else mp
-        e = e + (1.0 if hi else 0.0) - (1.0 if lo else 0.0)
-        sv = (mp - mq) / (mp + mq)
+        keep = (alpha <= b) & (r <= rk) & (free | occ_ok)
+        x = min(P if free else P * max_occupied, x_max)
+        # ln((1 + x) / (1 - x)) = ln(y), y = 2^kk m, m in [1/sqrt2, sqrt2): 2 atanh((m - 1) / (m + 1))
+        y = (1.0 + x) / (1.0 - x)
+        by = _f64_bits(y)
+        kk = (by - _SQRT_HALF_BITS) >> 52
+        m = _bits_f64(by - (kk << 52))
+        sv = (m - 1.0) / (m + 1.0)
         zz = sv * sv
         bb = _B6
         bb = bb * zz + _B5
@@ -182,12 +177,12 @@ def _cells_fast(lbuf, flag, DP, DQ, ncell, cu, su, b, half_inv_b, half_inv_R, s_
         bb = bb * zz + _B2
         bb = bb * zz + _B1
         bb = bb * zz + _B0
-        dl = sv * (2.0 + zz * bb) + e * _LN2
+        L = sv * (2.0 + zz * bb) + np.float64(kk) * _LN2
         dmin = min(min(abs(alpha - b), abs(r - rk)), abs(r - s_lo))
         if check_p:
             dmin = min(dmin, abs(Praw))
         near = (dmin < _EDGE) | (r < _APEX_M)
-        wdl = dl * (free_weight if free else 1.0)
+        wdl = L * (-free_weight if free else 1.0)
         lbuf[k] = wdl if (keep & (not near)) else 0.0
         flag[k] = near
         anynear |= near
@@ -241,10 +236,11 @@ def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0
     """The readings' increments on the rows of band t (see ``fuse_kernel``); one thread's work."""
     n = len(x)
     inv_c = 1.0 / c
+    x_max = 1.0 - 2.0 * lo_p
     lbuf = np.zeros(amax)
     flag = np.zeros(amax, dtype=np.bool_)
-    DP = np.zeros(amax)
-    DQ = np.zeros(amax)
+    U = np.zeros(amax)
+    V = np.zeros(amax)
     line_q = np.zeros(lmax, dtype=np.int64)      # per line of the reading: its index, first cell,
     line_a = np.zeros(lmax, dtype=np.int64)      # cell count and offset in the flat buffers
     line_n = np.zeros(lmax, dtype=np.int64)
@@ -271,21 +267,23 @@ def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0
         lk = layer[k]
         cy = math.cos(yawk)
         sy = math.sin(yawk)
+        cb = math.cos(b)
+        sb = math.sin(b)
         swap = abs(sy) > abs(cy)      # lines along y (columns)
-        if swap:
-            xp, yq, cu, su, yl = yk, xk, sy, cy, 0.5 * math.pi - yawk
+        if swap:                      # the frame (p, q) = (y, x): the axis at pi/2 - yaw
+            xp, yq, cu, su = yk, xk, sy, cy
             q0, q1, p0, p1 = bi0[k], bi1[k], max(bj0[k], jlo), min(bj1[k], jhi)
         else:
-            xp, yq, cu, su, yl = xk, yk, cy, sy, yawk
+            xp, yq, cu, su = xk, yk, cy, sy
             q0, q1, p0, p1 = max(bj0[k], jlo), min(bj1[k], jhi), bi0[k], bi1[k]
         # the cone's edges as bounds on the line axis: n . (dp, dq) <= 0
-        n1p = -math.sin(yl + b)
-        n1q = math.cos(yl + b)
-        n2p = math.sin(yl - b)
-        n2q = -math.cos(yl - b)
+        n1p = -(su * cb + cu * sb)
+        n1q = cu * cb - su * sb
+        n2p = su * cb - cu * sb
+        n2q = -(cu * cb + su * sb)
         g1 = -n1q / n1p if abs(n1p) > 1e-9 else 0.0
         g2 = -n2q / n2p if abs(n2p) > 1e-9 else 0.0
-        # 1. the lines' spans, and the cells' offsets from the sensor
+        # 1. the lines' spans, and the cells' coordinates in the sensor frame
         nl = 0
         tot = 0
         for iq in range(q0, q1 + 1):
@@ -320,17 +318,22 @@ def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0
             line_n[nl] = m
             line_o[nl] = tot
             nl += 1
-            for kk in range(m):
-                DP[tot + kk] = (ia + kk + 0.5) * c - xp
-                DQ[tot + kk] = dq
+            qs = dq * su
+            qc = dq * cu
+            Ul = U[tot:tot + m]       # views: indices from range() need no negative-index wrap
+            Vl = V[tot:tot + m]
+            for kk in range(m):       # each cell's own expression: the same values whatever the band
+                dp = (ia + kk + 0.5) * c - xp
+                Ul[kk] = dp * cu + qs
+                Vl[kk] = qc - dp * su
             tot += m
         if tot == 0:
             continue
         n_eval += tot
         # 2. every cell of the reading in one vectorised pass
         s_lo = s[k] - w if ek else 1e300
-        anynear = _cells_fast(lbuf, flag, DP, DQ, tot, cu, su, b, 0.5 / b, 0.5 / Rk, s_lo, rk, not fo,
-                              max_occupied, lo_p, hi_p, free_weight, b >= 0.125 * math.pi,
+        anynear = _cells_fast(lbuf, flag, U, V, tot, b, 0.5 / b, 0.5 / Rk, s_lo, rk, not fo,
+                              max_occupied, x_max, free_weight, b >= 0.125 * math.pi,
                               rk >= Rk * (1.0 - 1e-6))
         # 3. the flagged cells by the numpy model's expressions
         if anynear:
@@ -348,7 +351,7 @@ def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0
                             dl = _cell_exact(ip, iq, c, xk, yk, yawk, b, Rk, s[k], rk, ek, fo, w,
                                              max_occupied, lo_p, hi_p)
                         lbuf[o + kk] = free_weight * dl if dl < 0.0 else dl
-        # 4. add each line's touched run to the grid
+        # 4. add each line's span to the grid (zeros included), and track the touched cells' box
         for li in range(nl):
             o = line_o[li]
             m = line_n[li]
@@ -363,21 +366,23 @@ def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0
             iq = line_q[li]
             ia = line_a[li]
             if swap:
-                base = (lk * nx + iq - oi0) * ny + ia - oj0 - o
-                for kk in range(o + k0, o + k1 + 1):
-                    oTf[base + kk] += lbuf[kk]
+                base = (lk * nx + iq - oi0) * ny + ia - oj0
                 ti0 = min(ti0, iq)
                 ti1 = max(ti1, iq)
                 tj0 = min(tj0, ia + k0)
                 tj1 = max(tj1, ia + k1)
+                arr = oTf
             else:
-                base = (lk * ny + iq - oj0) * nx + ia - oi0 - o
-                for kk in range(o + k0, o + k1 + 1):
-                    of[base + kk] += lbuf[kk]
+                base = (lk * ny + iq - oj0) * nx + ia - oi0
                 ti0 = min(ti0, ia + k0)
                 ti1 = max(ti1, ia + k1)
                 tj0 = min(tj0, iq)
                 tj1 = max(tj1, iq)
+                arr = of
+            dst = arr[base:base + m]
+            lb = lbuf[o:o + m]
+            for kk in range(m):
+                dst[kk] += lb[kk]
     touched[t, 0] = ti0
     touched[t, 1] = tj0
     touched[t, 2] = ti1
