@@ -52,11 +52,12 @@ _A0, _A1, _A2, _A3, _A4 = (-0.3333333333333118, 0.19999999999172588, -0.14285714
                            0.11111106173887958, -0.09090765184903149)
 _A5, _A6, _A7, _A8, _A9 = (0.07689759912675671, -0.06638007015069049, 0.056745155944818354,
                            -0.043032704038523745, 0.02054192647258299)
-# 2 atanh(s) = s (2 + z B(z)), z = s^2, |s| <= (sqrt2 - 1)/(sqrt2 + 1): max error 1.1e-16
-_B0, _B1, _B2, _B3, _B4, _B5, _B6 = (0.6666666666665533, 0.4000000001072187, 0.285714256849866,
-                                     0.22222553654133037, 0.18163497585567892, 0.15858686355794896,
-                                     0.09108642935085241)
-_SQRT_HALF_BITS = 0x3FE6A09E667F3BCD   # the IEEE-754 bits of sqrt(1/2)
+# 2 atanh(s) = s (2 + z B(z)), z = s^2, |s| <= 0.2025: least-squares fit on Chebyshev nodes, max error 6e-17
+_B0, _B1, _B2, _B3, _B4, _B5, _B6 = (0.6666666666666705, 0.3999999999922869, 0.28571428871069077,
+                                     0.22222178643927507, 0.1818482800871955, 0.1527846659857683,
+                                     0.15165341709606978)
+_EXP_BIAS = 1023
+_HALF_EXP = 1 << 51         # 0.5 in units of the exponent field
 
 # Fast-path flags: no NaN or inf reaches these expressions (u > 0 is substituted before dividing);
 # 'contract' lets LLVM use FMA (differences of an ulp, inside the stated error).
@@ -147,36 +148,27 @@ def _cells_fast(lbuf, flag, U, V, ncell, b, half_inv_b, half_inv_R, s_lo, rk, oc
             off = 0.0
         xr = num / den
         z = xr * xr
-        a = _A9
-        a = a * z + _A8
-        a = a * z + _A7
-        a = a * z + _A6
-        a = a * z + _A5
-        a = a * z + _A4
-        a = a * z + _A3
-        a = a * z + _A2
-        a = a * z + _A1
-        a = a * z + _A0
+        z2 = z * z                 # Estrin's scheme: a short dependency chain (the loop is latency-bound)
+        z4 = z2 * z2
+        a = (((_A0 + _A1 * z) + (_A2 + _A3 * z) * z2) + ((_A4 + _A5 * z) + (_A6 + _A7 * z) * z2) * z4
+             + (_A8 + _A9 * z) * (z4 * z4))
         alpha = off + (xr + xr * z * a)
         Praw = 1.0 - r * half_inv_R - alpha * half_inv_b       # <= 1: r, alpha >= 0
         P = max(Praw, 0.0)
         free = r < s_lo                        # region 2; region 1 between s_lo and rk
         keep = (alpha <= b) & (r <= rk) & (free | occ_ok)
         x = min(P if free else P * max_occupied, x_max)
-        # ln((1 + x) / (1 - x)) = ln(y), y = 2^kk m, m in [1/sqrt2, sqrt2): 2 atanh((m - 1) / (m + 1))
-        y = (1.0 + x) / (1.0 - x)
-        by = _f64_bits(y)
-        kk = (by - _SQRT_HALF_BITS) >> 52
-        m = _bits_f64(by - (kk << 52))
-        sv = (m - 1.0) / (m + 1.0)
+        # ln((1 + x) / (1 - x)) = ln(Bp / A) with Bp = 1 + x, A = 1 - x: k = round(log2(Bp / A)) from the
+        # bits (a float's bits / 2^52 are log2 of it within 0.0861), then Bp / (2^k A) is within
+        # 2^(+-0.5861) of 1 and ln of it = 2 atanh(sv), sv = (2^-k Bp - A) / (2^-k Bp + A), |sv| <= 0.2003
+        Bp = 1.0 + x
+        A = 1.0 - x
+        kk = (_f64_bits(Bp) - _f64_bits(A) + _HALF_EXP) >> 52
+        Bs = Bp * _bits_f64((_EXP_BIAS - kk) << 52)
+        sv = (Bs - A) / (Bs + A)
         zz = sv * sv
-        bb = _B6
-        bb = bb * zz + _B5
-        bb = bb * zz + _B4
-        bb = bb * zz + _B3
-        bb = bb * zz + _B2
-        bb = bb * zz + _B1
-        bb = bb * zz + _B0
+        zz2 = zz * zz
+        bb = ((_B0 + _B1 * zz) + (_B2 + _B3 * zz) * zz2) + ((_B4 + _B5 * zz) + _B6 * zz2) * (zz2 * zz2)
         L = sv * (2.0 + zz * bb) + np.float64(kk) * _LN2
         dmin = min(min(abs(alpha - b), abs(r - rk)), abs(r - s_lo))
         if check_p:
@@ -450,3 +442,22 @@ def fuse_kernel_parallel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, b
                    max_occupied, lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax,
                    touched)
     return touched
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def combine_block(out, outT, ti0, tj0, lo, hi, clamp, res):
+    """res[l, j, i] = out[l, tj0 + j, ti0 + i] + outT[l, ti0 + i, tj0 + j], clipped to [lo, hi] if
+    ``clamp``, cast to res's dtype; the cells read are set back to zero (the scratch buffers are reused:
+    every cell a kernel call writes outside the touched box stays +0.0, so they end all zero)."""
+    L, nyt, nxt = res.shape
+    for l in range(L):
+        for j in range(nyt):
+            row = out[l, tj0 + j, ti0:ti0 + nxt]
+            for i in range(nxt):
+                v = row[i] + outT[l, ti0 + i, tj0 + j]
+                if clamp:
+                    v = min(max(v, lo), hi)
+                res[l, j, i] = v
+                row[i] = 0.0
+        for i in range(nxt):
+            outT[l, ti0 + i, tj0:tj0 + nyt] = 0.0

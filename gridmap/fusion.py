@@ -28,6 +28,7 @@ results, ~30x slower. See ``_fusion_numba`` for how cells are enumerated and eva
 from __future__ import annotations
 
 import os
+import threading
 from typing import Optional
 
 import numpy as np
@@ -36,24 +37,52 @@ from .sonar_model import SonarModelParams, cone_bounding_boxes, model_cells, pre
 
 _KERNEL = None
 _BOXES = None
+_COMBINE = None
 _KERNEL_ERROR: Optional[str] = None
 _LAST_STATS: dict = {}          # the last compiled call's cell counts (for the benchmark)
 
 
 def _kernel():
     """The compiled kernel, or None (numba not installed, or SONARSLAM_FUSION=numpy)."""
-    global _KERNEL, _KERNEL_ERROR, _BOXES
+    global _KERNEL, _KERNEL_ERROR, _BOXES, _COMBINE
     if _KERNEL is None and _KERNEL_ERROR is None:
         if os.environ.get("SONARSLAM_FUSION", "").lower() == "numpy":
             _KERNEL_ERROR = "SONARSLAM_FUSION=numpy"
         else:
             try:
-                from ._fusion_numba import cone_boxes, fuse_kernel, fuse_kernel_parallel
+                from ._fusion_numba import combine_block, cone_boxes, fuse_kernel, fuse_kernel_parallel
                 _KERNEL = (fuse_kernel, fuse_kernel_parallel)
                 _BOXES = cone_boxes
+                _COMBINE = combine_block
             except ImportError as e:          # numba absent on this platform
                 _KERNEL_ERROR = str(e)
     return _KERNEL
+
+
+_SCRATCH = threading.local()     # per thread: reusable zeroed work buffers of the compiled kernel
+_SCRATCH_MAX_CELLS = 1 << 23     # larger blocks get fresh buffers (64 MiB each), not kept
+
+
+def _scratch(L: int, ny: int, nx: int):
+    """Two all-zero float64 work buffers, (L, ny, nx) and (L, nx, ny). Kept per thread between calls:
+    a fresh np.zeros of a few MiB costs its page faults on every call (~2 ms of 55 on the corridor log);
+    ``combine_block`` sets every cell it reads back to zero and no other cell is changed."""
+    n = L * ny * nx
+    if n > _SCRATCH_MAX_CELLS:
+        return np.zeros((L, ny, nx)), np.zeros((L, nx, ny))
+    flat = getattr(_SCRATCH, "flat", None)
+    if flat is None or len(flat) < 2 * n:
+        flat = np.zeros(max(2 * n, 1 << 16))
+    _SCRATCH.flat = None                 # taken (a re-entrant call gets its own)
+    _SCRATCH.taken = flat
+    return flat[:n].reshape(L, ny, nx), flat[n:2 * n].reshape(L, nx, ny)
+
+
+def _release(buf, bufT) -> None:
+    """Give the (now all-zero again) work buffers back for the next call on this thread."""
+    flat = getattr(_SCRATCH, "taken", None)
+    if flat is not None and buf.base is flat:
+        _SCRATCH.flat, _SCRATCH.taken = flat, None
 
 
 def fusion_backend() -> str:
@@ -172,13 +201,13 @@ def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_hal
         band = _row_bands(i_min, j_min, i_max, j_max, oj0, bny, _threads(threads))
         kern_t = kern[1] if len(band) > 2 else kern[0]      # one band: never start numba's thread pool
         fw = float(free_weight)
+        combine = _COMBINE
 
         def run(weight):
-            buf = np.zeros((L, bny, bnx))
-            bufT = np.zeros((L, bnx, bny))
+            buf, bufT = _scratch(L, bny, bnx)
             tb = kern_t(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(), s[idx], beta[idx],
-                      R[idx], reach[idx], echo[idx], fo[idx], layer[idx], i_min, j_min, i_max, j_max,
-                      c, w, float(p.max_occupied), float(p.probability_floor), weight, buf, bufT, oi0, oj0, band)
+                        R[idx], reach[idx], echo[idx], fo[idx], layer[idx], i_min, j_min, i_max, j_max,
+                        c, w, float(p.max_occupied), float(p.probability_floor), weight, buf, bufT, oi0, oj0, band)
             _LAST_STATS.update(cells_evaluated=int(tb[:, 4].sum()), cells_exact=int(tb[:, 5].sum()))
             return buf, bufT, (int(tb[:, 0].min()), int(tb[:, 1].min()), int(tb[:, 2].max()), int(tb[:, 3].max()))
 
@@ -186,12 +215,20 @@ def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_hal
         # block comes from an unweighted pass
         buf, bufT, (ti0, tj0, ti1, tj1) = run(fw if fw != 0.0 else 1.0)
         if ti0 > ti1:
+            _release(buf, bufT)
             return _empty(L, dtype, layered, pad)
         if fw == 0.0:
+            combine(buf, bufT, ti0 - oi0, tj0 - oj0, 0.0, 0.0, False,
+                    np.empty((L, tj1 - tj0 + 1, ti1 - ti0 + 1)))          # back to zero
             buf, bufT, _ = run(0.0)
-        # the readings walked along rows and those walked along columns, each summed in reading order
-        acc = (buf[:, tj0 - oj0:tj1 - oj0 + 1, ti0 - oi0:ti1 - oi0 + 1]
-               + bufT[:, ti0 - oi0:ti1 - oi0 + 1, tj0 - oj0:tj1 - oj0 + 1].transpose(0, 2, 1))
+        # the readings walked along rows and those walked along columns, each summed in reading order,
+        # added, clamped and cast in one pass into the padded result
+        res = np.zeros((L, tj1 - tj0 + 1 + 2 * pad, ti1 - ti0 + 1 + 2 * pad), dtype=dtype)
+        lo, hi = (float(clamp[0]), float(clamp[1])) if clamp is not None else (0.0, 0.0)
+        combine(buf, bufT, ti0 - oi0, tj0 - oj0, lo, hi, clamp is not None,
+                res[:, pad:res.shape[1] - pad, pad:res.shape[2] - pad])
+        _release(buf, bufT)
+        return (res if layered else res[0]), (ti0 - pad, tj0 - pad)
     if clamp is not None:
         acc = np.clip(acc, float(clamp[0]), float(clamp[1]))
     if pad:
