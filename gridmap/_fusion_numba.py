@@ -183,47 +183,54 @@ def _cells_fast(lbuf, flag, U, V, ncell, b, half_inv_b, half_inv_R, s_lo, rk, oc
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def cone_boxes(x, y, yaw, reach, beta, c):
-    """``sonar_model.cone_bounding_boxes`` (the same expressions) compiled: (4, N) int64 rows
-    i_min, j_min, i_max, j_max."""
+    """The cones' bounding boxes, as ``sonar_model.cone_bounding_boxes`` (apex, the arc's two ends, the
+    arc's points at the axis directions it spans) but never smaller: an axis direction counts as spanned
+    within 1e-12 of the edge, and the bounds have a 2e-9 cell slack (numpy: 1e-9), so every cell the
+    numpy model examines is in the box. Returns (4, N) int64 rows i_min, j_min, i_max, j_max, and (4, N)
+    float64 rows cos(yaw), sin(yaw), cos(beta), sin(beta), which the kernel reuses (four libm calls per
+    reading instead of ten)."""
     n = len(x)
     out = np.empty((4, n), dtype=np.int64)
-    eps = 1e-9
+    trig = np.empty((4, n))
+    eps = 2e-9
     for k in range(n):
         xk = x[k]
         yk = y[k]
         rk = reach[k]
-        b = beta[k]
-        a = yaw[k]
-        xmin = xk
-        xmax = xk
-        ymin = yk
-        ymax = yk
-        for e in (a - b, a + b):
-            px = xk + rk * math.cos(e)
-            py = yk + rk * math.sin(e)
-            xmin = min(xmin, px)
-            xmax = max(xmax, px)
-            ymin = min(ymin, py)
-            ymax = max(ymax, py)
-        for m in range(4):
-            phi = 0.5 * math.pi * m if m < 3 else -0.5 * math.pi
-            d = abs((phi - a + math.pi) % _TWO_PI - math.pi)
-            if d <= b:
-                px = xk + rk * math.cos(phi)
-                py = yk + rk * math.sin(phi)
-                xmin = min(xmin, px)
-                xmax = max(xmax, px)
-                ymin = min(ymin, py)
-                ymax = max(ymax, py)
+        cy = math.cos(yaw[k])
+        sy = math.sin(yaw[k])
+        cb = math.cos(beta[k])
+        sb = math.sin(beta[k])
+        trig[0, k] = cy
+        trig[1, k] = sy
+        trig[2, k] = cb
+        trig[3, k] = sb
+        c1 = cy * cb + sy * sb        # the edges' directions: yaw - beta and yaw + beta
+        s1 = sy * cb - cy * sb
+        c2 = cy * cb - sy * sb
+        s2 = sy * cb + cy * sb
+        xmin = min(xk, min(xk + rk * c1, xk + rk * c2))
+        xmax = max(xk, max(xk + rk * c1, xk + rk * c2))
+        ymin = min(yk, min(yk + rk * s1, yk + rk * s2))
+        ymax = max(yk, max(yk + rk * s1, yk + rk * s2))
+        lim = cb - 1e-12              # cos(phi - yaw) >= cos(beta): the direction phi is in the cone
+        if cy >= lim:
+            xmax = max(xmax, xk + rk)
+        if -cy >= lim:
+            xmin = min(xmin, xk - rk)
+        if sy >= lim:
+            ymax = max(ymax, yk + rk)
+        if -sy >= lim:
+            ymin = min(ymin, yk - rk)
         out[0, k] = np.int64(math.ceil(xmin / c - 0.5 - eps))
         out[2, k] = np.int64(math.floor(xmax / c - 0.5 + eps))
         out[1, k] = np.int64(math.ceil(ymin / c - 0.5 - eps))
         out[3, k] = np.int64(math.floor(ymax / c - 0.5 + eps))
-    return out
+    return out, trig
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w, max_occupied,
+def _fuse_band(t, x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w, max_occupied,
                lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax, touched):
     """The readings' increments on the rows of band t (see ``fuse_kernel``); one thread's work."""
     n = len(x)
@@ -257,10 +264,10 @@ def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0
         ek = echo[k]
         fo = free_only[k]
         lk = layer[k]
-        cy = math.cos(yawk)
-        sy = math.sin(yawk)
-        cb = math.cos(b)
-        sb = math.sin(b)
+        cy = trig[0, k]
+        sy = trig[1, k]
+        cb = trig[2, k]
+        sb = trig[3, k]
         swap = abs(sy) > abs(cy)      # lines along y (columns)
         if swap:                      # the frame (p, q) = (y, x): the axis at pi/2 - yaw
             xp, yq, cu, su = yk, xk, sy, cy
@@ -384,7 +391,7 @@ def _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def fuse_kernel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
+def fuse_kernel(x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
                 c, w, max_occupied, p_floor, free_weight, out, outT, oi0, oj0, band):
     """Add every reading's increments into ``out`` (L, ny, nx) whose element [l, 0, 0] is global (oi0, oj0),
     or, for the readings walked along columns, into its transpose ``outT`` (L, nx, ny) (contiguous
@@ -413,14 +420,14 @@ def fuse_kernel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, 
         amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
         lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
     for t in range(nthreads):
-        _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
+        _fuse_band(t, x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
                    max_occupied, lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax,
                    touched)
     return touched
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def fuse_kernel_parallel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
+def fuse_kernel_parallel(x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
                          c, w, max_occupied, p_floor, free_weight, out, outT, oi0, oj0, band):
     """``fuse_kernel`` with the bands on numba's threads (the same result). Only for threads > 1: a
     process that never calls it never starts numba's thread pool (which a fork would inherit)."""
@@ -438,7 +445,7 @@ def fuse_kernel_parallel(x, y, yaw, s, beta, R, reach, echo, free_only, layer, b
         amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
         lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
     for t in prange(nthreads):
-        _fuse_band(t, x, y, yaw, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
+        _fuse_band(t, x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
                    max_occupied, lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax,
                    touched)
     return touched

@@ -174,10 +174,12 @@ def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_hal
     if kern is None:
         i_min, j_min, i_max, j_max = cone_bounding_boxes(poses[idx], reach[idx], beta[idx], c)
     else:
-        i_min, j_min, i_max, j_max = _BOXES(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(),
-                                            reach[idx], beta[idx], c)
+        (i_min, j_min, i_max, j_max), trig = _BOXES(poses[idx, 0].copy(), poses[idx, 1].copy(),
+                                                    poses[idx, 2].copy(), reach[idx], beta[idx], c)
     keep = (i_max >= i_min) & (j_max >= j_min)
     idx, i_min, j_min, i_max, j_max = idx[keep], i_min[keep], j_min[keep], i_max[keep], j_max[keep]
+    if kern is not None and not keep.all():
+        trig = np.ascontiguousarray(trig[:, keep])
     if len(idx) == 0:
         return _empty(L, dtype, layered, pad)
 
@@ -205,7 +207,7 @@ def fuse_readings(sensor_poses_world: np.ndarray, ranges_m: np.ndarray, beam_hal
 
         def run(weight):
             buf, bufT = _scratch(L, bny, bnx)
-            tb = kern_t(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(), s[idx], beta[idx],
+            tb = kern_t(poses[idx, 0].copy(), poses[idx, 1].copy(), poses[idx, 2].copy(), trig, s[idx], beta[idx],
                         R[idx], reach[idx], echo[idx], fo[idx], layer[idx], i_min, j_min, i_max, j_max,
                         c, w, float(p.max_occupied), float(p.probability_floor), weight, buf, bufT, oi0, oj0, band)
             _LAST_STATS.update(cells_evaluated=int(tb[:, 4].sum()), cells_exact=int(tb[:, 5].sum()))
