@@ -1,6 +1,6 @@
 """Fused readings per second: the compiled kernel against the numpy model it replaced (a benchmark, not a test).
 
-    .venv/bin/python benchmarks/bench_fusion.py [--runs 3] [--no-intel]
+    .venv/bin/python benchmarks/bench_fusion.py [--runs 3] [--no-intel] [--compare-rev REV]
 
 Inputs: the simulated corridor log ``thesis-hallway`` (seed 0, thesis-ez0-5 ring, 15 deg half-cone) and,
 if /work/shared/datasets/freiburg/intel/intel.orig.bag (or --intel PATH) exists, the Intel lab log
@@ -9,7 +9,9 @@ placed at their odometry poses. "Fused readings" are the readings that pass ``cl
 
 For each input, median (and min) of --runs runs, wall and CPU time of this process:
 - kernel: ``gridmap.fuse_readings`` on all fused readings at once (1 and 2 threads) vs the numpy
-  reference (``model_cells`` + ``OccupancyGrid.add``, one chunk of RENDER_CHUNK_READINGS at a time);
+  reference (``model_cells`` + ``OccupancyGrid.add``, one chunk of RENDER_CHUNK_READINGS at a time),
+  and with --compare-rev the ``fuse_readings`` of gridmap/ at that git revision (loaded from a temporary
+  copy, timed in turn with this one: a before/after in one process), with the cost per evaluated cell;
 - render_grid: the whole final-map path (filter, sensor poses, kernel, clamp per chunk) vs the same path
   with the numpy model (the pipeline before the kernel);
 and the largest log-odds difference between the two maps. Then the JIT cost of the first call in a
@@ -76,7 +78,7 @@ def row(name: str, n: int, med: float, mn: float, cpu: float, ref_cpu: float | N
     print(f"  {name:34s} {med:8.3f} {mn:8.3f} {cpu:8.3f} {n / med:12,.0f} {n / cpu:12,.0f}{speed}")
 
 
-def bench_input(label: str, rec, runs: int) -> None:
+def bench_input(label: str, rec, runs: int, compare=None) -> None:
     from sonarslam.gridmap import fuse_readings
     from sonarslam.gridmap import fusion as fusion_mod
     from sonarslam.pipeline.config import Config
@@ -99,12 +101,32 @@ def bench_input(label: str, rec, runs: int) -> None:
     rm, rn, rc, g_ref = timed(lambda: reference_kernel(sp, s, beta, R, c, proj.params, RENDER_CHUNK_READINGS),
                               runs)
     row("kernel: numpy reference", n, rm, rn, rc)
+    cpu1 = 0.0
     for T in (1, 2):
         m, mn, cpu, (acc, off) = timed(lambda: fuse_readings(sp, s, beta, R, c, proj.params, threads=T), runs)
         row(f"kernel: fuse_readings, {T} thread{'s' if T > 1 else ''}", n, m, mn, cpu, rc)
+        cpu1 = cpu if T == 1 else cpu1
     cells = fusion_mod._LAST_STATS.get("cells_evaluated", 0)
     print(f"  ({cells / max(n, 1):.0f} cells evaluated per reading; "
-          f"{fusion_mod._LAST_STATS.get('cells_exact', 0)} by the exact path)")
+          f"{fusion_mod._LAST_STATS.get('cells_exact', 0)} by the exact path; one thread "
+          f"{cpu1 / max(cells, 1) * 1e9:.1f} ns CPU per cell)")
+    if compare is not None:
+        rev, old_fuse = compare
+        ts = {"old": [], "new": []}
+        old_fuse(sp[:10], s[:10], beta[:10], R[:10], c, proj.params)      # compiles (its own cache)
+        for _ in range(max(runs, 5)):           # interleaved: both see the same load
+            for k, f in (("old", old_fuse), ("new", fuse_readings)):
+                c0 = time.process_time()
+                f(sp, s, beta, R, c, proj.params, threads=1)
+                ts[k].append(time.process_time() - c0)
+        a_old, o_old = old_fuse(sp, s, beta, R, c, proj.params)
+        a_new, o_new = fuse_readings(sp, s, beta, R, c, proj.params)
+        same = o_old == o_new and a_old.shape == a_new.shape
+        d = float(np.abs(a_old - a_new).max()) if same else float("nan")
+        mo, mn_ = statistics.median(ts["old"]), statistics.median(ts["new"])
+        print(f"  kernel at {rev} vs this tree, 1 thread, interleaved, CPU median of {len(ts['old'])}: "
+              f"{mo:.4f} s ({n / mo:,.0f} readings/s) vs {mn_:.4f} s ({n / mn_:,.0f} readings/s), x{mo / mn_:.2f}; "
+              f"same block {same}, max |difference| {d:.1e}")
     rm2, rn2, rc2, g_old = timed(lambda: reference_render(rec, poses, config), runs)
     row("render_grid: numpy model (before)", n, rm2, rn2, rc2)
     for T in (1, 2):
@@ -149,22 +171,45 @@ def intel_fixed_costs(path: Path, rec, runs: int) -> None:
         print(f"  write result.mcap ({out.stat().st_size / 1e6:.1f} MB)  wall med {m:.2f} s (min {mn:.2f}), CPU {cpu:.2f} s")
 
 
+def fuse_at_revision(rev: str):
+    """``fuse_readings`` of gridmap/ at git revision ``rev``, imported from a temporary copy (the package's
+    own modules only; its numba cache goes to the temporary directory)."""
+    import importlib
+    root = Path(__file__).resolve().parents[1]
+    names = subprocess.run(["git", "ls-tree", "--name-only", f"{rev}:gridmap"], cwd=root, capture_output=True,
+                           text=True, check=True).stdout.split()
+    d = Path(tempfile.mkdtemp()) / "gridmap_at_rev"
+    d.mkdir()
+    for name in names:
+        if name.endswith(".py"):
+            (d / name).write_bytes(subprocess.run(["git", "show", f"{rev}:gridmap/{name}"], cwd=root,
+                                                  capture_output=True, check=True).stdout)
+    sys.path.insert(0, str(d.parent))
+    return importlib.import_module("gridmap_at_rev").fuse_readings
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--intel", type=Path, default=INTEL)
     ap.add_argument("--no-intel", action="store_true")
+    ap.add_argument("--compare-rev", default=None, help="also time fuse_readings of gridmap/ at this git revision")
     args = ap.parse_args()
+    compare = None
+    if args.compare_rev:
+        old = fuse_at_revision(args.compare_rev)
+        compare = (args.compare_rev, old)
     from sonarslam.evaluation.sim import simulate
     from sonarslam.gridmap import fusion_backend
     print(f"fusion backend: {fusion_backend()}; machine: {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.1f}")
-    bench_input("thesis-hallway (simulated corridor, seed 0)", simulate("thesis-hallway", seed=0), args.runs)
+    bench_input("thesis-hallway (simulated corridor, seed 0)", simulate("thesis-hallway", seed=0), args.runs,
+                compare)
     if not args.no_intel and args.intel.exists():
         from sonarslam.pipeline.readers import load_recording
         from sonarslam.pipeline.rings import ring_from_name
         rec = load_recording(args.intel, ring=ring_from_name("pioneer-front8"))
-        bench_input(f"intel ({args.intel.name})", rec, args.runs)
+        bench_input(f"intel ({args.intel.name})", rec, args.runs, compare)
         intel_fixed_costs(args.intel, rec, args.runs)
     elif not args.no_intel:
         print(f"\nintel: {args.intel} not found, skipped")

@@ -7,20 +7,31 @@ Enumeration: instead of every cell of a cone's bounding box (the numpy model), e
 analytically to the span where it meets the sector (the disk of radius ``reach`` intersected with the
 half-planes of the cone's two edges; convex since beta < pi/2), widened by 1 um so that rounding can never
 drop a cell the numpy model keeps. A reading whose axis is nearer the y axis is walked along columns, else
-along rows, so that the lines are long; the cells of all its lines are then evaluated in one flat loop,
-which LLVM vectorises (per line, a 20-cell loop spent most of its time in the scalar tail).
+along rows, so that the lines are long; each line's cells get their coordinates in the sensor frame
+(u along the axis, v across; each cell's own expression, so a value never depends on where a line starts,
+i.e. on the threads' bands), and all the reading's cells are then evaluated in one flat loop, which LLVM
+vectorises (per line, a 20-cell loop spent most of its time in the scalar tail). Per-line loops index
+views of the buffers: numba wraps negative indices, and an index such as ``tot + k`` it cannot prove
+non-negative costs a compare and a select per access and keeps the loop scalar (the fill took 10 of 66 ms).
 
 Evaluation, two paths per cell:
-- fast (vectorised, no libm calls): r = sqrt(dx^2 + dy^2); alpha = atan2 of the cell in the sensor frame
-  by a degree-9 polynomial after the usual octant reduction (|error| < 3e-16); the log-odds
-  ln(p / (1 - p)) by splitting p and 1 - p into mantissa and exponent (bit casts) and a degree-6
-  polynomial of 2 atanh on the mantissa ratio (|error| < 3e-16). Increments agree with the numpy model
-  to ~1e-14.
+- fast (vectorised, no libm calls): r = sqrt(u^2 + v^2); alpha = atan(|v| / u) by a degree-9 polynomial
+  after the usual octant reduction (|error| < 3e-16); the log-odds ln(p / (1 - p)), p = 0.5 +- 0.5 x,
+  as ln((1 + x) / (1 - x)) with one division (2^k from the float bits, then 2 atanh of a ratio within
+  |s| <= 0.2003 by a degree-6 polynomial, |error| < 1e-16); polynomials by Estrin's scheme (a short
+  dependency chain). Increments agree with the numpy model to ~1e-14 (sums on the corridor log: 2.3e-13).
 - exact (scalar, libm, the numpy model's expressions in its order): for the few cells within 1e-9 of a
   discontinuity of the model (cone edge alpha = beta, r = reach, r = s - w, P = 0 where the cell stops
   being touched) or within 0.1 mm of the sensor, so that the fast path's rounding cannot put a cell in
   another region than the numpy model does. Its increment is written before the reading's increments are
   added: each cell still receives its increments in reading order.
+
+Cost (thesis-hallway, 19,338 readings of 382 cells, one core of this shared machine, CPU time): ~32 ms in
+the flat loop (~4.3 ns a cell: the log-odds ~11 ms, the angle ~8 ms, the boundary test ~3 ms), ~9 ms
+filling the cells' coordinates, ~6 ms adding the lines into the block, ~7 ms per reading and line (spans,
+trig); ~20 ns per line in each per-line loop. Replacing every division and the square root by a product
+does not make the loop faster, nor do 512-bit vectors (LLVM -force-vector-width=8): it is bound by its
+~20 instructions per cell, not by the divider or the vector width.
 
 Sums: readings walked along rows add into ``out``, those walked along columns into its transpose
 ``outT`` (contiguous adds); each is summed in reading order and the caller adds the two.

@@ -296,3 +296,48 @@ def test_grid_blocks_end_as_add_window_one_by_one():
         pend.flush()
         assert a.offset == b.offset and a.shape == b.shape
         np.testing.assert_array_equal(a.logodds, b.logodds)
+
+
+def test_reused_work_buffers_do_not_leak_between_calls():
+    """The compiled kernel keeps its work buffers per thread and re-zeroes them: calls of every size, with
+    clamp, free_weight 0, layers and padding, in any order give what a fresh process gives."""
+    if fusion_backend() != "numba":
+        pytest.skip("numba kernel only")
+    rng = np.random.default_rng(11)
+    cases = []
+    for n, spread, kw in ((400, 3.0, {}), (5, 0.5, {"clamp": (-1.0, 1.0)}), (200, 8.0, {"free_weight": 0.0}),
+                          (60, 1.0, {"pad_cells": 3, "dtype": np.float32}), (1, 0.1, {})):
+        poses, ranges = random_readings(rng, n, spread_m=spread)
+        cases.append((poses, ranges, kw))
+    fresh = [fuse_readings(p, r, 0.26, 2.0, 0.035, **kw) for p, r, kw in cases]
+    fusion_mod._SCRATCH.__dict__.clear()
+    for _ in range(2):
+        for (p, r, kw), (a, o) in zip(cases[::-1], fresh[::-1]):
+            b, ob = fuse_readings(p, r, 0.26, 2.0, 0.035, **kw)
+            assert ob == o and b.dtype == a.dtype
+            np.testing.assert_array_equal(b, a)
+    flat = fusion_mod._SCRATCH.flat
+    assert flat is not None and not flat.any()
+
+
+def test_kernel_boxes_contain_the_numpy_models_boxes():
+    """The kernel's cone boxes (trig shared with the kernel) are never smaller than sonar_model's."""
+    if fusion_backend() != "numba":
+        pytest.skip("numba kernel only")
+    from sonarslam.gridmap._fusion_numba import cone_boxes
+    from sonarslam.gridmap.sonar_model import cone_bounding_boxes
+    rng = np.random.default_rng(3)
+    n = 20000
+    poses = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(-np.pi, np.pi, n)])
+    poses[::4, 2] = rng.integers(-8, 9, len(poses[::4])) * (np.pi / 8)      # axes on the lattice/diagonals
+    poses[1::4, :2] = rng.integers(-60, 60, (len(poses[1::4]), 2)) * 0.05     # sensors on cell corners
+    beta = rng.choice([0.05, 0.2618, np.pi / 8, np.pi / 4, 1.2, 1.55], n)
+    reach = rng.uniform(0.0, 3.0, n)
+    for c in (0.035, 0.05, 0.1):
+        ref = cone_bounding_boxes(poses, reach, beta, c)
+        got, trig = cone_boxes(poses[:, 0].copy(), poses[:, 1].copy(), poses[:, 2].copy(), reach, beta, c)
+        assert np.all(got[0] <= ref[0]) and np.all(got[1] <= ref[1])
+        assert np.all(got[2] >= ref[2]) and np.all(got[3] >= ref[3])
+        assert np.all(np.abs(got - np.array(ref)) <= 1)
+        np.testing.assert_allclose(trig, [np.cos(poses[:, 2]), np.sin(poses[:, 2]), np.cos(beta), np.sin(beta)],
+                                   atol=1e-15)
