@@ -12,7 +12,8 @@ along rows, so that the lines are long; each line's cells get their coordinates 
 i.e. on the threads' bands), and all the reading's cells are then evaluated in one flat loop, which LLVM
 vectorises (per line, a 20-cell loop spent most of its time in the scalar tail). Per-line loops index
 views of the buffers: numba wraps negative indices, and an index such as ``tot + k`` it cannot prove
-non-negative costs a compare and a select per access and keeps the loop scalar (the fill took 10 of 66 ms).
+non-negative costs a compare and a select per access and keeps a loop scalar (4x slower in isolation; in
+the kernel the per-line overhead dominates either way).
 
 Evaluation, two paths per cell:
 - fast (vectorised, no libm calls): r = sqrt(u^2 + v^2); alpha = atan(|v| / u) by a degree-9 polynomial
@@ -408,7 +409,8 @@ def fuse_kernel(x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0,
     or, for the readings walked along columns, into its transpose ``outT`` (L, nx, ny) (contiguous
     columns; the caller adds the two).
 
-    Per reading n: sensor (x, y, yaw)[n], range s[n] (used only if echo[n]), beta, R, reach (s + w for an
+    Per reading n: sensor (x, y, yaw)[n], trig[:, n] = cos(yaw), sin(yaw), cos(beta), sin(beta) (from
+    ``cone_boxes``), range s[n] (used only if echo[n]), beta, R, reach (s + w for an
     echo, the free range otherwise), free_only[n] (region-1 cells dropped), layer[n] (which of the L
     grids), cone bounding box bi0..bi1 x bj0..bj1 (inclusive, global). Negative increments are multiplied
     by ``free_weight``. ``band`` (T + 1,) global row bounds: thread t adds to rows band[t] .. band[t+1]-1.

@@ -23,7 +23,10 @@ vectorises once the cells are enumerated as one flat loop, with no build step fo
 extension would need a compiler at install time or per-platform wheels); precomputed beam templates
 cannot reproduce the model to 1e-6 (a cone's cells depend on the sensor's sub-cell position and yaw).
 ``backend="numpy"`` (or $SONARSLAM_FUSION=numpy, or numba missing) runs the numpy model instead: same
-results, ~30x slower. See ``_fusion_numba`` for how cells are enumerated and evaluated.
+results, 30-45x slower. See ``_fusion_numba`` for how cells are enumerated and evaluated and where the time
+goes (~4 ns per cell in the vectorised loop, ~20 ns per line in each per-line loop). The work buffers
+(a float64 block for the readings walked along rows and its transpose for those walked along columns) are
+kept per thread between calls and re-zeroed by the pass that sums them into the result (``_scratch``).
 """
 from __future__ import annotations
 
@@ -60,7 +63,7 @@ def _kernel():
 
 
 _SCRATCH = threading.local()     # per thread: reusable zeroed work buffers of the compiled kernel
-_SCRATCH_MAX_CELLS = 1 << 23     # larger blocks get fresh buffers (64 MiB each), not kept
+_SCRATCH_MAX_CELLS = 1 << 22     # larger blocks get fresh buffers each call (kept: at most 2 x 32 MiB)
 
 
 def _scratch(L: int, ny: int, nx: int):
