@@ -59,10 +59,46 @@ class LikelihoodField:
         return np.log(self.floor + (1.0 - self.floor) * np.exp(-0.5 * (d / self.sigma_m) ** 2))
 
     def lookup_bilinear(self, xy: np.ndarray) -> np.ndarray:
-        """(N,) log-likelihood interpolated bilinearly between cell centres (for sub-cell refinement)."""
+        """(N,) log-likelihood interpolated bilinearly between cell centres (for sub-cell refinement);
+        ``floor_logl`` outside the cell centres' hull, as ``scipy.ndimage.map_coordinates`` (order 1,
+        mode "constant"), which stands in where numba is not installed."""
         u = (xy - self.origin_xy) / self.cell_size_m - 0.5
+        if _bilinear_compiled is not None:
+            out = np.empty(len(u))
+            _bilinear_compiled(self.logl, np.ascontiguousarray(u[:, 0]), np.ascontiguousarray(u[:, 1]),
+                               self.floor_logl, out)
+            return out
         return ndimage.map_coordinates(self.logl, [u[:, 1], u[:, 0]], order=1, mode="constant",
                                        cval=self.floor_logl, prefilter=False)
+
+
+def _bilinear(grid: np.ndarray, u: np.ndarray, v: np.ndarray, cval: float, out: np.ndarray) -> None:
+    """out[n] = ``grid`` (ny, nx) interpolated at column u[n], row v[n] (cell-centre coordinates); cval
+    outside [0, nx - 1] x [0, ny - 1]. map_coordinates' result to rounding (~1e-16 relative), 6-10x
+    faster: the likelihood-field lookups of a loop search are most of its time."""
+    ny, nx = grid.shape
+    for n in range(u.shape[0]):
+        x = u[n]
+        y = v[n]
+        if not (x >= 0.0 and x <= nx - 1 and y >= 0.0 and y <= ny - 1):
+            out[n] = cval
+            continue
+        i0 = min(int(x), nx - 1)
+        j0 = min(int(y), ny - 1)
+        i1 = min(i0 + 1, nx - 1)
+        j1 = min(j0 + 1, ny - 1)
+        tx = x - i0
+        ty = y - j0
+        top = (1.0 - tx) * grid[j0, i0] + tx * grid[j0, i1]
+        bottom = (1.0 - tx) * grid[j1, i0] + tx * grid[j1, i1]
+        out[n] = (1.0 - ty) * top + ty * bottom
+
+
+try:                                   # the compiled lookup when numba is installed
+    import numba as _numba
+    _bilinear_compiled = _numba.njit(cache=True, nogil=True)(_bilinear)
+except ImportError:                    # pragma: no cover - exercised where numba is absent
+    _bilinear_compiled = None
 
 
 def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: float) -> LikelihoodField:

@@ -119,3 +119,15 @@ def test_a_neighbours_wall_frame_serves_through_the_estimate_with_a_wider_sigma(
     assert psi == pytest.approx(0.1 - 0.25)
     assert sigma > 0.03
     assert b._frame_near(2) is None          # two submaps away: beyond transfer_submaps
+
+
+def test_a_side_looking_sensor_may_turn_more_along_its_run():
+    from sonarslam.pipeline.backends.graph.heading import side_looking
+    assert list(side_looking(np.array([0.0, np.pi / 2, -np.pi / 2, 0.5, -2.9]))) == [False, True, True, False, False]
+    rng = np.random.default_rng(3)
+    hc = HeadingConfig(enabled=True)
+    tr = _trail(0.0, 2.0, np.zeros(2), 25, rng)
+    turning = np.linspace(0.0, 0.5 * (hc.max_run_turn_rad + hc.side_run_turn_rad), 25)
+    side = np.array([True])
+    assert len(wall_runs(tr, np.zeros(25, int), turning, hc, side)[0]) == 1
+    assert len(wall_runs(tr, np.zeros(25, int), turning, hc, ~side)[0]) == 0

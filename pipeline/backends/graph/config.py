@@ -160,6 +160,7 @@ class HeadingConfig(_Section):
     min_line_length_m: float = Field(0.5, gt=0.0)
     max_gap_m: float = Field(0.3, gt=0.0)                      # between consecutive points of a run
     max_run_turn_rad: float = Field(0.1, ge=0.0)               # the robot turned at most this along a run
+    side_run_turn_rad: float = Field(0.3, ge=0.0)              # ... for a side-looking sensor
     min_total_length_m: float = Field(1.0, gt=0.0)             # summed run length a submap needs
     inlier_angle_rad: float = Field(0.09, gt=0.0)              # runs within this of the mode, folded
     min_inlier_fraction: float = Field(0.6, gt=0.0, le=1.0)    # ... hold this much of the run length

@@ -51,12 +51,20 @@ def _split(p: np.ndarray, tol: float, out: list, lo: int = 0) -> None:
     _split(p[m:], tol, out, lo + m)
 
 
-def wall_runs(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc) -> tuple[np.ndarray, np.ndarray]:
+def side_looking(mount_yaw: np.ndarray, tolerance_rad: float = 0.35) -> np.ndarray:
+    """(S,) bool: the sensors that look sideways (within ``tolerance_rad`` of +-90 deg)."""
+    return np.abs(np.abs(np.angle(np.exp(1j * np.asarray(mount_yaw, dtype=float)))) - 0.5 * np.pi) <= tolerance_rad
+
+
+def wall_runs(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc,
+              side: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
     """(angles, lengths) of the straight runs that each sensor's echo points (N, 2, in time order, with the
     robot's heading at each) trace while the robot does not turn: consecutive points of one sensor closer
     than ``max_gap_m``, split where they leave the chord by more than ``inlier_m``, runs of at least
     ``min_points`` points and ``min_line_length_m`` over which the robot turned at most ``max_run_turn_rad``,
-    whose points lie within ``max_rms_m`` (rms) of their fitted line."""
+    whose points lie within ``max_rms_m`` (rms) of their fitted line. A side-looking sensor (``side``, (S,)
+    bool by sensor index) may turn up to ``side_run_turn_rad``: its axis point stays on the wall's foot
+    (off it by r (1 - cos turn) inward), where an oblique sensor's point slides across the wall."""
     angles, lengths = [], []
     for s in np.unique(sensor):
         sel = np.flatnonzero(sensor == s)
@@ -76,7 +84,8 @@ def wall_runs(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc) -
                 d = p[v - 1] - p[u]
                 length = float(np.hypot(d[0], d[1]))
                 turn = float(np.ptp(np.unwrap(h[u:v])))
-                if length < hc.min_line_length_m or turn > hc.max_run_turn_rad:
+                limit = hc.side_run_turn_rad if side is not None and side[s] else hc.max_run_turn_rad
+                if length < hc.min_line_length_m or turn > limit:
                     continue
                 c = p[u:v] - p[u:v].mean(axis=0)
                 _, sv, vt = np.linalg.svd(c, full_matrices=False)
@@ -87,7 +96,8 @@ def wall_runs(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc) -
     return np.array(angles), np.array(lengths)
 
 
-def wall_frame(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc) -> Optional[tuple[float, float]]:
+def wall_frame(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc,
+               side: Optional[np.ndarray] = None) -> Optional[tuple[float, float]]:
     """(psi, sigma) [rad]: the submap's wall frame modulo pi/2 in [-pi/4, pi/4) and its standard deviation,
     from echo points (N, 2) in the anchor frame (``wall_runs``); None where the runs are too short in all
     or too few of them agree modulo pi/2.
@@ -96,7 +106,7 @@ def wall_frame(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc) 
     ``inlier_angle_rad`` of it), then the length-weighted circular mean of those inliers; the inliers need
     ``min_total_length_m`` and ``min_inlier_fraction`` of the total run length (furniture and oblique
     walls are the rest)."""
-    angle, length = wall_runs(points, sensor, heading, hc)
+    angle, length = wall_runs(points, sensor, heading, hc, side)
     if len(length) == 0 or length.sum() < hc.min_total_length_m:
         return None
     folded = np.array([wrap_quarter(a) for a in angle])
@@ -110,3 +120,4 @@ def wall_frame(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc) 
     # the inlier runs as independent measurements of one direction, each of run_sigma_rad (a run bends
     # with the odometry's heading drift)
     return psi, hc.run_sigma_rad / float(np.sqrt(inl.sum()))
+

@@ -14,7 +14,7 @@ from sonarslam.gridmap import fuse_readings
 from ...recording import Recording, between, compose
 from ...render import ReadingProjector
 from ..base import ProgressFn, progress_or_null
-from .heading import wall_frame
+from .heading import side_looking, wall_frame
 
 # Submap grids carry this margin of empty cells around what was fused (a fresh OccupancyGrid's growth
 # margin, which the first generation's grids had).
@@ -131,6 +131,7 @@ def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] =
         r_ = recording.range_m
         far = np.isfinite(r_) & (np.nan_to_num(r_, nan=0.0) >= cfg.submaps.occupied_max_range_m)
     c = float(config.grid.cell_size_m)
+    side = side_looking(recording.ring.poses()[:, 2])
     submaps: list[Submap] = []
     s = 0
     prev_d = dist_r[0]
@@ -170,7 +171,7 @@ def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] =
         frame = None
         if cfg.heading.enabled and len(idx):
             frame = wall_frame(*_echo_points(proj, recording, anchor, odom_r, idx, cfg.heading.echo_max_range_m),
-                               cfg.heading)
+                               cfg.heading, side)
         submaps.append(Submap(len(submaps), s, e, float(recording.range_t[s]), anchor.copy(),
                               float(dist_r[s]), float(dist_r[e - 1]), lo, (int(off[0]), int(off[1])), pts,
                               int(len(idx)), float(dist_r[s] - prev_d), float(rot_r[s] - prev_r), lines,
