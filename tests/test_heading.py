@@ -84,6 +84,24 @@ def test_wall_frames_of_the_simulated_hallway_agree_with_its_axis_aligned_walls(
     assert np.mean(np.abs(err) < np.radians(5.0)) > 0.9
 
 
+def test_the_heading_filter_learns_a_drift_and_gates_a_frame_off_by_more_than_its_sigmas():
+    from sonarslam.pipeline.backends.graph.heading import HeadingTracker
+    hc = HeadingConfig(enabled=True)
+    h = HeadingTracker(hc, 0.1)
+    step = types.SimpleNamespace(distance_m=2.0, rotation_rad=0.0, wall_frame=(0.0, 0.01))
+    h.first(np.zeros(3), step)
+    est, drift = np.zeros(3), 0.05                   # the odometry turns 0.05 rad/m that the walls do not
+    for _ in range(15):
+        est = est + np.array([0.0, 0.0, drift * 2.0])
+        est, factor, reason = h.step(est, step, np.diag([1e-6, 1e-6, 1e-6]), None)
+        assert factor is not None and reason == ""
+    assert h.drift == pytest.approx(-drift, abs=0.005)
+    assert abs(est[2]) < 0.01
+    far = types.SimpleNamespace(distance_m=2.0, rotation_rad=0.0, wall_frame=(0.5, 0.01))
+    _, factor, reason = h.step(est + np.array([0.0, 0.0, drift * 2.0]), far, np.diag([1e-6, 1e-6, 1e-6]), None)
+    assert factor is None and reason == "heading_beyond_residual"
+
+
 def test_heading_factors_enter_the_graph_and_keep_the_hallway_on_track(hallway_run):
     rec, cfg, submaps = hallway_run
     b = graph.build_graph(submaps, cfg, recording=rec)
@@ -96,29 +114,29 @@ def test_heading_factors_enter_the_graph_and_keep_the_hallway_on_track(hallway_r
 
 def test_a_loop_whose_yaw_contradicts_the_wall_frames_is_refused():
     cfg = apply_overrides(Config(backend="graph"), {"graph": {"heading": {"enabled": True, "transfer_submaps": 0}}})
-    b = GraphBuilder(cfg)
-    b.submaps = [types.SimpleNamespace(wall_frame=(0.1, 0.03), path_m=0.0),
-                 types.SimpleNamespace(wall_frame=(0.3, 0.03), path_m=20.0)]
-    b._est = [np.zeros(3), np.zeros(3)]
+    h = GraphBuilder(cfg).heading
+    sms = [types.SimpleNamespace(wall_frame=(0.1, 0.03), path_m=0.0),
+           types.SimpleNamespace(wall_frame=(0.3, 0.03), path_m=20.0)]
+    est = [np.zeros(3), np.zeros(3)]
     # theta_1 - theta_0 = psi_0 - psi_1 = -0.2 rad, modulo a quarter turn
-    assert b._walls_agree(0, 1, -0.2)
-    assert b._walls_agree(0, 1, -0.2 + np.pi / 2)
-    assert not b._walls_agree(0, 1, 0.2)
-    b.submaps[1].wall_frame = None          # an unknown frame decides nothing
-    assert b._walls_agree(0, 1, 0.2)
+    assert h.walls_agree(sms, est, 0, 1, -0.2)
+    assert h.walls_agree(sms, est, 0, 1, -0.2 + np.pi / 2)
+    assert not h.walls_agree(sms, est, 0, 1, 0.2)
+    sms[1].wall_frame = None                # an unknown frame decides nothing
+    assert h.walls_agree(sms, est, 0, 1, 0.2)
 
 
 def test_a_neighbours_wall_frame_serves_through_the_estimate_with_a_wider_sigma():
     cfg = apply_overrides(Config(backend="graph"), {"graph": {"heading": {"enabled": True, "transfer_submaps": 1}}})
-    b = GraphBuilder(cfg)
-    b.submaps = [types.SimpleNamespace(wall_frame=(0.1, 0.03), path_m=0.0),
-                 types.SimpleNamespace(wall_frame=None, path_m=2.0),
-                 types.SimpleNamespace(wall_frame=None, path_m=4.0)]
-    b._est = [np.zeros(3), np.array([2.0, 0.0, 0.25]), np.array([4.0, 0.0, 0.5])]
-    psi, sigma = b._frame_near(1)
+    h = GraphBuilder(cfg).heading
+    sms = [types.SimpleNamespace(wall_frame=(0.1, 0.03), path_m=0.0),
+           types.SimpleNamespace(wall_frame=None, path_m=2.0),
+           types.SimpleNamespace(wall_frame=None, path_m=4.0)]
+    est = [np.zeros(3), np.array([2.0, 0.0, 0.25]), np.array([4.0, 0.0, 0.5])]
+    psi, sigma = h.frame_near(sms, est, 1)
     assert psi == pytest.approx(0.1 - 0.25)
     assert sigma > 0.03
-    assert b._frame_near(2) is None          # two submaps away: beyond transfer_submaps
+    assert h.frame_near(sms, est, 2) is None     # two submaps away: beyond transfer_submaps
 
 
 def test_a_side_looking_sensor_may_turn_more_along_its_run():

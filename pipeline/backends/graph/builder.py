@@ -33,41 +33,16 @@ from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import to_between_covariance, transform_points
 
 from ...recording import between, compose
-from .loops import LoopCandidate, LoopSearch, odometry_chain
+from .loops import LoopCandidate, LoopSearch, injected_loops, odometry_chain
 from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
                        odometry_disagreement, reframe)
-from .heading import wrap_quarter
+from .heading import HeadingTracker
 from .submaps import Submap
 
 
 def odometry_noise(odo_cfg) -> OdometryNoise:
     return OdometryNoise(odo_cfg.floor_xy_m, odo_cfg.xy_var_m2_per_m, odo_cfg.floor_yaw_rad,
                          odo_cfg.yaw_var_rad2_per_m, odo_cfg.yaw_var_rad2_per_rad)
-
-
-def injected_loops(loops_cfg, n: int) -> dict[int, list[tuple[int, np.ndarray, np.ndarray]]]:
-    """``graph.loops.debug_injected`` as {later node: [(earlier node, measured pose, covariance)]}."""
-    out: dict[int, list] = {}
-    for q in loops_cfg.debug_injected:
-        a = int(round(q.from_fraction * (n - 1)))
-        b = int(round(q.to_fraction * (n - 1)))
-        if a == b:
-            continue
-        i, j = min(a, b), max(a, b)
-        cov = np.diag([q.sigma_xy_m ** 2, q.sigma_xy_m ** 2, q.sigma_yaw_rad ** 2])
-        out.setdefault(j, []).append((i, np.array(q.pose, dtype=float), cov))
-    return out
-
-
-# A heading factor is a prior on the pose whose position is free: this sigma [m] on x and y.
-HEADING_FREE_XY_M = 1.0e3
-# The heading filter's drift per metre: prior sigma without calibration [rad/m], random walk [rad/m per m].
-HEADING_DRIFT_SIGMA = 0.1
-HEADING_DRIFT_WALK = 1.0e-3
-# ... and its heading error's growth besides the odometry model's: a random walk [rad/sqrt(m)] and a
-# rotation scale error (real odometry is 10-60 times less certain than the default model: docs/experiments.md).
-HEADING_WALK = 0.02
-HEADING_ROTATION_SCALE = 0.03
 
 
 class GraphBuilder:
@@ -108,13 +83,8 @@ class GraphBuilder:
         self.candidates: list[LoopCandidate] = []          # every loop the front-end found (bnb search)
         self._cand_rec: dict[int, FactorRecord] = {}        # candidate index -> its factor, once in the graph
         self.loops_pruned = 0
-        self.building_frame: Optional[float] = None   # heading: Theta, set by the first wall frame
-        # heading filter (_add_heading): drift per metre left in the running estimate, its covariance with
-        # the heading error, and the calibration drift it was last relative to
-        self._hd_drift = 0.0
-        self._hd_P = np.diag([0.0, (cfg.odometry.calibration_drift_sigma_rad_per_m if cfg.odometry.calibration
-                                    else HEADING_DRIFT_SIGMA) ** 2])
-        self._hd_cal = 0.0
+        self.heading = HeadingTracker(cfg.heading, cfg.odometry.calibration_drift_sigma_rad_per_m
+                                      if cfg.odometry.calibration else None)
 
     # --- the interface ---------------------------------------------------------------------------
     @property
@@ -131,8 +101,8 @@ class GraphBuilder:
         self.submaps.append(sm)
         if k == 0:
             self._add_first(sm)
-            if self.cfg.heading.enabled and self.cfg.heading.factors and sm.wall_frame is not None:
-                self.building_frame = wrap_quarter(self._est[0][2] + sm.wall_frame[0])
+            if self.cfg.heading.enabled and self.cfg.heading.factors:
+                self.heading.first(self._est[0], sm)
             return
         z_odo, cov_odo = self._add_odometry(k, sm, segment)
         t0 = time.perf_counter()
@@ -268,65 +238,14 @@ class GraphBuilder:
         return z_step
 
     def _add_heading(self, k: int, sm: Submap, cov_odo: np.ndarray) -> None:
-        """The anchor's heading from its wall frame (``heading``), modulo pi/2 about the building frame.
-
-        The running estimate's heading is tracked by a two-state Kalman filter along the path: its error
-        and the drift per metre the odometry (under the running calibration) still has. The drift is
-        what makes the quarter-turn assignment ambiguous after a stretch without walls (3.4 deg/m on
-        intel: 20 deg in 6 m), so it is predicted and learnt from the residuals, and the gate is the
-        filter's own 3 sigmas (at most ``max_residual_rad``, short of the pi/4 ambiguity)."""
-        hc = self.cfg.heading
-        if self.calibration_prior is not None and self.c_hat[0] != self._hd_cal:
-            self._hd_drift -= self.c_hat[0] - self._hd_cal       # the calibration took over that part
-            self._hd_cal = float(self.c_hat[0])
-        ds = sm.distance_m
-        F = np.array([[1.0, ds], [0.0, 1.0]])
-        q_e = float(cov_odo[2, 2]) + HEADING_WALK ** 2 * ds + (HEADING_ROTATION_SCALE * sm.rotation_rad) ** 2
-        P = F @ self._hd_P @ F.T + np.diag([q_e, (HEADING_DRIFT_WALK * ds) ** 2])
-        self._est[k] = self._est[k].copy()
-        self._est[k][2] += self._hd_drift * ds                  # the drift the filter has learnt
-        self._hd_P = P
-        if sm.wall_frame is None:
-            return
-        psi, sigma = sm.wall_frame
-        if self.building_frame is None:
-            self.building_frame = wrap_quarter(self._est[k][2] + psi)
-            return
-        r = wrap_quarter(self._est[k][2] + psi - self.building_frame)
-        sigma = max(sigma, hc.sigma_floor_rad)
-        s2 = P[0, 0] + sigma ** 2
-        if abs(r) > min(hc.max_residual_rad, max(hc.min_gate_rad, 3.0 * np.sqrt(s2))):
-            self.reasons["heading_beyond_residual"] += 1
-            return
-        theta = self._est[k][2] - r
-        self.graph.add("heading", k, k, np.array([self._est[k][0], self._est[k][1], theta]),
-                       np.diag([HEADING_FREE_XY_M ** 2, HEADING_FREE_XY_M ** 2, sigma ** 2]))
-        gain = P[:, 0] / s2
-        self._est[k][2] -= gain[0] * r
-        self._hd_drift -= gain[1] * r
-        self._hd_P = P - np.outer(gain, P[0, :])
-
-    def _frame_near(self, k: int) -> Optional[tuple[float, float]]:
-        """Anchor k's wall frame (psi, sigma), or the nearest one within ``heading.transfer_submaps`` submaps
-        moved to anchor k through the estimate's relative yaw (short: its drift is small)."""
-        hc = self.cfg.heading
-        for dk in range(hc.transfer_submaps + 1):
-            for j in ((k - dk, k + dk) if dk else (k,)):
-                if 0 <= j < len(self.submaps) and self.submaps[j].wall_frame is not None:
-                    psi, sigma = self.submaps[j].wall_frame
-                    path = abs(self.submaps[j].path_m - self.submaps[k].path_m)
-                    return (wrap_quarter(psi + self._est[j][2] - self._est[k][2]),
-                            float(np.hypot(max(sigma, hc.sigma_floor_rad), HEADING_WALK * np.sqrt(path))))
-        return None
-
-    def _walls_agree(self, i: int, k: int, yaw: float) -> bool:
-        """A loop's relative yaw (anchor k in anchor i's frame) against the two anchors' wall frames, modulo
-        pi/2: theta_k - theta_i = psi_i - psi_k. True where either frame is unknown."""
-        fi, fk = self._frame_near(i), self._frame_near(k)
-        if fi is None or fk is None:
-            return True
-        e = wrap_quarter(yaw - fi[0] + fk[0])
-        return abs(e) <= max(self.cfg.heading.min_gate_rad, 3.0 * float(np.hypot(fi[1], fk[1])))
+        """Anchor k's heading from its wall frame (``heading.HeadingTracker``): the running estimate's
+        heading predicted and corrected, and a heading factor where the frame passes the gate."""
+        drift = self.c_hat[0] if self.calibration_prior is not None else None
+        self._est[k], factor, reason = self.heading.step(self._est[k], sm, cov_odo, drift)
+        if reason:
+            self.reasons[reason] += 1
+        if factor is not None:
+            self.graph.add("heading", k, k, *factor)
 
     def _add_loop(self, k: int, sm: Submap) -> tuple[bool, Optional[FactorRecord]]:
         """Loop factors for submap k from the configured search (``loops.search``)."""
@@ -386,7 +305,8 @@ class GraphBuilder:
             self.reasons[f"loop_{r.reason}"] += 1
             return False, None
         cov = to_between_covariance(r.pose, inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad))
-        if self.cfg.heading.enabled and self.cfg.heading.loop_check and not self._walls_agree(j, k, r.pose[2]):
+        if (self.cfg.heading.enabled and self.cfg.heading.loop_check
+                and not self.heading.walls_agree(self.submaps, self._est, j, k, r.pose[2])):
             self.reasons["loop_walls_disagree"] += 1
             return False, None
         if lc.consistency:

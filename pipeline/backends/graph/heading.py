@@ -121,3 +121,92 @@ def wall_frame(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc,
     # with the odometry's heading drift)
     return psi, hc.run_sigma_rad / float(np.sqrt(inl.sum()))
 
+
+# A heading factor is a prior on the pose whose position is free: this sigma [m] on x and y.
+HEADING_FREE_XY_M = 1.0e3
+# The heading filter's drift per metre: prior sigma without calibration [rad/m], random walk [rad/m per m].
+HEADING_DRIFT_SIGMA = 0.1
+HEADING_DRIFT_WALK = 1.0e-3
+# ... and its heading error's growth besides the odometry model's: a random walk [rad/sqrt(m)] and a
+# rotation scale error (real odometry is 10-60 times less certain than the default model: docs/experiments.md).
+HEADING_WALK = 0.02
+HEADING_ROTATION_SCALE = 0.03
+
+
+class HeadingTracker:
+    """The graph builder's use of wall frames (``graph.heading``): the building frame, the front-end's
+    heading filter, and the frames' check on a loop's yaw.
+
+    The running estimate's heading is tracked by a two-state Kalman filter along the path: its error and
+    the drift per metre the odometry (under the running calibration) still has. The drift is what makes
+    the quarter-turn assignment ambiguous after a stretch without walls (3.4 deg/m on intel: 20 deg in
+    6 m), so it is predicted and learnt from the residuals, and the gate is the filter's own 3 sigmas (at
+    least ``min_gate_rad``, at most ``max_residual_rad``, short of the pi/4 ambiguity)."""
+
+    def __init__(self, hc, calibration_drift_sigma: Optional[float]) -> None:
+        self.hc = hc
+        self.building_frame: Optional[float] = None      # Theta, set by the first wall frame
+        self.drift = 0.0                                 # drift per metre left in the running estimate
+        sd = HEADING_DRIFT_SIGMA if calibration_drift_sigma is None else calibration_drift_sigma
+        self.P = np.diag([0.0, sd ** 2])                 # covariance of (heading error, drift)
+        self._cal = 0.0                                  # the calibration drift the filter is relative to
+
+    def first(self, est0: np.ndarray, sm) -> None:
+        if sm.wall_frame is not None:
+            self.building_frame = wrap_quarter(est0[2] + sm.wall_frame[0])
+
+    def step(self, est_k: np.ndarray, sm, cov_odo: np.ndarray, calibration_drift: Optional[float]
+             ) -> tuple[np.ndarray, Optional[tuple[np.ndarray, np.ndarray]], str]:
+        """The running estimate of the new anchor predicted (learnt drift) and corrected by its wall frame;
+        returns (estimate, heading factor (measured, covariance) or None, reason refused or "")."""
+        hc = self.hc
+        if calibration_drift is not None and calibration_drift != self._cal:
+            self.drift -= calibration_drift - self._cal       # the calibration took over that part
+            self._cal = float(calibration_drift)
+        ds = sm.distance_m
+        F = np.array([[1.0, ds], [0.0, 1.0]])
+        q_e = float(cov_odo[2, 2]) + HEADING_WALK ** 2 * ds + (HEADING_ROTATION_SCALE * sm.rotation_rad) ** 2
+        P = F @ self.P @ F.T + np.diag([q_e, (HEADING_DRIFT_WALK * ds) ** 2])
+        est = est_k.copy()
+        est[2] += self.drift * ds                              # the drift the filter has learnt
+        self.P = P
+        if sm.wall_frame is None:
+            return est, None, ""
+        psi, sigma = sm.wall_frame
+        if self.building_frame is None:
+            self.building_frame = wrap_quarter(est[2] + psi)
+            return est, None, ""
+        r = wrap_quarter(est[2] + psi - self.building_frame)
+        sigma = max(sigma, hc.sigma_floor_rad)
+        s2 = P[0, 0] + sigma ** 2
+        if abs(r) > min(hc.max_residual_rad, max(hc.min_gate_rad, 3.0 * np.sqrt(s2))):
+            return est, None, "heading_beyond_residual"
+        factor = (np.array([est[0], est[1], est[2] - r]),
+                  np.diag([HEADING_FREE_XY_M ** 2, HEADING_FREE_XY_M ** 2, sigma ** 2]))
+        gain = P[:, 0] / s2
+        est[2] -= gain[0] * r
+        self.drift -= gain[1] * r
+        self.P = P - np.outer(gain, P[0, :])
+        return est, factor, ""
+
+    def frame_near(self, submaps: list, est: list, k: int) -> Optional[tuple[float, float]]:
+        """Anchor k's wall frame (psi, sigma), or the nearest one within ``transfer_submaps`` submaps moved to
+        anchor k through the estimate's relative yaw (short: its drift is small)."""
+        hc = self.hc
+        for dk in range(hc.transfer_submaps + 1):
+            for j in ((k - dk, k + dk) if dk else (k,)):
+                if 0 <= j < len(submaps) and submaps[j].wall_frame is not None:
+                    psi, sigma = submaps[j].wall_frame
+                    path = abs(submaps[j].path_m - submaps[k].path_m)
+                    return (wrap_quarter(psi + est[j][2] - est[k][2]),
+                            float(np.hypot(max(sigma, hc.sigma_floor_rad), HEADING_WALK * np.sqrt(path))))
+        return None
+
+    def walls_agree(self, submaps: list, est: list, i: int, k: int, yaw: float) -> bool:
+        """A loop's relative yaw (anchor k in anchor i's frame) against the two anchors' wall frames, modulo
+        pi/2: theta_k - theta_i = psi_i - psi_k. True where either frame is unknown."""
+        fi, fk = self.frame_near(submaps, est, i), self.frame_near(submaps, est, k)
+        if fi is None or fk is None:
+            return True
+        e = wrap_quarter(yaw - fi[0] + fk[0])
+        return abs(e) <= max(self.hc.min_gate_rad, 3.0 * float(np.hypot(fi[1], fk[1])))

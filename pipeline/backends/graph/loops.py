@@ -203,3 +203,17 @@ def _overlap_inliers(pts: np.ndarray, tgt: np.ndarray, inlier_m: float, reach_m:
     d, _ = cKDTree(tgt).query(pts, k=1, distance_upper_bound=reach_m)
     over = np.isfinite(d)
     return float(np.mean(d[over] <= inlier_m)) if over.sum() >= 10 else 0.0
+
+
+def injected_loops(loops_cfg, n: int) -> dict[int, list[tuple[int, np.ndarray, np.ndarray]]]:
+    """``graph.loops.debug_injected`` as {later node: [(earlier node, measured pose, covariance)]}."""
+    out: dict[int, list] = {}
+    for q in loops_cfg.debug_injected:
+        a = int(round(q.from_fraction * (n - 1)))
+        b = int(round(q.to_fraction * (n - 1)))
+        if a == b:
+            continue
+        i, j = min(a, b), max(a, b)
+        cov = np.diag([q.sigma_xy_m ** 2, q.sigma_xy_m ** 2, q.sigma_yaw_rad ** 2])
+        out.setdefault(j, []).append((i, np.array(q.pose, dtype=float), cov))
+    return out
