@@ -94,11 +94,34 @@ def _bilinear(grid: np.ndarray, u: np.ndarray, v: np.ndarray, cval: float, out: 
         out[n] = (1.0 - ty) * top + ty * bottom
 
 
-try:                                   # the compiled lookup when numba is installed
+def _distance_grid(pts: np.ndarray, cx: np.ndarray, cy: np.ndarray, x0: float, y0: float, c: float,
+                   cutoff: float, reach: int, d: np.ndarray) -> None:
+    """d[j, i] = min(d[j, i], distance from cell centre (cx[i], cy[j]) to the nearest of ``pts``) over the
+    cells within ``reach`` cells of each point; ``d`` starts at ``cutoff``. The nearest-neighbour distance
+    the KD-tree gives, bit for bit (same differences, squares and root), at the cost of the cells near
+    the points instead of every cell."""
+    ny, nx = d.shape
+    for n in range(pts.shape[0]):
+        px = pts[n, 0]
+        py = pts[n, 1]
+        i0 = int(np.floor((px - x0) / c))
+        j0 = int(np.floor((py - y0) / c))
+        for j in range(max(j0 - reach, 0), min(j0 + reach + 1, ny)):
+            dy = cy[j] - py
+            for i in range(max(i0 - reach, 0), min(i0 + reach + 1, nx)):
+                dx = cx[i] - px
+                r = np.sqrt(dx * dx + dy * dy)
+                if r < d[j, i]:
+                    d[j, i] = r
+
+
+try:                                   # the compiled kernels when numba is installed
     import numba as _numba
     _bilinear_compiled = _numba.njit(cache=True, nogil=True)(_bilinear)
+    _distance_grid_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _bilinear_compiled = None
+    _distance_grid_compiled = None
 
 
 def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: float) -> LikelihoodField:
@@ -113,11 +136,17 @@ def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: fl
     # quantised to the lattice; beyond 4 sigma the likelihood is the floor to 3 significant digits).
     cx = lo[0] + (np.arange(nx) + 0.5) * c
     cy = lo[1] + (np.arange(ny) + 0.5) * c
-    centres = np.stack(np.meshgrid(cx, cy, indexing="xy"), axis=-1).reshape(-1, 2)
     cutoff = 4.0 * params.field_sigma_m
     tree = cKDTree(target)
-    d, _ = tree.query(centres, k=1, distance_upper_bound=cutoff)
-    d = np.minimum(d, cutoff).reshape(ny, nx)
+    if _distance_grid_compiled is not None:
+        # only the cells within the cutoff of a point: a box of them about each point
+        d = np.full((ny, nx), cutoff)
+        _distance_grid_compiled(np.ascontiguousarray(target, dtype=float), cx, cy, float(lo[0]), float(lo[1]),
+                                c, cutoff, int(np.ceil(cutoff / c)) + 1, d)
+    else:
+        centres = np.stack(np.meshgrid(cx, cy, indexing="xy"), axis=-1).reshape(-1, 2)
+        d, _ = tree.query(centres, k=1, distance_upper_bound=cutoff)
+        d = np.minimum(d, cutoff).reshape(ny, nx)
     floor = params.field_floor
     logl = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (d / params.field_sigma_m) ** 2))
     dl = params.inlier_distance_m
