@@ -49,7 +49,7 @@ def reference_render(rec, poses, config):
     """render_grid as it was before the kernel: model_cells + OccupancyGrid.add per chunk."""
     from sonarslam.gridmap import model_cells
     from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, new_grid
-    from sonarslam.pipeline.recording import compose
+    from sonarslam.factors.se2 import compose
     proj = ReadingProjector(rec, config)
     idx = np.flatnonzero(proj.used)
     grid = new_grid(config)
@@ -81,7 +81,7 @@ def bench_input(label: str, rec, runs: int) -> None:
     from sonarslam.gridmap import fusion as fusion_mod
     from sonarslam.pipeline.config import Config
     from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
-    from sonarslam.pipeline.recording import compose
+    from sonarslam.factors.se2 import compose
 
     config = Config()
     poses = rec.reading_poses()

@@ -30,7 +30,7 @@ from sonarslam.pipeline.backends import BACKENDS
 from sonarslam.pipeline.backends import graph
 from sonarslam.pipeline.backends.graph.config import InjectedLoop
 from sonarslam.pipeline.config import Config, apply_overrides
-from sonarslam.pipeline.recording import interpolate_poses
+from sonarslam.factors.se2 import interpolate_poses
 
 FALSE_LOOP = InjectedLoop(from_fraction=0.3, to_fraction=0.6)
 

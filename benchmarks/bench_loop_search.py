@@ -42,7 +42,7 @@ from sonarslam.factors.branch_bound import (HAVE_NUMBA, angular_step_rad, build_
 from sonarslam.factors.consistency import CHI2_3DOF_99, OdometryChain, select_consistent
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import MatchParams, to_between_covariance, transform_points
-from sonarslam.pipeline.recording import between, compose, interpolate_poses, inverse, wrap_angle
+from sonarslam.factors.se2 import between, compose, interpolate_poses, inverse, wrap_angle
 
 
 def wall_points(world, step: float) -> np.ndarray:

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from sonarslam.evaluation.sim import SCENARIOS, simulate
-from sonarslam.pipeline.recording import interpolate_poses, wrap_angle
+from sonarslam.factors.se2 import interpolate_poses, wrap_angle
 
 
 def main() -> None:

@@ -32,7 +32,7 @@ from sonarslam.factors import calibration as cal
 from sonarslam.factors.graph import Isam2Session, PoseGraph
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.pipeline.readers import load_recording
-from sonarslam.pipeline.recording import between
+from sonarslam.factors.se2 import between
 from sonarslam.pipeline.rings import ring_from_name
 
 try:            # the graph back-end's subpackage layout (issue 12), else the single module it replaces

@@ -38,7 +38,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from sonarslam.factors.odometry import OdometryNoise, path_increments
-from sonarslam.pipeline.recording import between, interpolate_poses, wrap_angle
+from sonarslam.factors.se2 import between, interpolate_poses, wrap_angle
 
 from .reference import despiked
 from .relations import Relations

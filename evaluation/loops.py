@@ -38,7 +38,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from sonarslam.pipeline.recording import between, interpolate_poses, wrap_angle
+from sonarslam.factors.se2 import between, interpolate_poses, wrap_angle
 
 from .reference import Reference
 

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import ndimage
 
-from sonarslam.pipeline.recording import between, compose, interpolate_poses, wrap_angle
+from sonarslam.factors.se2 import between, compose, interpolate_poses, wrap_angle
 
 
 class MetricsError(ValueError):

@@ -38,7 +38,7 @@ import numpy as np
 
 from sonarslam.factors.odometry import OdometryNoise, path_increments
 from sonarslam.pipeline.backends.graph.odometry_prep import despike_odometry
-from sonarslam.pipeline.recording import between, compose, interpolate_poses, inverse, wrap_angle
+from sonarslam.factors.se2 import between, compose, interpolate_poses, inverse, wrap_angle
 
 from .relations import Relations, relation_errors
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from sonarslam.pipeline.formats import is_number
 
-from sonarslam.pipeline.recording import between, interpolate_poses, wrap_angle
+from sonarslam.factors.se2 import between, interpolate_poses, wrap_angle
 
 
 class RelationsError(ValueError):
@@ -112,7 +112,7 @@ def _check_estimate(t_est: np.ndarray, poses_est: np.ndarray) -> tuple[np.ndarra
 
 def poses_at(t_query: np.ndarray, t_est: np.ndarray, poses_est: np.ndarray) -> np.ndarray:
     """The estimate's poses at ``t_query`` (K,) by linear interpolation (x, y, and the yaw unwrapped along
-    the estimate, ``pipeline.recording.interpolate_poses``).
+    the estimate, ``factors.se2.interpolate_poses``).
 
     The estimate's stamps must strictly increase; a query outside [t_est[0], t_est[-1]] is an error
     (callers mask those first, see ``inside``): extrapolating a trajectory would invent poses.

@@ -593,7 +593,7 @@ def score_run(rec, run: RunResult, cfg: Config, relations: Optional[Relations],
                 m[f"rpe_{d:.0f}m_trans_m"] = r.trans_rmse_m
                 m[f"rpe_{d:.0f}m_rot_deg"] = math.degrees(r.rot_rmse_rad)
             ts, e, ref = metrics.associate(t, poses, rec.truth_t, rec.truth_pose)
-            from sonarslam.pipeline.recording import compose
+            from sonarslam.factors.se2 import compose
             err = np.hypot(*(compose(np.array(a.alignment), e)[:, :2] - ref[:, :2]).T)
             run.err_dist, run.err_kind = (_path_length(ref), err), "position error after SE(2) alignment [m]"
         except metrics.MetricsError as ex:

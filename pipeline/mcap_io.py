@@ -31,7 +31,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from .formats import FormatError
 from .outputs import atomic_open
-from .recording import Recording, RecordingError, Ring, Sensor, wrap_angle
+from .recording import Recording, RecordingError, Ring, Sensor
+from sonarslam.factors.se2 import wrap_angle
 
 TOPIC_ODOM = "/odom"
 TOPIC_TRUTH = "/ground_truth"

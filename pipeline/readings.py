@@ -27,7 +27,8 @@ import numpy as np
 from sonarslam.gridmap import OccupancyGrid, SonarModelParams, fuse_readings, model_cells
 from sonarslam.gridmap.fusion import GridBlocks
 
-from .recording import Recording, compose
+from .recording import Recording
+from sonarslam.factors.se2 import compose
 
 REASONS = ("no_echo", "below_min_range", "above_max_range", "beyond_model_range")
 

@@ -22,11 +22,14 @@ from typing import Any
 
 import numpy as np
 
+from sonarslam.errors import SonarslamError
+from sonarslam.factors import se2
+
 RADIATION_ULTRASOUND = 0
 RADIATION_INFRARED = 1
 
 
-class RecordingError(ValueError):
+class RecordingError(SonarslamError):
     """A Recording (or the file it came from) breaks a rule; the message names the field and the rule."""
 
 
@@ -84,56 +87,6 @@ class Ring:
 
     def max_ranges(self) -> np.ndarray:
         return np.array([s.max_range_m for s in self.sensors], dtype=float)
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """SE(2) composition a (+) b for (..., 3) arrays: b expressed in a's frame, returned in a's parent."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
-    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
-    return np.stack([x, y, wrap_angle(a[..., 2] + b[..., 2])], axis=-1)
-
-
-def inverse(a: np.ndarray) -> np.ndarray:
-    """SE(2) inverse for (..., 3) arrays."""
-    a = np.asarray(a, dtype=float)
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    x = -c * a[..., 0] - s * a[..., 1]
-    y = s * a[..., 0] - c * a[..., 1]
-    return np.stack([x, y, wrap_angle(-a[..., 2])], axis=-1)
-
-
-def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """SE(2) relative pose a^-1 (+) b: b expressed in the frame of a."""
-    return compose(inverse(a), b)
-
-
-def interpolate_poses(t_query: np.ndarray, t: np.ndarray, poses: np.ndarray) -> np.ndarray:
-    """Poses at ``t_query`` by linear interpolation of x, y and the unwrapped yaw of ``poses`` at ``t``.
-
-    Queries outside [t[0], t[-1]] are held at the end poses (a reading a few ms before the first
-    odometry message is placed at the first pose rather than extrapolated).
-    """
-    t_query = np.asarray(t_query, dtype=float)
-    t = np.asarray(t, dtype=float)
-    poses = np.asarray(poses, dtype=float)
-    if len(t) == 0:
-        raise RecordingError("cannot interpolate poses: the pose stream is empty")
-    if len(t) == 1:
-        return np.repeat(poses[:1], len(t_query), axis=0)
-    yaw = np.unwrap(poses[:, 2])
-    out = np.empty((len(t_query), 3))
-    out[:, 0] = np.interp(t_query, t, poses[:, 0])
-    out[:, 1] = np.interp(t_query, t, poses[:, 1])
-    out[:, 2] = wrap_angle(np.interp(t_query, t, yaw))
-    return out
 
 
 def _check_1d(name: str, a: np.ndarray, n: int | None = None) -> None:
@@ -230,11 +183,11 @@ class Recording:
         """(M, 3) robot pose of each reading, interpolated from odometry (or from the given stream)."""
         if t is None:
             t, poses = self.odom_t, self.odom_pose
-        return interpolate_poses(self.range_t, t, poses)
+        return se2.interpolate_poses(self.range_t, t, poses)
 
     def sensor_poses(self, robot_poses: np.ndarray) -> np.ndarray:
         """(M, 3) world pose of each reading's sensor, given the (M, 3) robot pose of each reading."""
-        return compose(robot_poses, self.ring.poses()[self.range_sensor])
+        return se2.compose(robot_poses, self.ring.poses()[self.range_sensor])
 
     def with_ring(self, ring: Ring) -> "Recording":
         """The same data with another ring (e.g. ``--ring`` overriding a file's geometry)."""

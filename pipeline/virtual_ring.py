@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .recording import Ring, wrap_angle
+from .recording import Ring
+from sonarslam.factors.se2 import wrap_angle
 
 # Scans processed per batch: bounds the (batch, beams, sensors) temporaries to a few tens of MB.
 _SCAN_CHUNK = 1024

@@ -22,7 +22,8 @@ import numpy as np
 
 from .mcap_io import _msg_builders, _RosMcapWriter, _stamp_ns, typestore, yaw_to_quaternion
 from .outputs import atomic_open
-from .recording import Recording, compose, inverse
+from .recording import Recording
+from sonarslam.factors.se2 import compose, inverse
 
 # foxglove_msgs (ROS 2) definitions, as published in the foxglove/schemas repository.
 _FOXGLOVE_MSGS = {
@@ -151,7 +152,7 @@ def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: n
         events: list[tuple[int, int, int]] = [(_stamp_ns(t[k]), 0, k) for k in keep]
         events += [(_stamp_ns(tt), 1, k) for k, tt in enumerate(rec.range_t)]
         events.sort()
-        from .recording import interpolate_poses
+        from sonarslam.factors.se2 import interpolate_poses
         rp_raw = rec.reading_poses()
         rp_cor = interpolate_poses(rec.range_t, t, poses)
         sp = rec.ring.poses()[rec.range_sensor]

@@ -6,7 +6,7 @@ from sonarslam.factors.branch_bound import (HAVE_NUMBA, SCORE_MAX, GridStack, an
                                             grid_stack_from_values, match_branch_bound, match_exhaustive,
                                             refine_match)
 from sonarslam.factors.registration import MatchParams, RegistrationError, transform_points
-from sonarslam.pipeline.recording import inverse, wrap_angle
+from sonarslam.factors.se2 import inverse, wrap_angle
 
 
 def walls(segs, step):

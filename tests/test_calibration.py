@@ -6,7 +6,7 @@ import pytest
 from sonarslam.factors import calibration as cal
 from sonarslam.factors.graph import Isam2Session, PoseGraph
 from sonarslam.factors.odometry import OdometryNoise
-from sonarslam.pipeline.recording import between, compose, wrap_angle
+from sonarslam.factors.se2 import between, compose, wrap_angle
 
 DEG = np.pi / 180.0
 

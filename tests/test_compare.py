@@ -23,7 +23,7 @@ from sonarslam.evaluation.suite import (NONDETERMINISTIC_PREFIXES, SuiteError, b
                                         run_suite)
 from sonarslam.evaluation.report import write_report
 from sonarslam.pipeline.backends import BACKENDS
-from sonarslam.pipeline.recording import between, interpolate_poses
+from sonarslam.factors.se2 import between, interpolate_poses
 
 TINY = {
     "name": "tiny",

@@ -8,7 +8,7 @@ from sonarslam.factors.consistency import (CHI2_3DOF_99, ConsistencyError, Odome
                                            max_clique, odometry_consistency, pairwise_consistency,
                                            select_consistent)
 from sonarslam.factors.odometry import OdometryNoise
-from sonarslam.pipeline.recording import between, compose, inverse
+from sonarslam.factors.se2 import between, compose, inverse
 
 
 def test_chi2_constant():

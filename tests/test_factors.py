@@ -8,7 +8,7 @@ from sonarslam.factors.registration import (REASON_TOO_FEW_SOURCE_POINTS, MatchP
                                             to_between_covariance, transform_points)
 from sonarslam.factors.registration_correlative import match_correlative
 from sonarslam.factors.registration_icp import match_icp, match_kiss
-from sonarslam.pipeline.recording import between, compose, inverse
+from sonarslam.factors.se2 import between, compose, inverse
 
 
 def walls(segs, step):

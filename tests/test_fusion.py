@@ -179,7 +179,7 @@ def _graph_fuse_submap_reference(free_weight, cap, c, proj, recording, anchor, o
     dropped, free evidence weighted, float32 with the lattice offset."""
     from sonarslam.gridmap import OccupancyGrid
     from sonarslam.gridmap.sonar_model import model_cells
-    from sonarslam.pipeline.recording import between, compose
+    from sonarslam.factors.se2 import between, compose
     grid = OccupancyGrid(c, -1e6, 1e6)
     sensor = compose(between(anchor, odom_r[idx]), proj.mount[idx])
     rng = np.where(far[idx], cap, recording.range_m[idx])
@@ -234,7 +234,7 @@ def test_render_grid_equals_the_numpy_path():
     from sonarslam.evaluation.sim import simulate
     from sonarslam.pipeline.config import Config
     from sonarslam.pipeline.readings import RENDER_CHUNK_READINGS, ReadingProjector, render_grid
-    from sonarslam.pipeline.recording import compose
+    from sonarslam.factors.se2 import compose
 
     rec = simulate("thesis-hallway", seed=0, duration_s=60.0)
     cfg = Config()

@@ -10,7 +10,7 @@ from sonarslam.pipeline.backends.graph.matching import inflated, loop_search_par
 from sonarslam.pipeline.backends.graph.odometry_prep import correct_yaw_bias, despike_odometry
 from sonarslam.pipeline.backends.graph.submaps import spaced_readings
 from sonarslam.pipeline.config import Config
-from sonarslam.pipeline.recording import compose
+from sonarslam.factors.se2 import compose
 
 
 def small_config(**graph_overrides):
@@ -199,7 +199,7 @@ def test_open_area_submaps_give_a_sparse_factor_weak_where_the_objects_say_nothi
     gb = graph.build_graph(sms, cfg)
     sparse = [r for r in gb.graph.records if r.kind == "sparse"]
     assert sparse, gb.reasons
-    from sonarslam.pipeline.recording import between, interpolate_poses
+    from sonarslam.factors.se2 import between, interpolate_poses
     truth = interpolate_poses(np.array([s.t_anchor for s in sms]), rec.truth_t, rec.truth_pose)
     for r in sparse:
         assert r.i < r.j - 1 or sms[r.i].sparse or sms[r.j].sparse

@@ -12,7 +12,7 @@ from sonarslam.evaluation.loo import (CHI2_95_3DOF, LooError, OdometrySamples, f
                                       leave_one_out, main, nees_stats, relation_samples, yaw_drift)
 from sonarslam.evaluation.relations import Relations
 from sonarslam.factors.odometry import OdometryNoise
-from sonarslam.pipeline.recording import between, compose
+from sonarslam.factors.se2 import between, compose
 
 from conftest import dataset_path
 

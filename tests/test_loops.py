@@ -10,7 +10,7 @@ import pytest
 from sonarslam.evaluation.loops import LoopCriteria, LoopsError, score_loops, submap_yaw_errors
 from sonarslam.evaluation.reference import solve_reference
 from sonarslam.evaluation.relations import Relations
-from sonarslam.pipeline.recording import between, compose
+from sonarslam.factors.se2 import between, compose
 
 # A circle of 16 m circumference at 1 m/s, driven twice (0..32 s); anchors every 4 s = 4 m of path and
 # 90 deg of heading. Only anchors i and i + 4 (the same place one lap later) are within 30 deg of each

@@ -8,7 +8,7 @@ import pytest
 
 from sonarslam.evaluation.metrics import (MetricsError, align_se2, ate, ate_rmse, map_prf, relation_error,
                                           rpe)
-from sonarslam.pipeline.recording import compose
+from sonarslam.factors.se2 import compose
 
 
 def _poses(xy, yaw=None):

@@ -4,7 +4,7 @@ import tomllib
 
 from conftest import REPO
 
-ROOTS = {"pipeline": "sonarslam.pipeline", "gridmap": "sonarslam.gridmap", "factors": "sonarslam.factors",
+ROOTS = {"sonarslam": "sonarslam", "pipeline": "sonarslam.pipeline", "gridmap": "sonarslam.gridmap", "factors": "sonarslam.factors",
          "evaluation": "sonarslam.evaluation"}
 
 

@@ -10,7 +10,8 @@ from sonarslam.gridmap import SonarModelParams, inverse_sonar_model
 from sonarslam.pipeline import readings as readings_mod
 from sonarslam.pipeline.config import Config
 from sonarslam.pipeline.readings import ReadingProjector, classify_readings, render_grid
-from sonarslam.pipeline.recording import Recording, Ring, Sensor, compose
+from sonarslam.pipeline.recording import Recording, Ring, Sensor
+from sonarslam.factors.se2 import compose
 
 BETA = math.radians(12.0)
 

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from sonarslam.pipeline.recording import (Recording, RecordingError, Sensor, between, compose,
-                                          interpolate_poses, inverse, wrap_angle)
+from sonarslam.pipeline.recording import Recording, RecordingError, Sensor
+from sonarslam.factors.se2 import between, compose, interpolate_poses, inverse, wrap_angle
 from sonarslam.pipeline.rings import PRESETS, RingError, load_ring, ring_from_name, ring_to_dict
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from sonarslam.evaluation.reference import ReferenceError, despiked, reference_summary, solve_reference
 from sonarslam.evaluation.relations import Relations, load_relations
-from sonarslam.pipeline.recording import between
+from sonarslam.factors.se2 import between
 
 from conftest import dataset_path
 

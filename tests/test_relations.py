@@ -145,7 +145,7 @@ def test_cli_evaluate_relations_with_graph_extras(tmp_path):
     import json
     from typer.testing import CliRunner
     from sonarslam.pipeline.cli import app
-    from sonarslam.pipeline.recording import between
+    from sonarslam.factors.se2 import between
     t = np.arange(0.0, 20.01, 0.5)
     poses = np.c_[0.2 * t, np.zeros_like(t), np.zeros_like(t)]       # straight line at 0.2 m/s
     lines = [f"{float(t[k])!r} {float(t[k + 1])!r} 0.1 0 0 0 0 0" for k in range(len(t) - 1)]
@@ -192,7 +192,7 @@ def test_cli_evaluate_truth_and_relations_together(tmp_path, small_recording):
     from typer.testing import CliRunner
     from sonarslam.pipeline.cli import app
     from sonarslam.pipeline.mcap_io import write_recording
-    from sonarslam.pipeline.recording import between
+    from sonarslam.factors.se2 import between
     rec = small_recording
     write_recording(rec, tmp_path / "run.mcap")
     out = _output_folder(tmp_path, rec.odom_t, rec.odom_pose)

@@ -9,7 +9,8 @@ import pytest
 from sonarslam.evaluation.sim import (SCENARIOS, OdometryModel, ScenarioError, SonarModel, World, WorldError,
                                       plan_waypoints, reading_schedule, scenario_world, simulate,
                                       simulate_odometry, simulate_ranges)
-from sonarslam.pipeline.recording import RADIATION_ULTRASOUND, Ring, Sensor, wrap_angle
+from sonarslam.pipeline.recording import RADIATION_ULTRASOUND, Ring, Sensor
+from sonarslam.factors.se2 import wrap_angle
 from sonarslam.pipeline.rings import ring_from_name
 
 INCH = 0.0254
@@ -193,7 +194,7 @@ def test_wrong_wheelbase_scales_turns():
 
 
 def test_scenario_odometry_drifts_and_heading_dominates():
-    from sonarslam.pipeline.recording import between, interpolate_poses
+    from sonarslam.factors.se2 import between, interpolate_poses
     # 170 s at 80 mm/s = 13.6 m straight along branch A. Default radii errors +-0.05 %: odometry turns at
     # (1/0.9995 - 1/1.0005) / B = 0.001 / 0.4 = 0.0025 rad/m, so after 13.6 m the heading is off by
     # 0.034 rad and the position error is cross-track (0.0025 * 13.6^2 / 2 = 0.231 m), hardly along-track

@@ -11,7 +11,8 @@ from sonarslam.pipeline.backends import thesis as th
 from sonarslam.pipeline.backends.thesis_config import ThesisConfig
 from sonarslam.pipeline.config import Config
 from sonarslam.pipeline.readings import render_grid
-from sonarslam.pipeline.recording import Recording, compose
+from sonarslam.pipeline.recording import Recording
+from sonarslam.factors.se2 import compose
 from sonarslam.pipeline.rings import ring_from_name
 
 C = 0.035

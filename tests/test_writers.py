@@ -8,7 +8,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from sonarslam.gridmap import OccupancyGrid
-from sonarslam.pipeline.recording import compose
+from sonarslam.factors.se2 import compose
 from sonarslam.pipeline.writers import g2o_text, parse_g2o, write_results_mcap
 
 

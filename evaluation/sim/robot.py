@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sonarslam.pipeline.recording import wrap_angle
+from sonarslam.factors.se2 import wrap_angle
 
 
 class RobotError(ValueError):

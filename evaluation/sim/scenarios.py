@@ -33,7 +33,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sonarslam.pipeline.recording import Recording, Ring, compose
+from sonarslam.pipeline.recording import Recording, Ring
+from sonarslam.factors.se2 import compose
 from sonarslam.pipeline.rings import ring_from_name
 
 from .robot import OdometryModel, plan_waypoints, simulate_odometry

@@ -110,7 +110,8 @@ import numpy as np
 from sonarslam.gridmap import logodds_to_prob
 
 from ..readings import ReadingProjector, new_grid, render_grid
-from ..recording import Recording, compose
+from ..recording import Recording
+from sonarslam.factors.se2 import compose
 from .base import BackendResult, ProgressFn, progress_or_null
 
 

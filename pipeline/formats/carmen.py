@@ -41,7 +41,8 @@ from typing import Any, Optional
 
 import numpy as np
 
-from ..recording import Recording, Ring, Sensor, between, wrap_angle
+from ..recording import Recording, Ring, Sensor
+from sonarslam.factors.se2 import between, wrap_angle
 from ..rings import ring_from_name
 from ..virtual_ring import laser_to_readings
 from . import (FormatError, check_times, drop_repeated_odometry, is_number, make_recording,

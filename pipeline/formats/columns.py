@@ -39,7 +39,8 @@ from typing import Any, Optional
 import numpy as np
 import yaml
 
-from ..recording import Recording, Ring, wrap_angle
+from ..recording import Recording, Ring
+from sonarslam.factors.se2 import wrap_angle
 from ..rings import load_ring, ring_from_dict
 from . import (FormatError, check_times, is_number, make_recording, order_odometry,
                read_text_lines)

@@ -23,7 +23,8 @@ from typing import Optional
 
 import numpy as np
 
-from ..recording import Recording, Ring, wrap_angle
+from ..recording import Recording, Ring
+from sonarslam.factors.se2 import wrap_angle
 from ..rings import ring_from_name
 from . import FormatError, make_recording, order_odometry
 

@@ -27,7 +27,8 @@ from typing import Any, Optional
 
 import numpy as np
 
-from ..recording import Recording, Ring, Sensor, wrap_angle
+from ..recording import Recording, Ring, Sensor
+from sonarslam.factors.se2 import wrap_angle
 from . import (FormatError, check_times, is_number, make_recording, order_odometry,
                read_text_lines)
 

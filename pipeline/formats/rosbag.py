@@ -36,7 +36,8 @@ from typing import Any, Iterable, Optional
 
 import numpy as np
 
-from ..recording import Ring, Sensor, compose, wrap_angle
+from ..recording import Ring, Sensor
+from sonarslam.factors.se2 import compose, wrap_angle
 from ..rings import ring_from_name
 from ..virtual_ring import laser_to_readings
 from . import FormatError, check_times, make_recording, order_odometry

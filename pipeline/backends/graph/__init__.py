@@ -28,7 +28,8 @@ from sonarslam.factors.calibration import correct_odometry, segments_from_odomet
 from sonarslam.factors.odometry import path_increments
 
 from ...readings import classify_readings, render_grid
-from ...recording import Recording, interpolate_poses
+from ...recording import Recording
+from sonarslam.factors.se2 import interpolate_poses
 from ..base import BackendResult, ProgressFn, progress_or_null
 from .builder import GraphBuilder
 from .config import GraphConfig

@@ -32,7 +32,7 @@ from sonarslam.factors.lines import match_lines
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import to_between_covariance, transform_points
 
-from ...recording import between, compose
+from sonarslam.factors.se2 import between, compose
 from .loops import LoopCandidate, LoopSearch, odometry_chain
 from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
                        odometry_disagreement, reframe)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...recording import between, compose, wrap_angle
+from sonarslam.factors.se2 import between, compose, wrap_angle
 
 
 def correct_poses(t_query: np.ndarray, odom_query: np.ndarray, t_anchor: np.ndarray, anchor_odom: np.ndarray,

@@ -9,7 +9,7 @@ from scipy import ndimage
 
 from sonarslam.factors.registration import transform_points
 
-from ...recording import between
+from sonarslam.factors.se2 import between
 from .submaps import Submap
 
 # Known-area masks are dilated by this many cells, so that the cells just behind a wall (never observed,

@@ -34,7 +34,7 @@ from sonarslam.factors.consistency import OdometryChain
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import MatchParams, to_between_covariance, transform_points
 
-from ...recording import between
+from sonarslam.factors.se2 import between
 from .local_map import local_map
 from .matching import inflated, overlap_inliers
 from .submaps import Submap

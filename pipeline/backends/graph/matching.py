@@ -11,7 +11,7 @@ from sonarslam.factors.registration import MatchParams, RegistrationResult, tran
 from sonarslam.factors.registration_correlative import match_correlative
 from sonarslam.factors.registration_icp import match_icp, match_kiss
 
-from ...recording import between
+from sonarslam.factors.se2 import between
 from .local_map import LocalMap, crop_to_common, local_map, own_map
 from .submaps import Submap
 

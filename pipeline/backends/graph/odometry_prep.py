@@ -9,7 +9,8 @@ import numpy as np
 
 from sonarslam.factors.odometry import path_increments
 
-from ...recording import Recording, wrap_angle
+from ...recording import Recording
+from sonarslam.factors.se2 import wrap_angle
 from .submaps import build_submaps
 
 

@@ -12,7 +12,8 @@ from sonarslam.factors.odometry import path_increments
 from sonarslam.gridmap import fuse_readings
 
 from ...readings import ReadingProjector
-from ...recording import Recording, between, compose
+from ...recording import Recording
+from sonarslam.factors.se2 import between, compose
 from ..base import ProgressFn, progress_or_null
 
 # Submap grids carry this margin of empty cells around what was fused (a fresh OccupancyGrid's growth
