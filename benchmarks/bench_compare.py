@@ -78,7 +78,7 @@ def main() -> None:
     ap.add_argument("--datasets", type=Path)
     args = ap.parse_args()
     if args.results is None:
-        from sonarslam.evaluation.compare_cli import compare
+        from sonarslam.cli.compare import compare
         last = [""]
 
         def progress(done: int, total: int, stage: str) -> None:

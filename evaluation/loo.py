@@ -42,6 +42,7 @@ from sonarslam.factors.se2 import between, interpolate_poses, wrap_angle
 
 from .reference import despiked
 from .relations import Relations
+from sonarslam.errors import SonarslamError
 
 CHI2_95_3DOF = 7.814727903251178      # chi-square 0.95 quantile, 3 degrees of freedom
 FLOOR_MIN = 1e-5                      # smallest floor sigma a fit returns [m or rad]
@@ -49,7 +50,7 @@ FLOOR_MIN = 1e-5                      # smallest floor sigma a fit returns [m or
 REAL_YAML_INTEL = OdometryNoise(xy_var_m2_per_m=2.5e-3, yaw_var_rad2_per_m=4.0e-4, yaw_var_rad2_per_rad=7.0e-3)
 
 
-class LooError(ValueError):
+class LooError(SonarslamError):
     """Inputs the fit or the leave-one-out report cannot use."""
 
 

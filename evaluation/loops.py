@@ -41,9 +41,10 @@ import numpy as np
 from sonarslam.factors.se2 import between, interpolate_poses, wrap_angle
 
 from .reference import Reference
+from sonarslam.errors import SonarslamError
 
 
-class LoopsError(ValueError):
+class LoopsError(SonarslamError):
     """A summary whose back-end extras break the contract in the module docstring."""
 
 

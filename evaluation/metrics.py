@@ -23,9 +23,10 @@ import numpy as np
 from scipy import ndimage
 
 from sonarslam.factors.se2 import between, compose, interpolate_poses, wrap_angle
+from sonarslam.errors import SonarslamError
 
 
-class MetricsError(ValueError):
+class MetricsError(SonarslamError):
     """Inputs a metric cannot be computed on; the message names the argument and the rule."""
 
 

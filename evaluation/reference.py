@@ -41,9 +41,10 @@ from sonarslam.pipeline.backends.graph.odometry_prep import despike_odometry
 from sonarslam.factors.se2 import between, compose, interpolate_poses, inverse, wrap_angle
 
 from .relations import Relations, relation_errors
+from sonarslam.errors import SonarslamError
 
 
-class ReferenceError(ValueError):
+class ReferenceError(SonarslamError):
     """Relations or odometry a reference cannot be solved from, or a query it cannot answer."""
 
 

@@ -29,9 +29,10 @@ import numpy as np
 from sonarslam.pipeline.formats import is_number
 
 from sonarslam.factors.se2 import between, interpolate_poses, wrap_angle
+from sonarslam.errors import SonarslamError
 
 
-class RelationsError(ValueError):
+class RelationsError(SonarslamError):
     """A malformed relation file or an estimate the relations cannot be looked up in."""
 
 
@@ -87,6 +88,8 @@ def load_relations(path: str | Path) -> Relations:
         raise RelationsError(f"relation file {p} does not exist")
     try:
         text = p.read_text(encoding="utf-8")
+    except PATH_ERRORS as e:
+        raise RelationsError(f"relation file {p}: {path_error_text(e)}") from None
     except UnicodeDecodeError as e:
         raise RelationsError(f"relation file {p} is not text: {e}") from None
     return parse_relations(text, str(p))

@@ -71,6 +71,7 @@ from sonarslam.pipeline.config import Config, ConfigError, apply_overrides
 
 from . import metrics
 from .relations import Relations, RelationsError, load_relations, relation_errors
+from sonarslam.errors import SonarslamError
 
 SUITES_DIR = Path(__file__).resolve().parent / "suites"
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -78,7 +79,7 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 LogFn = Callable[[str], None]
 
 
-class SuiteError(ValueError):
+class SuiteError(SonarslamError):
     """A suite file that cannot be used; the message names the file and the key."""
 
 

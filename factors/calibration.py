@@ -80,12 +80,14 @@ from typing import Optional, Sequence
 import gtsam
 import numpy as np
 
+from sonarslam.errors import SonarslamError
+
 DRIFT, DISTANCE_SCALE, ROTATION_SCALE = 0, 1, 2
 CALIBRATION_DIM = 3
 DEFAULT_ORDER = 4
 
 
-class CalibrationError(ValueError):
+class CalibrationError(SonarslamError):
     """Raised for malformed calibration inputs (shapes, non-finite values, bad parameters)."""
 
 

@@ -24,11 +24,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sonarslam.errors import SonarslamError
+
 # 0.99 quantile of the chi-square distribution with 3 degrees of freedom.
 CHI2_3DOF_99 = 11.344866730144373
 
 
-class ConsistencyError(ValueError):
+class ConsistencyError(SonarslamError):
     """Bad input to the consistency check (shapes, non-finite values, node indices out of range)."""
 
 

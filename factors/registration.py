@@ -17,6 +17,8 @@ from typing import Optional
 
 import numpy as np
 
+from sonarslam.errors import SonarslamError
+
 # Why a registration gave no factor (counted per reason by the back-end).
 REASON_TOO_FEW_SOURCE_POINTS = "too_few_source_points"     # the submap saw too little structure
 REASON_TOO_FEW_TARGET_POINTS = "too_few_target_points"     # nothing to match against
@@ -27,7 +29,7 @@ REASONS = (REASON_TOO_FEW_SOURCE_POINTS, REASON_TOO_FEW_TARGET_POINTS, REASON_LO
            REASON_UNCONSTRAINED, REASON_FAILED)
 
 
-class RegistrationError(ValueError):
+class RegistrationError(SonarslamError):
     """Bad input to a registration function (shapes, non-finite values, bad parameters)."""
 
 

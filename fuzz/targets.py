@@ -2,9 +2,9 @@
 
 ``TARGETS[name](data: bytes)`` writes ``data`` as the file (or files) of that format into a scratch folder
 and reads it the way the CLI does. The rule checked (issue 17): bad input raises the project's own
-bad-input error (a ValueError subclass defined in sonarslam: RecordingError / FormatError / RingError,
-ConfigError, WorldError, SuiteError, RelationsError), which the CLI prints as one line with exit 2; any
-other exception is a finding. Multi-file formats take their files from one input split at ``SEP``.
+bad-input error (a ``sonarslam.errors.SonarslamError``: RecordingError / FormatError / RingError,
+ConfigError, WorldError, SuiteError, RelationsError, ...), which the CLI prints as one line with exit 2;
+any other exception is a finding. Multi-file formats take their files from one input split at ``SEP``.
 
 Used by ``fuzz/run.py`` (atheris, coverage-guided) and by ``tests/test_fuzz_seeds.py`` (the seeds).
 """
@@ -25,7 +25,8 @@ class Finding(AssertionError):
 
 def expected(e: BaseException) -> bool:
     """True for the project's bad-input errors (what the CLI turns into one line and exit 2)."""
-    return isinstance(e, ValueError) and type(e).__module__.startswith("sonarslam.")
+    from sonarslam.errors import SonarslamError
+    return isinstance(e, SonarslamError)
 
 
 _SCRATCH: Path | None = None

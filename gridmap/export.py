@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from .grid import OccupancyGrid
+from sonarslam.errors import SonarslamError
 
 PGM_FREE = 254
 PGM_OCCUPIED = 0
@@ -26,7 +27,7 @@ OCCUPIED_THRESH = 0.65
 FREE_THRESH = 0.196
 
 
-class MapFormatError(ValueError):
+class MapFormatError(SonarslamError):
     """A map_server YAML or PGM breaks a rule; the message names the file and the field."""
 
 

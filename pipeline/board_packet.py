@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sonarslam.errors import SonarslamError
+
 NO_READING = 0xFFFF
 MAX_VALUES = 16
 MAX_FRAME_BYTES = 96
@@ -32,7 +34,7 @@ ERROR_REASONS = (
 _HEX = frozenset(b"0123456789ABCDEF")
 
 
-class BoardPacketError(ValueError):
+class BoardPacketError(SonarslamError):
     """A frame or capture breaks a rule of spec/sonar_packet.md; ``reason`` is the spec's name."""
 
     def __init__(self, reason: str, message: str):

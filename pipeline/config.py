@@ -15,9 +15,10 @@ from sonarslam.gridmap.config import GridConfig, SonarModelConfig, StrictModel
 from .backends.graph.config import GraphConfig
 from .yaml_file import load_yaml_file
 from .backends.thesis_config import ThesisConfig
+from sonarslam.errors import SonarslamError
 
 
-class ConfigError(ValueError):
+class ConfigError(SonarslamError):
     """An unreadable or invalid configuration; the message names the file and the key."""
 
 

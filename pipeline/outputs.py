@@ -17,10 +17,12 @@ from typing import IO, Any, Iterator
 
 import numpy as np
 
+from sonarslam.errors import SonarslamError, user_path
+
 from .recording import RecordingError
 
 
-class OutputError(OSError):
+class OutputError(SonarslamError):
     """An output could not be written or read back."""
 
 
@@ -38,8 +40,9 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     Readers of ``path`` see the old file or the whole new one, never a half-written one.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with user_path(path, "output"):       # a folder that cannot be made or written to: the user's path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, mode) as f:
             yield f

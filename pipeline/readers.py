@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+from sonarslam.errors import user_path
+
 from . import mcap_io
 from .recording import Recording, RecordingError, Ring
 
@@ -158,8 +160,9 @@ def load_recording(path: str | Path, ring: Ring | None = None, fmt: str | None =
         raise RecordingError(f"{path}: file does not exist")
     if fmt is not None and fmt not in READERS:
         raise RecordingError(f"unknown format {fmt!r}: known formats are {', '.join(sorted(READERS))}")
-    # The one rule for damaged input: whatever a decoder throws becomes a FormatError naming the file.
-    with decoding(path):
+    # The one rule for damaged input: whatever a decoder throws becomes a FormatError naming the file;
+    # a path that cannot be opened (no permission, a file where a folder should be) a UserPathError.
+    with user_path(path, "log"), decoding(path):
         name = fmt or detect_format(path)
         rec = READERS[name].read(path, ring, **(options or {}))
     if ring is not None and rec.ring is not ring:

@@ -108,6 +108,44 @@ def _check_increasing(name: str, t: np.ndarray, strict: bool) -> None:
         raise RecordingError(f"{name}[{i + 1}] = {t[i + 1]!r} after {t[i]!r}: timestamps must be {rule}")
 
 
+def _as_float(name: str, a: Any) -> np.ndarray:
+    try:
+        return np.asarray(a, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise RecordingError(f"{name} must be numbers: {e}") from None
+
+
+def _per_sensor_readings(range_t: Any, ranges: Any, n_sensors: int
+                         ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """(times, sensor indices, ranges) per sensor from either layout of ``Recording.from_arrays``."""
+    if not isinstance(ranges, (list, tuple)):           # one (M, S) array: shared times
+        t = _as_float("range_t", range_t)
+        r = _as_float("ranges", ranges)
+        if t.ndim != 1:
+            raise RecordingError(f"range_t must be 1-D (M,) with ranges (M, S), got shape {t.shape}")
+        if r.shape != (len(t), n_sensors):
+            raise RecordingError(f"ranges has shape {r.shape}, must be (len(range_t), sensors of the ring) = "
+                                 f"({len(t)}, {n_sensors})")
+        return ([t] * n_sensors, [np.full(len(t), i, dtype=np.int64) for i in range(n_sensors)],
+                [r[:, i] for i in range(n_sensors)])
+    if not isinstance(range_t, (list, tuple)):           # else a list of per-sensor arrays, for both
+        raise RecordingError("ranges is a list of per-sensor arrays, so range_t must be a list of one time "
+                             "array per sensor too (or give ranges as one (M, S) array with range_t (M,))")
+    if len(range_t) != n_sensors or len(ranges) != n_sensors:
+        raise RecordingError(f"range_t and ranges have {len(range_t)} and {len(ranges)} per-sensor arrays, "
+                             f"the ring has {n_sensors} sensors")
+    times, sensors, values = [], [], []
+    for i, (ti, ri) in enumerate(zip(range_t, ranges)):
+        ti, ri = _as_float(f"range_t[{i}]", ti), _as_float(f"ranges[{i}]", ri)
+        if ti.ndim != 1 or ri.shape != ti.shape:
+            raise RecordingError(f"sensor {i}: range_t[{i}] has shape {ti.shape} and ranges[{i}] {ri.shape}; "
+                                 f"they must be 1-D and of the same length")
+        times.append(ti)
+        sensors.append(np.full(len(ti), i, dtype=np.int64))
+        values.append(ri)
+    return times, sensors, values
+
+
 @dataclass
 class Recording:
     odom_t: np.ndarray
@@ -167,6 +205,46 @@ class Recording:
             _check_increasing("truth_t", self.truth_t, strict=True)
             if not np.all(np.isfinite(self.truth_pose)):
                 raise RecordingError("truth_pose must be finite")
+
+    @classmethod
+    def from_arrays(cls, odom_t, odom_pose, range_t, ranges, ring: "Ring | str",
+                    truth_t=None, truth_pose=None, metadata: dict[str, Any] | None = None) -> "Recording":
+        """A Recording from a robot's own arrays (SI units, REP-103 frames).
+
+        - ``odom_t`` (N,) [s] strictly increasing, ``odom_pose`` (N, 3) [x m, y m, yaw rad] in the
+          odometry frame;
+        - the ranges [m] (NaN = no echo), in either of two layouts:
+          * ``range_t`` (M,) and ``ranges`` (M, S) arrays: every sensor read at the same M times;
+          * ``range_t`` and ``ranges`` lists (or tuples) of S 1-D arrays: sensor ``i`` has its own times
+            ``range_t[i]`` and ranges ``ranges[i]`` (sensors fired in turn, or at their own rates);
+        - ``ring``: a :class:`Ring`, or a preset name / ring YAML path (as ``--ring`` takes);
+        - optional ground truth ``truth_t`` (K,), ``truth_pose`` (K, 3) in a world frame.
+
+        The readings are merged in time order (stable: sensor index breaks ties). Raises
+        :class:`RecordingError` naming the argument and the rule it breaks.
+        """
+        if isinstance(ring, str):
+            from .rings import load_ring
+            ring = load_ring(ring)
+        if not isinstance(ring, Ring):
+            raise RecordingError(f"ring must be a Ring or a preset name / ring file, got {type(ring).__name__}")
+        n_s = len(ring)
+        times, sensors, values = _per_sensor_readings(range_t, ranges, n_s)
+        t = np.concatenate(times) if times else np.zeros(0)
+        idx = np.concatenate(sensors) if sensors else np.zeros(0, dtype=np.int64)
+        r = np.concatenate(values) if values else np.zeros(0)
+        if not np.all(np.isfinite(t)):
+            bad = int(np.flatnonzero(~np.isfinite(t))[0])
+            raise RecordingError(f"range_t of sensor {int(idx[bad])} has a non-finite time {t[bad]}")
+        order = np.lexsort((idx, t))
+        odom_t = _as_float("odom_t", odom_t)
+        odom_pose = _as_float("odom_pose", odom_pose)
+        if odom_pose.ndim != 2 or odom_pose.shape[1:] != (3,):
+            raise RecordingError(f"odom_pose must have shape (N, 3) [x m, y m, yaw rad], got {odom_pose.shape}")
+        meta = {"source": "Recording.from_arrays", **(metadata or {})}
+        return cls(odom_t, odom_pose, t[order], idx[order], r[order], ring,
+                   None if truth_t is None else _as_float("truth_t", truth_t),
+                   None if truth_pose is None else _as_float("truth_pose", truth_pose), meta)
 
     # --- derived views -------------------------------------------------------------------------
     @property

@@ -4,9 +4,10 @@ Frames: a 4-byte big-endian payload length, then one UTF-8 JSON object. The firs
 with the protocol version, the role (``control`` or ``monitor``) and the role's token; the server answers
 ``welcome`` (limits, the sonar ring, the fault hypotheses) or an ``error`` and closes.
 
-:class:`RobotClient` is the protocol; :data:`robot_app` the ``sonarslam robot`` commands
-(``status | run TRAJECTORY | gains | fault | stop | watch | record``). Tokens come from ``--token`` or the
-environment (``SONARSLAM_ROBOT_TOKEN``), or from the server's access file (``--access FILE``).
+:class:`RobotClient` is the protocol; the ``sonarslam robot`` commands that use it
+(``status | run TRAJECTORY | gains | fault | stop | watch | record``) are in ``sonarslam.cli.robot``.
+Tokens come from ``--token`` or the environment (``SONARSLAM_ROBOT_TOKEN``), or from the server's access
+file (``--access FILE``, :func:`read_access_file`).
 
 A control session must keep talking: the server's watchdog stops the motors when the control client is
 silent for longer than ``limits.watchdog_s``, and a control client that disconnects mid-run stops the robot.
@@ -27,17 +28,23 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
+from sonarslam.errors import SonarslamError, user_path
+
 PROTOCOL_VERSION = 1
 DEFAULT_PORT = 7654
 MAX_REPLY_BYTES = 1 << 20
 
 
-class RobotProtocolError(RuntimeError):
+class RobotProtocolError(SonarslamError):
     """The server answered with an error, closed the connection, or broke the protocol."""
 
     def __init__(self, code: str, message: str):
         super().__init__(f"{code}: {message}")
         self.code = code
+
+
+class RobotInputError(SonarslamError):
+    """A bad access file, host address, trajectory file or live stream."""
 
 
 def encode_frame(msg: dict) -> bytes:
@@ -49,12 +56,14 @@ def encode_frame(msg: dict) -> bytes:
 def read_access_file(path: str | Path) -> dict[str, str]:
     """``key = value`` lines of the server's access file (``#`` comments)."""
     out: dict[str, str] = {}
-    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+    with user_path(path, "access file"):
+        text = Path(path).read_text()
+    for n, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].strip()
         if not line:
             continue
         if "=" not in line:
-            raise ValueError(f"{path}:{n}: expected 'key = value'")
+            raise RobotInputError(f"{path}:{n}: expected 'key = value'")
         k, v = line.split("=", 1)
         out[k.strip()] = v.strip()
     return out
@@ -65,7 +74,7 @@ def parse_host(host: str) -> tuple[str, int]:
     if host.count(":") == 1:
         h, p = host.split(":")
         if not p.isdigit() or not 0 < int(p) < 65536:
-            raise ValueError(f"host {host!r}: port {p!r} is not a number in 1..65535")
+            raise RobotInputError(f"host {host!r}: port {p!r} is not a number in 1..65535")
         return h, int(p)
     return host, DEFAULT_PORT
 
@@ -264,7 +273,7 @@ class LiveRecording:
         """The Recording (odometry of A, truth when the server has it, sonar ranges; NaN = no echo)."""
         from .recording import Recording, Ring, Sensor
         if len(self.samples) < 2:
-            raise ValueError("live recording: fewer than 2 odometry samples received")
+            raise RobotInputError("live recording: fewer than 2 odometry samples received")
         s = np.array([row[:7] for row in self.samples], dtype=float)
         ring_d = welcome["ring"]
         ring = Ring(ring_d["name"], tuple(Sensor(**{k: float(v) if k != "radiation_type" else int(v)
@@ -281,168 +290,20 @@ class LiveRecording:
         return Recording(s[:, 0], s[:, 1:4], range_t, range_sensor, range_m, ring, s[:, 0], s[:, 4:7], meta)
 
 
-# --- the `sonarslam robot` commands ------------------------------------------------------------------
-import typer  # noqa: E402 - after the library part, which does not need it
-
-robot_app = typer.Typer(no_args_is_help=True, help="Drive and watch a robot-server over the network.")
-
-_HOST = typer.Argument(..., help="Server address HOST[:PORT] (default port 7654).")
-_TOKEN = typer.Option(None, "--token", envvar="SONARSLAM_ROBOT_TOKEN", help="The role's token.")
-_ACCESS = typer.Option(None, "--access", help="Read the token from the server's access file.")
-
-
-def _connect(host: str, role: str, token: Optional[str], access: Optional[Path]) -> RobotClient:
-    if token is None and access is not None:
-        token = read_access_file(access).get(f"{role}_token")
-    if not token:
-        raise typer.BadParameter(f"no {role} token: give --token, SONARSLAM_ROBOT_TOKEN or --access FILE")
-    h, p = parse_host(host)
-    return RobotClient(h, p, role, token)
-
-
-def _echo_json(d: Any) -> None:
-    typer.echo(json.dumps(d, indent=2, sort_keys=True))
-
-
 def load_trajectory(path: str | Path) -> dict:
     """A trajectory file: YAML/JSON with ``waypoints: [[x, y], ...]`` and optional ``speed_mps``,
     ``corner_radius_m``, ``accel_mps2``."""
-    import yaml
-    d = yaml.safe_load(Path(path).read_text())
+    from .yaml_file import load_yaml_file
+    d = load_yaml_file(path, "trajectory file", RobotInputError)
     if not isinstance(d, dict) or "waypoints" not in d:
-        raise ValueError(f"{path}: a trajectory file needs 'waypoints: [[x_m, y_m], ...]'")
+        raise RobotInputError(f"{path}: a trajectory file needs 'waypoints: [[x_m, y_m], ...]'")
     wp = d["waypoints"]
     if not isinstance(wp, list) or len(wp) < 2 or not all(isinstance(p, list) and len(p) == 2 for p in wp):
-        raise ValueError(f"{path}: field waypoints must be a list of at least 2 [x_m, y_m] pairs")
+        raise RobotInputError(f"{path}: field waypoints must be a list of at least 2 [x_m, y_m] pairs")
     unknown = set(d) - {"waypoints", "speed_mps", "corner_radius_m", "accel_mps2"}
     if unknown:
-        raise ValueError(f"{path}: unknown field(s) {sorted(unknown)}")
+        raise RobotInputError(f"{path}: unknown field(s) {sorted(unknown)}")
     return d
-
-
-def _guard(fn: Callable[[], None]) -> None:
-    try:
-        fn()
-    except (RobotProtocolError, TimeoutError, OSError, ValueError) as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(code=2)
-
-
-@robot_app.command("status")
-def status_cmd(host: str = _HOST, token: Optional[str] = _TOKEN, access: Optional[Path] = _ACCESS):
-    """Print the robot's state as JSON (monitor role)."""
-    def go():
-        with _connect(host, "monitor", token, access) as c:
-            _echo_json(c.status())
-    _guard(go)
-
-
-@robot_app.command("run")
-def run_cmd(trajectory: Path = typer.Argument(..., help="Trajectory YAML (waypoints, speed_mps, ...)."),
-            host: str = typer.Option("127.0.0.1", "--host", help="Server HOST[:PORT]."),
-            token: Optional[str] = _TOKEN, access: Optional[Path] = _ACCESS,
-            fault: Optional[str] = typer.Option(None, "--fault",
-                                                help="KIND:WHEEL:AT_FRACTION, e.g. radius_loss:left:0.5"),
-            fetch: Optional[Path] = typer.Option(None, "--fetch", help="Download the run's recording here.")):
-    """Drive a trajectory to its end (control role), optionally injecting a fault part way."""
-    def go():
-        traj = load_trajectory(trajectory)
-        with _connect(host, "control", token, access) as c:
-            rep = c.run(traj["waypoints"], traj.get("speed_mps", 0.08), traj.get("corner_radius_m", 0.5),
-                        traj.get("accel_mps2", 0.05))
-            typer.echo(f"run {rep['run_id']}: {rep['length_m']:.2f} m, {rep['duration_s']:.1f} s planned")
-            t_end = c.wait_run(rep["run_id"], False, 10.0)["run"]["start_s"] + rep["duration_s"]
-            if fault:
-                kind, wheel, frac = fault.split(":")
-                st = c.wait_until(lambda s: s["t_s"] >= s["run"]["start_s"] + float(frac) * rep["duration_s"],
-                                  timeout_s=1e6)
-                c.inject_fault(kind, wheel)
-                typer.echo(f"injected {kind} {wheel} at t = {st['t_s']:.1f} s")
-            st = c.wait_run(rep["run_id"], True, timeout_s=1e6)
-            typer.echo(f"finished: mode {st['mode']}, t {st['t_s']:.1f} s (planned end {t_end:.1f} s); "
-                       f"faults {st['faults']}")
-            if fetch and rep.get("recording"):
-                c.wait_until(lambda s: True, timeout_s=1)
-                c.fetch(rep["recording"], fetch)
-                typer.echo(f"wrote {fetch}")
-    _guard(go)
-
-
-@robot_app.command("gains")
-def gains_cmd(host: str = _HOST, token: Optional[str] = _TOKEN, access: Optional[Path] = _ACCESS,
-              kp: Optional[float] = typer.Option(None, help="PI proportional gain [duty per rad/s]."),
-              ki: Optional[float] = typer.Option(None, help="PI integral gain [duty per rad]."),
-              k1: Optional[float] = typer.Option(None, help="Sliding-mode k1 [1/s]."),
-              k2: Optional[float] = typer.Option(None, help="Sliding-mode k2 [1/s].")):
-    """Set controller gains (control role); without options, print the current ones."""
-    def go():
-        pi = {k: v for k, v in (("kp", kp), ("ki", ki)) if v is not None}
-        smc = {k: v for k, v in (("k1", k1), ("k2", k2)) if v is not None}
-        with _connect(host, "control" if (pi or smc) else "monitor", token, access) as c:
-            if pi or smc:
-                c.gains(pi or None, smc or None)
-            _echo_json(c.status()["gains"])
-    _guard(go)
-
-
-@robot_app.command("fault")
-def fault_cmd(host: str = _HOST, kind: str = typer.Option("radius_loss", help="radius_loss|motor_failure|encoder_stuck|bumper"),
-              wheel: str = typer.Option("left", help="left|right"),
-              magnitude: Optional[float] = typer.Option(None, help="Fault size in [0, 1]."),
-              clear: bool = typer.Option(False, "--clear", help="Remove every injected fault."),
-              token: Optional[str] = _TOKEN, access: Optional[Path] = _ACCESS):
-    """Inject or clear a simulated fault (control role)."""
-    def go():
-        with _connect(host, "control", token, access) as c:
-            _echo_json(c.clear_faults() if clear else c.inject_fault(kind, wheel, magnitude))
-    _guard(go)
-
-
-@robot_app.command("stop")
-def stop_cmd(host: str = _HOST, token: Optional[str] = _TOKEN, access: Optional[Path] = _ACCESS,
-             emergency: bool = typer.Option(False, "--emergency", help="Motors off at once (latched).")):
-    """Stop the robot (control role)."""
-    def go():
-        with _connect(host, "control", token, access) as c:
-            _echo_json(c.estop() if emergency else c.stop())
-    _guard(go)
-
-
-@robot_app.command("watch")
-def watch_cmd(host: str = _HOST, token: Optional[str] = _TOKEN, access: Optional[Path] = _ACCESS,
-              rate_hz: float = typer.Option(2.0, help="Telemetry frames per second."),
-              count: int = typer.Option(0, help="Stop after this many frames (0 = until interrupted).")):
-    """Print telemetry lines (monitor role)."""
-    def go():
-        with _connect(host, "monitor", token, access) as c:
-            c.subscribe(rate_hz)
-            n = 0
-            while count == 0 or n < count:
-                m = c.telemetry(timeout_s=10.0)
-                p = m["probabilities"]
-                best = max(p, key=p.get) if p else "-"
-                typer.echo(f"t {m['t_s']:8.2f} s  {m['mode']:<14} odom {m['odom'][0]:7.3f} {m['odom'][1]:7.3f} "
-                           f"{m['odom'][2]:6.3f}  most likely {best} {p.get(best, 0):.3f}")
-                n += 1
-                if n % max(1, int(rate_hz * 10)) == 0:
-                    c.ping()
-    _guard(go)
-
-
-@robot_app.command("record")
-def record_cmd(host: str = _HOST, output: Path = typer.Option(..., "-o", "--output", help="Recording .mcap to write."),
-               token: Optional[str] = _TOKEN, access: Optional[Path] = _ACCESS,
-               duration_s: float = typer.Option(0.0, help="Stop after this many wall seconds (0 = at the run's end)."),
-               rate_hz: float = typer.Option(10.0, help="Telemetry frames per second.")):
-    """Write the live stream to a local Recording (monitor role)."""
-    def go():
-        from .mcap_io import write_recording
-        with _connect(host, "monitor", token, access) as c:
-            live = record_live(c, duration_s=duration_s, rate_hz=rate_hz)
-            rec = live.to_recording(c.welcome, {"server": host})
-        write_recording(rec, output)
-        typer.echo(f"wrote {output}: {len(rec.odom_t)} odometry poses, {rec.n_readings} readings")
-    _guard(go)
 
 
 def record_live(c: RobotClient, duration_s: float = 0.0, rate_hz: float = 10.0,
@@ -469,5 +330,5 @@ def record_live(c: RobotClient, duration_s: float = 0.0, rate_hz: float = 10.0,
     return live
 
 
-__all__ = ["PROTOCOL_VERSION", "RobotClient", "RobotProtocolError", "LiveRecording", "encode_frame",
-           "load_trajectory", "parse_host", "read_access_file", "record_live", "robot_app"]
+__all__ = ["PROTOCOL_VERSION", "RobotClient", "RobotInputError", "RobotProtocolError", "LiveRecording",
+           "encode_frame", "load_trajectory", "parse_host", "read_access_file", "record_live"]

@@ -17,6 +17,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from sonarslam.errors import user_path
 from sonarslam.gridmap import export
 
 from .backends import get_backend
@@ -125,7 +126,8 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
     result.timings_s["export"] = time.perf_counter() - t0
     if load_time_s is not None:
         result.timings_s["load"] = load_time_s
-    out.mkdir(parents=True, exist_ok=True)
+    with user_path(out, "output folder"):
+        out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     write_results_mcap(out / "result.mcap", rec, result.t, result.poses, result.grid,
                        config.grid.occupied_prob, config.grid.free_prob)

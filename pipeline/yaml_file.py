@@ -4,6 +4,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from sonarslam.errors import PATH_ERRORS, path_error_text
+
 
 def yaml_error_text(e: Exception) -> str:
     """PyYAML's multi-line excerpt folded into one line: ``line L, column C: problem (context)``."""
@@ -38,6 +40,8 @@ def load_yaml_file(path: str | Path, what: str, error: type[Exception]) -> Any:
         raise error(f"{what} {p} is a folder, not a file")
     try:
         text = p.read_bytes().decode("utf-8")
+    except PATH_ERRORS as e:
+        raise error(f"{what} {p}: {path_error_text(e)}") from None
     except UnicodeDecodeError as e:
         raise error(f"{what} {p} is not UTF-8 text: byte {e.start}: {e.reason}") from None
     return load_yaml_text(text, str(p), what, error)

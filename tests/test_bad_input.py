@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 import bad_inputs as B
-from sonarslam.pipeline.cli import app
+from sonarslam.cli import app
 
 runner = CliRunner()
 

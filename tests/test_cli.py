@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from sonarslam.pipeline.cli import app
+from sonarslam.cli import app
 
 runner = CliRunner()
 
@@ -20,10 +20,73 @@ def small_run(tmp_path_factory):
     return d
 
 
+def _command_paths(group, prefix=()):
+    """Every command and sub-command of the click tree typer builds, as argv prefixes."""
+    yield list(prefix)
+    for name, cmd in getattr(group, "commands", {}).items():
+        yield from _command_paths(cmd, (*prefix, name))
+
+
 def test_help_on_every_command():
-    for cmd in ([], ["simulate"], ["map"], ["inspect"], ["evaluate"], ["demo"], ["config", "dump"]):
-        r = runner.invoke(app, cmd + ["--help"])
-        assert r.exit_code == 0 and "Usage" in r.output
+    import typer.main
+    paths = list(_command_paths(typer.main.get_command(app)))
+    names = {" ".join(p) for p in paths}
+    # the tree walk found the commands (so a command cannot drop out of this test unnoticed)
+    assert names >= {"", "simulate", "map", "inspect", "evaluate", "demo", "compare", "config", "config dump",
+                     "robot", "robot status", "robot run", "robot gains", "robot fault", "robot stop",
+                     "robot watch", "robot record"}, names
+    for cmd in paths:
+        r = runner.invoke(app, cmd + ["--help"], prog_name="sonarslam")
+        assert r.exit_code == 0, (cmd, r.output)
+        usage = " ".join(["Usage:", "sonarslam", *cmd])
+        assert usage in " ".join(r.output.split()), (cmd, r.output)
+
+
+def test_version_is_the_package_version():
+    import tomllib
+    from importlib.metadata import version
+
+    from conftest import REPO
+    import sonarslam
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0
+    want = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["version"]
+    assert r.output.strip() == f"sonarslam {want}"
+    assert sonarslam.__version__ == version("sonarslam") == want
+
+
+def test_internal_error_is_reported_as_a_bug(small_run, tmp_path, monkeypatch):
+    """A KeyError inside a back-end is our bug, not the user's file: exit 1, the traceback, the bug line."""
+    from sonarslam.pipeline import backends
+
+    def broken(rec, config, progress=None):
+        raise KeyError("no_such_key")
+    monkeypatch.setitem(backends.BACKENDS, "odometry", broken)
+    r = runner.invoke(app, ["map", str(small_run / "run.mcap"), "--backend", "odometry", "-o", str(tmp_path / "o")])
+    assert r.exit_code == 1, r.output
+    assert "Traceback (most recent call last)" in r.output and "in broken" in r.output
+    assert "KeyError: 'no_such_key'" in r.output
+    assert "this is a bug in sonarslam, please report it" in r.output
+    assert not (tmp_path / "o").exists()
+    # with the same broken back-end, a bad file is still the user's: exit 2, one line, no traceback
+    (tmp_path / "garbage.mcap").write_bytes(b"\x00" * 100)
+    r = runner.invoke(app, ["map", str(tmp_path / "garbage.mcap"), "--backend", "odometry", "-o", str(tmp_path / "o")])
+    assert r.exit_code == 2, r.output
+    assert r.output.strip().count("\n") == 0 and r.output.startswith("error: ")
+    assert "bug" not in r.output and "Traceback" not in r.output
+
+
+def test_output_path_that_cannot_be_a_folder_is_bad_input(small_run, tmp_path):
+    """The OS error of creating an output folder under a file becomes one line naming the path."""
+    (tmp_path / "afile").write_text("x")
+    r = runner.invoke(app, ["map", str(small_run / "run.mcap"), "--backend", "odometry",
+                            "-o", str(tmp_path / "afile" / "out")])
+    assert r.exit_code == 2, r.output
+    assert r.output.strip().count("\n") == 0
+    assert "output folder" in r.output and str(tmp_path / "afile" / "out") in r.output
+    r = runner.invoke(app, ["simulate", "loop", "--duration-s", "2", "-o", str(tmp_path / "afile" / "x.mcap")])
+    assert r.exit_code == 2, r.output
+    assert r.output.strip().count("\n") == 0 and "afile" in r.output
 
 
 @pytest.mark.parametrize("backend", ["odometry", "thesis", "graph"])

@@ -295,7 +295,7 @@ def test_builtin_suites_load(tmp_path):
 def test_cli_command(tmp_path):
     import typer
     from typer.testing import CliRunner
-    from sonarslam.evaluation.compare_cli import compare_command
+    from sonarslam.cli.compare import compare_command
     app = typer.Typer()
     app.command("compare")(compare_command)
     app.command("noop")(lambda: None)       # two commands, so "compare" is a sub-command as in the real app

@@ -123,7 +123,7 @@ def _output_folder(tmp_path, t, poses, details=None):
 def test_cli_evaluate_relations_hand_computed(tmp_path):
     import json
     from typer.testing import CliRunner
-    from sonarslam.pipeline.cli import app
+    from sonarslam.cli import app
     # the estimate is the hand-made T_EST / P_EST; relation A as in test_relation_error_hand_computed
     # (0.1 m, 0.1 rad off), relation B exact: mean 0.05 m, 2.8648 deg
     out = _output_folder(tmp_path, T_EST, P_EST)
@@ -144,7 +144,7 @@ def test_cli_evaluate_relations_with_graph_extras(tmp_path):
     """A summary with anchors and loops gets the per-submap yaw error and loop precision / recall."""
     import json
     from typer.testing import CliRunner
-    from sonarslam.pipeline.cli import app
+    from sonarslam.cli import app
     from sonarslam.factors.se2 import between
     t = np.arange(0.0, 20.01, 0.5)
     poses = np.c_[0.2 * t, np.zeros_like(t), np.zeros_like(t)]       # straight line at 0.2 m/s
@@ -175,7 +175,7 @@ def test_cli_evaluate_relations_with_graph_extras(tmp_path):
 ])
 def test_cli_evaluate_bad_input_one_line_exit_2(tmp_path, args, needle):
     from typer.testing import CliRunner
-    from sonarslam.pipeline.cli import app
+    from sonarslam.cli import app
     out = _output_folder(tmp_path, T_EST, P_EST)
     bad, missing = tmp_path / "bad.relations", tmp_path / "nope.relations"
     bad.write_text("1 2 3\n")
@@ -190,7 +190,7 @@ def test_cli_evaluate_bad_input_one_line_exit_2(tmp_path, args, needle):
 def test_cli_evaluate_truth_and_relations_together(tmp_path, small_recording):
     import json
     from typer.testing import CliRunner
-    from sonarslam.pipeline.cli import app
+    from sonarslam.cli import app
     from sonarslam.pipeline.mcap_io import write_recording
     from sonarslam.factors.se2 import between
     rec = small_recording
@@ -218,7 +218,7 @@ def test_cli_evaluate_truth_and_relations_together(tmp_path, small_recording):
 
 def test_cli_evaluate_broken_summary_contract_exit_2(tmp_path):
     from typer.testing import CliRunner
-    from sonarslam.pipeline.cli import app
+    from sonarslam.cli import app
     t = np.arange(0.0, 10.01, 0.5)
     poses = np.c_[0.2 * t, np.zeros_like(t), np.zeros_like(t)]
     rel = tmp_path / "line.relations"

@@ -14,8 +14,9 @@ import pytest
 from typer.testing import CliRunner
 
 from sonarslam.pipeline.mcap_io import read_recording, write_recording
+from sonarslam.cli.robot import robot_app
 from sonarslam.pipeline.robot_client import (RobotClient, RobotProtocolError, encode_frame, load_trajectory,
-                                             parse_host, record_live, robot_app)
+                                             parse_host, record_live)
 from test_robot_e2e import MONITOR, WORLD, Server
 
 

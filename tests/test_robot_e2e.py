@@ -88,7 +88,7 @@ class Server:
 
 
 def _sonarslam(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "sonarslam.pipeline.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "sonarslam.cli", *args], capture_output=True, text=True,
                           cwd=ROOT)
 
 

@@ -32,9 +32,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from sonarslam.factors.se2 import wrap_angle
+from sonarslam.errors import SonarslamError
 
 
-class RobotError(ValueError):
+class RobotError(SonarslamError):
     """Bad waypoints or robot parameters; the message names the field and the rule."""
 
 

@@ -40,9 +40,10 @@ from sonarslam.pipeline.rings import ring_from_name
 from .robot import OdometryModel, plan_waypoints, simulate_odometry
 from .sonar import SonarModel, reading_schedule, simulate_ranges
 from .world import World
+from sonarslam.errors import SonarslamError
 
 
-class ScenarioError(ValueError):
+class ScenarioError(SonarslamError):
     """An unknown scenario or a bad simulation parameter; the message names it and the choices."""
 
 

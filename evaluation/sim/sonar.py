@@ -29,9 +29,10 @@ import numpy as np
 from sonarslam.pipeline.recording import Ring
 
 from .world import World
+from sonarslam.errors import SonarslamError
 
 
-class SonarError(ValueError):
+class SonarError(SonarslamError):
     """Bad sonar-model parameters; the message names the field and the rule."""
 
 

@@ -33,8 +33,10 @@ from typing import Any
 
 import numpy as np
 
+from sonarslam.errors import SonarslamError
 
-class WorldError(ValueError):
+
+class WorldError(SonarslamError):
     """A bad world file or world description; the message names the source, the entry and the rule."""
 
 

@@ -8,6 +8,7 @@ from typing import Callable
 
 from . import graph, odometry, thesis
 from .base import BackendResult, ProgressFn
+from sonarslam.errors import SonarslamError
 
 BACKENDS: dict[str, Callable[..., BackendResult]] = {
     "odometry": odometry.run,
@@ -16,7 +17,7 @@ BACKENDS: dict[str, Callable[..., BackendResult]] = {
 }
 
 
-class UnknownBackendError(ValueError):
+class UnknownBackendError(SonarslamError):
     """A back-end name that is not registered."""
 
 

@@ -1,22 +1,29 @@
-"""`sonarslam demo`: simulate a scenario, map it with every back-end, evaluate, tabulate."""
+"""`sonarslam demo`: simulate a scenario, map it with every back-end, evaluate, tabulate.
+
+It lives in the command-line layer because it is the one place that needs the simulator (evaluation)
+and the pipeline together."""
 from __future__ import annotations
 
 import time
 from pathlib import Path
 from typing import Any, Optional
 
-from .backends import BACKENDS
-from .backends.base import ProgressFn, progress_or_null
-from .config import Config, apply_overrides
-from .evaluate import evaluate_arrays
-from .mcap_io import read_recording, write_recording
-from .outputs import atomic_write_text, write_json
-from .run import map_recording, write_outputs
+from sonarslam.pipeline.backends import BACKENDS
+from sonarslam.pipeline.backends.base import ProgressFn, progress_or_null
+from sonarslam.pipeline.config import Config, apply_overrides
+from sonarslam.pipeline.evaluate import evaluate_arrays
+from sonarslam.pipeline.mcap_io import read_recording, write_recording
+from sonarslam.pipeline.outputs import atomic_write_text, write_json
+from sonarslam.pipeline.run import map_recording, write_outputs
 
 
 def run_demo(out_dir: str | Path, scenario: str = "thesis-hallway", seed: int = 0,
              backends: Optional[list[str]] = None, config: Optional[Config] = None,
              progress: Optional[ProgressFn] = None, **sim_overrides: Any) -> list[dict[str, Any]]:
+    """Simulate ``scenario``, map it with each back-end (default: all), score each against the truth.
+
+    Writes OUT_DIR/run.mcap, one output folder per back-end (with metrics.json), results.json and
+    results.md; returns one row per back-end (ATE, RPE 1 m, map F1, time)."""
     from sonarslam.evaluation.sim import simulate
     out = Path(out_dir)
     prog = progress_or_null(progress)

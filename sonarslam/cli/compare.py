@@ -1,13 +1,8 @@
 """``sonarslam compare SUITE -o REPORT/``: run a suite of logs through back-ends and write the report.
 
-``compare`` does the work (library call); ``compare_command`` is the typer command. The main app attaches
-it in ``pipeline/cli.py`` after the other commands::
-
-    from sonarslam.evaluation.compare_cli import compare_command  # noqa: E402
-    app.command("compare")(compare_command)
-
-This module imports only typer at import time, and the command imports the CLI's helpers when it runs,
-so there is no import cycle and no slow start.
+``compare`` does the work (load the suite, run it, write the report: the evaluation layer's parts put
+together); ``compare_command`` is the typer command. Only typer is imported at import time: the heavy
+imports wait until the command runs (keeps `sonarslam --help` fast).
 """
 from __future__ import annotations
 
@@ -16,10 +11,11 @@ from typing import TYPE_CHECKING, Callable, List, Optional
 
 import typer
 
-if TYPE_CHECKING:  # the heavy imports wait until the command runs (keeps `sonarslam --help` fast)
-    from sonarslam.pipeline.backends.base import ProgressFn
+from .common import console, errors, progress_bar
 
-    from .suite import SuiteResult
+if TYPE_CHECKING:
+    from sonarslam.evaluation.suite import SuiteResult
+    from sonarslam.pipeline.backends.base import ProgressFn
 
 
 def compare(suite: str, output: Path, backends: Optional[list[str]] = None, logs: Optional[list[str]] = None,
@@ -30,8 +26,8 @@ def compare(suite: str, output: Path, backends: Optional[list[str]] = None, logs
     ``backends`` / ``logs`` select subsets by name; ``datasets`` overrides the datasets root; ``log``
     receives skip / failure messages as they happen. Raises ``SuiteError`` on a bad suite before running.
     """
-    from .report import write_report
-    from .suite import load_suite, run_suite
+    from sonarslam.evaluation.report import write_report
+    from sonarslam.evaluation.suite import load_suite, run_suite
     s = load_suite(suite, datasets_root=datasets)
     result = run_suite(s, backends=backends or None, logs=logs or None, progress=progress, log=log,
                        isolate=isolate)
@@ -51,15 +47,13 @@ def compare_command(
     from rich.console import Console
     from rich.table import Table
 
-    from sonarslam.pipeline.cli import _errors, _progress, console
-
-    with _errors():
+    with errors():
         messages: list[str] = []
 
         def say(msg: str) -> None:
             messages.append(msg)
             console.print(msg, style="yellow", markup=False, highlight=False, soft_wrap=True)
-        with _progress("compare") as progress:
+        with progress_bar("compare") as progress:
             result = compare(suite, output, backend, log, datasets, progress, say)
     table = Table(title=f"sonarslam compare: {result.suite.name}")
     table.add_column("log")

@@ -1,56 +1,39 @@
-"""The ``sonarslam`` command line: parses arguments and calls the library, nothing else."""
+"""The ``sonarslam`` command line: parses arguments and calls the library, nothing else.
+
+The top layer: the only module that knows the pipeline (I/O, back-ends), the evaluation (simulator,
+metrics, suites) and the robot client together.
+"""
 from __future__ import annotations
 
-import contextlib
 import sys
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Optional
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+
+from .common import CliError, console, errors, fail, progress_bar
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Mapping for robots with a few sonars or ToF rangers and wheel odometry.")
 config_app = typer.Typer(no_args_is_help=True, help="Show or check configurations.")
 app.add_typer(config_app, name="config")
-console = Console(stderr=True)
 
 BACKEND_HELP = "Back-end: odometry, thesis or graph."
 
 
-class CliError(Exception):
-    pass
+def _version(value: bool) -> None:
+    if value:
+        from sonarslam import __version__
+        typer.echo(f"sonarslam {__version__}")
+        raise typer.Exit()
 
 
-def _fail(e: Exception) -> None:
-    console.print(f"error: {e}", style="bold red", markup=False, highlight=False, soft_wrap=True)
-    raise typer.Exit(code=2)
-
-
-@contextlib.contextmanager
-def _errors() -> Iterator[None]:
-    """Turn the library's input errors into one clear line and exit code 2."""
-    # Every library module raises its own ValueError subclass for bad input (RecordingError, ConfigError,
-    # RingError, WorldError, MapFormatError, ...): one clear line and exit code 2, never a traceback.
-    try:
-        yield
-    except (ValueError, CliError, FileNotFoundError, IsADirectoryError, PermissionError) as e:
-        _fail(e)
-
-
-@contextlib.contextmanager
-def _progress(description: str) -> Iterator:
-    """A rich progress bar; yields a ProgressFn(done, total, stage)."""
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console, transient=True,
-                  disable=not console.is_terminal) as bar:
-        task = bar.add_task(description, total=None)
-
-        def update(done: int, total: int, stage: str) -> None:
-            bar.update(task, completed=done, total=total, description=f"{description}: {stage}")
-        yield update
+@app.callback()
+def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")) -> None:
+    """Mapping for robots with a few sonars or ToF rangers and wheel odometry."""
 
 
 def _reader_options(items: Optional[list[str]]) -> dict:
@@ -90,7 +73,7 @@ def simulate(scenario: str = typer.Argument(..., help="Scenario: thesis-hallway,
              ring: Optional[str] = typer.Option(None, help="Ring preset or ring YAML (default: the scenario's)."),
              duration_s: Optional[float] = typer.Option(None, help="Stop after this many seconds of driving.")):
     """Simulate a built-in scenario with ground truth and write it as a Recording (MCAP)."""
-    with _errors():
+    with errors():
         from sonarslam.evaluation.sim import simulate as run_sim
         from sonarslam.pipeline.mcap_io import write_recording
         from sonarslam.pipeline.rings import load_ring
@@ -111,7 +94,7 @@ def map_cmd(log: Path = typer.Argument(..., help="Log to map (a Recording .mcap,
             reader_option: Optional[list[str]] = typer.Option(None, "--reader-option", help=READER_OPTION_HELP),
             online: bool = typer.Option(False, "--online", help="Graph back-end: incremental ISAM2 in time order.")):
     """Map a log: writes map.yaml/.pgm/.png, trajectory.tum, summary.json and config.yaml into OUTPUT."""
-    with _errors():
+    with errors():
         from sonarslam.pipeline.readers import load_recording
         from sonarslam.pipeline.rings import load_ring
         from sonarslam.pipeline.run import map_recording, write_outputs
@@ -121,7 +104,7 @@ def map_cmd(log: Path = typer.Argument(..., help="Log to map (a Recording .mcap,
         rec = load_recording(log, ring=load_ring(ring) if ring else None, fmt=fmt,
                              options=_reader_options(reader_option))
         load_s = time.perf_counter() - t0
-        with _progress(f"map ({cfg.backend})") as progress:
+        with progress_bar(f"map ({cfg.backend})") as progress:
             result = map_recording(rec, cfg, progress)
         summary = write_outputs(output, rec, result, cfg, load_time_s=load_s)
     rej = {k: v for k, v in summary["readings"].get("rejected", {}).items() if v}
@@ -139,7 +122,7 @@ def inspect(log: Path = typer.Argument(..., help="Any supported log."),
     """Show what a log holds (topics or records, counts, duration, rate, ring, units) and what `map` would use.
 
     Exits 2, after showing what it could read, when `map` would refuse the file."""
-    with _errors():
+    with errors():
         from sonarslam.pipeline.inspect_log import format_inspection, inspect_log
         from sonarslam.pipeline.outputs import json_text
         from sonarslam.pipeline.rings import load_ring
@@ -148,7 +131,7 @@ def inspect(log: Path = typer.Argument(..., help="Any supported log."),
                         options=_reader_options(reader_option), config=cfg)
     typer.echo(json_text(d) if as_json else format_inspection(d), nl=not as_json)
     if d.get("refused"):
-        _fail(CliError(d["refused"]))
+        fail(CliError(d["refused"]))
 
 
 @app.command()
@@ -166,7 +149,7 @@ def evaluate(output: Path = typer.Argument(..., help="A folder written by `sonar
                  "across two are unscored) and gives the raw odometry's per-submap yaw error."),
              as_json: bool = typer.Option(False, "--json", help="Print the metrics as JSON instead of a table.")):
     """Score a mapping output against ground truth and / or a relation file: writes OUTPUT/metrics.json."""
-    with _errors():
+    with errors():
         if truth is None and relations is None:
             raise CliError("evaluate needs --truth RECORDING or --relations FILE (or both)")
         if log is not None and relations is None:
@@ -227,10 +210,10 @@ def demo(output: Path = typer.Option(Path("demo-out"), "-o", "--output", help="F
          scenario: str = typer.Option("thesis-hallway", help="Scenario to simulate."),
          duration_s: Optional[float] = typer.Option(None, help="Simulate only this many seconds (quick look).")):
     """Simulate a scenario, map it with every back-end, evaluate, print a table."""
-    with _errors():
-        from sonarslam.pipeline.demo import run_demo
+    with errors():
+        from .demo import run_demo
         kwargs = {"duration_s": duration_s} if duration_s else {}
-        with _progress("demo") as progress:
+        with progress_bar("demo") as progress:
             rows = run_demo(output, scenario=scenario, seed=seed, progress=progress, **kwargs)
     table = Table(title=f"sonarslam demo: {scenario}, seed {seed}")
     from rich.markup import escape
@@ -246,16 +229,16 @@ def demo(output: Path = typer.Option(Path("demo-out"), "-o", "--output", help="F
 @config_app.command("dump")
 def config_dump(config: Optional[Path] = typer.Option(None, "--config", "-c", help="Config to check and print; default: the defaults.")):
     """Print a configuration as YAML (the defaults, or a file after validation)."""
-    with _errors():
+    with errors():
         from sonarslam.pipeline.config import dump_config
         typer.echo(dump_config(_load_config(config, None)), nl=False)
 
 
-from sonarslam.evaluation.compare_cli import compare_command  # noqa: E402  (defined with the suite runner)
+from .compare import compare_command  # noqa: E402  (the suite runner's command)
 
 app.command("compare")(compare_command)
 
-from sonarslam.pipeline.robot_client import robot_app  # noqa: E402  (the robot server's client)
+from .robot import robot_app  # noqa: E402  (the robot server's client)
 
 app.add_typer(robot_app, name="robot")
 
