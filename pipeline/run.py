@@ -118,6 +118,10 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
                   load_time_s: Optional[float] = None) -> dict[str, Any]:
     """Write OUT/map.yaml, map.pgm, map.png, trajectory.tum, result.mcap, [graph.g2o], summary.json, config.yaml."""
     out = Path(out_dir)
+    if result.grid.empty:       # the log's fault (every range rejected), not a bug: say why, write nothing
+        rej = {k: v for k, v in _reading_counts(result.counts)["rejected"].items() if v}
+        raise RecordingError(f"{rec.metadata.get('source', 'the recording')}: no reading was mapped "
+                             f"(of {rec.n_readings}; rejected {rej or 'none'}), so there is no map to write")
     t0 = time.perf_counter()
     pgm, yaml_text = export.to_map_server(result.grid, "map.pgm", config.grid.occupied_prob,
                                           config.grid.free_prob)
