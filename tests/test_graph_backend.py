@@ -52,16 +52,48 @@ def test_fixed_seed_gives_identical_trajectories(hallway):
     assert np.array_equal(a.grid.logodds, b.grid.logodds)
 
 
-def test_online_isam2_mode_runs(hallway):
-    res = graph.run(hallway, small_config(solver__online=True))
+@pytest.mark.slow
+def test_online_isam2_mode_runs():
+    """ISAM2 (one update per submap, in time order) ends at the batch optimum of the same graph: the thesis
+    room, 22 submaps with 4 loops; the batch LM is run on the factors the online run built, from the
+    ISAM2 estimate (same calibration variable, joint solver). Measured: 2.3 cm, 0.25 deg, error 0.7 %
+    above the batch minimum (ISAM2 relinearises only past its threshold, so it stops a little short)."""
+    rec = simulate("thesis-room", seed=0)
+    cfg = small_config(solver__online=True)
+    builder = graph.build_graph(graph.build_submaps(rec, cfg), cfg, recording=rec)
+    online = builder.solve()
+    assert builder.isam is not None and len(builder.submaps) == 22 and builder.loops_added >= 3
+    s = cfg.graph.solver
+    batch = builder.graph.optimize(s.max_iterations, s.relative_error_tol, initial=online.poses,
+                                   initial_calibration=online.calibration, calibration_solver="joint")
+    d = batch.poses - online.poses
+    assert np.max(np.hypot(d[:, 0], d[:, 1])) < 0.05
+    assert np.max(np.abs((d[:, 2] + np.pi) % (2 * np.pi) - np.pi)) < np.radians(0.5)
+    assert batch.final_error <= online.final_error * (1 + 1e-9)
+    assert online.final_error < 1.05 * batch.final_error
+    # and graph.run's online mode is that estimate (the anchors of its one pass)
+    res = graph.run(rec, cfg)
     assert res.extra["online"] is True
-    assert np.all(np.isfinite(res.poses))
+    np.testing.assert_allclose(res.extra["anchor_poses"], online.poses, atol=1e-9)
 
 
-@pytest.mark.parametrize("front_end", ["icp", "kiss"])
-def test_other_front_ends_run(hallway, front_end):
-    res = graph.run(hallway, small_config(matching__front_end=front_end))
-    assert res.extra["registration"] == front_end and np.all(np.isfinite(res.poses))
+@pytest.mark.slow
+@pytest.mark.parametrize("front_end, ate_bound_m, min_loops", [
+    ("icp", 0.06, 5),     # measured: ATE 0.032 m, 16 loops (correlative: 0.026 m, 10 loops)
+    # KISS-ICP's voxel map suits dense scans: on sparse sonar points it closes few loops here (measured
+    # 1, ATE 0.60 m), so its bound is "better than the odometry" (ATE 0.87 m) through a loop it closed.
+    ("kiss", 0.75, 1),
+])
+def test_other_front_ends_run(front_end, ate_bound_m, min_loops):
+    """The ICP front-ends close loops on the simulated loop (548 s, odometry ATE 0.87 m) and bring the
+    trajectory within a stated bound of the truth."""
+    from sonarslam.evaluation.metrics import ate_rmse
+    rec = simulate("loop", seed=0)
+    assert ate_rmse(rec.odom_t, rec.odom_pose, rec.truth_t, rec.truth_pose) > 0.8
+    res = graph.run(rec, small_config(matching__front_end=front_end))
+    assert res.extra["registration"] == front_end
+    assert res.extra["loop_closures_accepted"] >= min_loops
+    assert ate_rmse(res.t, res.poses, rec.truth_t, rec.truth_pose) < ate_bound_m
 
 
 def test_submaps_respect_the_limits(hallway):
