@@ -5,6 +5,9 @@ Both take the same inputs and return the same ``RegistrationResult`` as the corr
 first column). ICP gives a pose but not a usable covariance for sparse sonar points (its Hessian is
 isotropic for point-to-point), so the covariance is taken from the same likelihood-field score surface
 as the correlative matcher, sampled about the ICP pose: every front-end's factor means the same thing.
+
+Open3D and KISS-ICP are the optional extra ``sonarslam[icp]`` (Open3D alone is about 1 GB with what it
+pulls in); both are imported when a match runs, and :func:`require_front_end` says which to install.
 """
 from __future__ import annotations
 
@@ -12,10 +15,34 @@ from typing import Literal
 
 import numpy as np
 
+from sonarslam.errors import MissingExtraError, require_extra
+
 from .covariance import build_likelihood_field, inlier_fraction, mean_score, surface_covariance
 from .registration import (REASON_FAILED, REASON_LOW_INLIER_FRACTION, REASON_TOO_FEW_SOURCE_POINTS,
                            REASON_TOO_FEW_TARGET_POINTS, REASON_UNCONSTRAINED, MatchParams,
                            RegistrationResult, check_points, check_pose, transform_points)
+
+
+# front-end -> the module it needs (both in the ``icp`` extra)
+FRONT_END_MODULES = {"icp": "open3d", "kiss": "kiss_icp"}
+
+
+def require_front_end(front_end: str) -> None:
+    """Raise ``MissingExtraError`` (naming ``pip install 'sonarslam[icp]'``) if ``front_end`` (icp, kiss)
+    cannot run here; a no-op for other front-ends."""
+    if front_end in FRONT_END_MODULES:
+        require_extra(FRONT_END_MODULES[front_end], "icp", f"the {front_end!r} registration front-end "
+                      f"(graph.matching.front_end: {front_end})")
+
+
+def _import_open3d():
+    require_front_end("icp")
+    try:
+        import open3d
+    except ImportError as e:     # installed, but a shared library it loads is missing
+        hint = " (on Debian: apt-get install libusb-1.0-0)" if "libusb" in str(e) else ""
+        raise MissingExtraError(f"open3d is installed but cannot be imported: {e}{hint}") from None
+    return open3d
 
 
 def pose_to_matrix(pose: np.ndarray) -> np.ndarray:
@@ -81,7 +108,7 @@ def match_icp(source: np.ndarray, target: np.ndarray, guess: np.ndarray, params:
               source_weights: np.ndarray | None = None,
               method: Literal["point_to_point", "gicp"] = "point_to_point") -> RegistrationResult:
     """Open3D ICP of ``source`` onto ``target`` from ``guess`` (target_T_source)."""
-    import open3d as o3d  # imported here: open3d is heavy and only this front-end needs it
+    o3d = _import_open3d()  # imported here: open3d is heavy and only this front-end needs it
 
     src, tgt, guess, w, reason = _precheck(source, target, guess, params, source_weights)
     if reason is not None:
@@ -114,6 +141,7 @@ def match_kiss(source: np.ndarray, target: np.ndarray, guess: np.ndarray, params
     Voxel size = one grid cell and max range set explicitly (REFERENCE.md: KISS-ICP's defaults are for
     100 m lidar); one thread, so results do not depend on scheduling.
     """
+    require_front_end("kiss")
     from kiss_icp.mapping import VoxelHashMap
     from kiss_icp.registration import Registration
 

@@ -76,6 +76,9 @@ def map_recording(rec: Recording, config: Config, progress: Optional[ProgressFn]
     refused first (``check_map_extent``)."""
     check_map_extent(rec, config)
     backend = get_backend(config.backend)
+    if config.backend == "graph":      # an optional front-end that is not installed: say so before the run
+        from sonarslam.factors.registration_icp import require_front_end
+        require_front_end(config.graph.matching.front_end)
     t0 = time.perf_counter()
     result = backend(rec, config, progress)
     result.timings_s.setdefault("total", time.perf_counter() - t0)

@@ -1,15 +1,17 @@
 #!/usr/bin/env bash
 # Install what sonarslam needs on a Debian machine: Debian packages, a venv in .venv, the package.
-#   bash scripts/install.sh          Python side only (what `sonarslam demo` needs)
-#   bash scripts/install.sh --all    also the C/C++ toolchains for firmware/ and robot-server/ tests
+#   bash scripts/install.sh          the package alone (what `sonarslam demo` and `sonarslam map` need)
+#   bash scripts/install.sh --all    also the test and ICP extras ([test,icp]: pytest, evo, open3d,
+#                                    kiss-icp) and the C/C++ toolchains for firmware/ and robot-server/ tests
 set -euo pipefail
 cd "$(dirname "$0")/.."
 all=0; [ "${1:-}" = "--all" ] && all=1
 
 SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-pkgs=(python3 python3-venv python3-pip libusb-1.0-0 libgomp1)   # open3d needs libusb-1.0-0 at import
+pkgs=(python3 python3-venv python3-pip libgomp1)
 if [ $all -eq 1 ]; then
-  pkgs+=(build-essential cmake ninja-build
+  pkgs+=(libusb-1.0-0                                                       # open3d (the icp extra) loads it at import
+         build-essential cmake ninja-build
          gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi   # firmware target build
          libcmocka-dev clang libclang-rt-14-dev                             # firmware host tests, libFuzzer
          libgtest-dev libcomedi-dev nlohmann-json3-dev)                     # robot-server tests, ComediHal, protocol JSON
@@ -28,5 +30,6 @@ if [ ! -x .venv/bin/python ]; then
   $PY -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
-echo "== pip install -e .[test]"
-.venv/bin/python -m pip install -q -e ".[test]"
+extras=""; [ $all -eq 1 ] && extras="[test,icp]"
+echo "== pip install -e .$extras"
+.venv/bin/python -m pip install -q -e ".$extras"

@@ -25,6 +25,22 @@ class UserPathError(SonarslamError):
         self.path = None if path is None else Path(path)
 
 
+class MissingExtraError(SonarslamError):
+    """A feature was chosen whose optional dependencies are not installed; the message names the extra."""
+
+
+def require_extra(module: str, extra: str, feature: str) -> None:
+    """Raise :class:`MissingExtraError` unless ``module`` can be imported (checked without importing it)."""
+    import importlib.util
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        raise MissingExtraError(f"{feature} needs the optional package {module!r}, which is not installed: "
+                                f"pip install 'sonarslam[{extra}]'")
+
+
 # The OS errors that mean "this path of yours cannot be used", not "the machine is broken".
 PATH_ERRORS = (FileNotFoundError, PermissionError, NotADirectoryError, IsADirectoryError, FileExistsError)
 
@@ -59,4 +75,5 @@ def user_path(path: str | os.PathLike[str], what: str) -> Iterator[None]:
         raise UserPathError(f"{what} {path}{where}: {path_error_text(e)}", path) from e
 
 
-__all__ = ["PATH_ERRORS", "SonarslamError", "UserPathError", "path_error_text", "user_path"]
+__all__ = ["PATH_ERRORS", "MissingExtraError", "SonarslamError", "UserPathError", "path_error_text",
+           "require_extra", "user_path"]
