@@ -29,7 +29,7 @@ import numpy as np
 from sonarslam.pipeline.formats import is_number
 
 from sonarslam.factors.se2 import between, interpolate_poses, wrap_angle
-from sonarslam.errors import SonarslamError
+from sonarslam.errors import PATH_ERRORS, SonarslamError, path_error_text
 
 
 class RelationsError(SonarslamError):

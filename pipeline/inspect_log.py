@@ -19,6 +19,8 @@ from typing import Any, Optional
 
 import numpy as np
 
+from sonarslam.errors import user_path
+
 from .readers import detect_format, load_recording
 from .recording import RecordingError, Ring
 
@@ -85,9 +87,10 @@ def inspect_log(path: str | Path, fmt: Optional[str] = None, ring: Optional[Ring
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: file does not exist")
-    fmt = fmt or detect_format(path)
+    with user_path(path, "log"):
+        fmt = fmt or detect_format(path)
     try:
-        with decoding(path):
+        with user_path(path, "log"), decoding(path):
             contents = _contents(path, fmt)
     except RecordingError as e:
         contents = {"kind": "unknown", "error": str(e)}

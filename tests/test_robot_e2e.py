@@ -92,6 +92,7 @@ def _sonarslam(*args: str) -> subprocess.CompletedProcess:
                           cwd=ROOT)
 
 
+@pytest.mark.slow
 def test_hallway_fault_map_end_to_end(tmp_path):
     # Board in the loop: each control cycle the server writes the five true ranges of its beam-cone
     # world model to a FIFO; board_sim --feed runs the firmware's conductor (EZ0 sequencing, 1-inch
@@ -259,6 +260,7 @@ def test_kill_9_mid_run_leaves_a_readable_recording(tmp_path):
 RECORDER_KILL = ROOT / "robot-server" / "build" / "test_recorder_kill"
 
 
+@pytest.mark.slow
 def test_recorder_killed_at_20_moments_reads_back_every_flushed_sample(tmp_path):
     """robot-server/tests/test_recorder_kill.cpp records known samples through the real Recorder in a child
     process and kills it with -9 at 20 seeded random moments (its own record-by-record check runs too); here
