@@ -137,6 +137,7 @@ def test_relation_samples_from_odometry_and_path_limit():
     assert s.path_m[0] == pytest.approx(2.0) and s.rot_rad[0] == pytest.approx(0.0)
 
 
+@pytest.mark.slow
 def test_freiburg_leave_one_out_runs(capsys):
     import json
     root = dataset_path("freiburg").parent
