@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 
 from sonarslam.gridmap.config import GridConfig, SonarModelConfig, StrictModel
 
@@ -28,6 +28,13 @@ class Config(StrictModel):
     sonar_model: SonarModelConfig = Field(default_factory=SonarModelConfig)
     thesis: ThesisConfig = Field(default_factory=ThesisConfig)
     graph: GraphConfig = Field(default_factory=GraphConfig)
+
+    @model_validator(mode="after")
+    def _online_solver_and_kernel(self) -> "Config":
+        # refused here, with the keys named, rather than by the ISAM2 session once the run has started
+        if self.graph.solver.online and self.graph.loops.kernel == "gnc":
+            raise ValueError("graph.loops.kernel gnc is a batch method: with graph.solver.online use cauchy")
+        return self
 
 
 def validation_message(e: ValidationError, source: str, key_word: str = "key ", limit: int = 3) -> str:

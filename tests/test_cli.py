@@ -116,6 +116,21 @@ def test_map_and_evaluate(small_run, backend):
         assert not (out / "graph.g2o").exists()
 
 
+def test_online_flag_runs_the_isam2_mode(small_run, tmp_path):
+    out = tmp_path / "online"
+    r = runner.invoke(app, ["map", str(small_run / "run.mcap"), "--online", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["backend"] == "graph" and s["config"]["graph"]["solver"]["online"] is True
+    assert s["backend_details"]["online"] is True
+    # ISAM2 cannot run GNC: refused as a config error naming both keys, before the run
+    (tmp_path / "gnc.yaml").write_text("graph: {loops: {kernel: gnc}}\n")
+    r = runner.invoke(app, ["map", str(small_run / "run.mcap"), "--online", "-c", str(tmp_path / "gnc.yaml"),
+                            "-o", str(tmp_path / "gnc")])
+    assert r.exit_code == 2 and r.output.strip().count("\n") == 0, r.output
+    assert "graph.loops.kernel gnc" in r.output and "graph.solver.online" in r.output
+
+
 def test_config_dump_round_trip(tmp_path):
     r = runner.invoke(app, ["config", "dump"])
     assert r.exit_code == 0 and "cell_size_m" in r.output

@@ -62,7 +62,7 @@ def _load_config(config_path: Optional[Path], backend: Optional[str], online: bo
     if backend:
         over["backend"] = backend
     if online:
-        over["graph"] = {"online": True}
+        over["graph"] = {"solver": {"online": True}}
     return apply_overrides(cfg, over, "command line") if over else cfg
 
 
