@@ -177,3 +177,17 @@ def test_inspect(small_run):
     assert "/sonar/0" in r.output and "thesis-ez0-5" in r.output
     r = runner.invoke(app, ["inspect", str(small_run / "run.mcap"), "--json"])
     assert json.loads(r.output)["format"] == "mcap"
+
+
+@pytest.mark.parametrize("args, words", [
+    (["robot", "run", "{d}/traj.yaml", "--token", "t", "--fault", "radius_loss:left"], "KIND:WHEEL:AT_FRACTION"),
+    (["robot", "run", "{d}/missing.yaml", "--token", "t"], "trajectory file"),
+    (["robot", "status", "127.0.0.1:1", "--token", "t"], "robot server 127.0.0.1:1"),
+    (["robot", "status", "127.0.0.1:99999", "--token", "t"], "port"),
+    (["robot", "status", "127.0.0.1:1", "--access", "{d}/no-access"], "access file"),
+])
+def test_robot_bad_input_is_one_line(tmp_path, args, words):
+    (tmp_path / "traj.yaml").write_text("waypoints: [[0, 0], [1, 0]]\n")
+    r = runner.invoke(app, [a.format(d=tmp_path) for a in args])
+    assert r.exit_code == 2, r.output
+    assert r.output.strip().count("\n") == 0 and r.output.startswith("error: ") and words in r.output

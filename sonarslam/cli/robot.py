@@ -37,6 +37,19 @@ def _echo_json(d: Any) -> None:
     typer.echo(json.dumps(d, indent=2, sort_keys=True))
 
 
+def _parse_fault(text: str) -> tuple[str, str, float]:
+    """``--fault KIND:WHEEL:AT_FRACTION`` -> (kind, wheel, fraction of the run in [0, 1])."""
+    parts = text.split(":")
+    try:
+        frac = float(parts[2]) if len(parts) == 3 else None
+    except ValueError:
+        frac = None
+    if frac is None or not 0.0 <= frac <= 1.0:
+        raise CliError(f"--fault {text!r}: expected KIND:WHEEL:AT_FRACTION with a fraction in [0, 1], "
+                       f"e.g. radius_loss:left:0.5")
+    return parts[0], parts[1], frac
+
+
 def _guard(fn: Callable[[], None]) -> None:
     """The CLI's error rule, plus: a server that stops answering or drops the connection is not a bug."""
     with errors():
@@ -65,13 +78,14 @@ def run_cmd(trajectory: Path = typer.Argument(..., help="Trajectory YAML (waypoi
     """Drive a trajectory to its end (control role), optionally injecting a fault part way."""
     def go():
         traj = load_trajectory(trajectory)
+        injected = _parse_fault(fault) if fault else None
         with _connect(host, "control", token, access) as c:
             rep = c.run(traj["waypoints"], traj.get("speed_mps", 0.08), traj.get("corner_radius_m", 0.5),
                         traj.get("accel_mps2", 0.05))
             typer.echo(f"run {rep['run_id']}: {rep['length_m']:.2f} m, {rep['duration_s']:.1f} s planned")
             t_end = c.wait_run(rep["run_id"], False, 10.0)["run"]["start_s"] + rep["duration_s"]
-            if fault:
-                kind, wheel, frac = fault.split(":")
+            if injected:
+                kind, wheel, frac = injected
                 st = c.wait_until(lambda s: s["t_s"] >= s["run"]["start_s"] + float(frac) * rep["duration_s"],
                                   timeout_s=1e6)
                 c.inject_fault(kind, wheel)
