@@ -134,3 +134,11 @@ def test_a_recording_with_nothing_to_map_is_bad_input(tmp_path):
     with pytest.raises(sonarslam.SonarslamError, match=r"no reading was mapped \(of 250; rejected \{'no_echo': 250\}\)"):
         sonarslam.write_outputs(tmp_path / "out", rec, sonarslam.map_recording(rec, cfg), cfg)
     assert not (tmp_path / "out").exists()
+
+
+def test_se2_maths_live_in_core_only():
+    """compose / between / ... are defined once, in factors.se2; recording.py does not hand them on."""
+    from sonarslam.factors import se2
+    from sonarslam.pipeline import recording
+    for name in se2.__all__:
+        assert not hasattr(recording, name), name
