@@ -191,3 +191,23 @@ def test_robot_bad_input_is_one_line(tmp_path, args, words):
     r = runner.invoke(app, [a.format(d=tmp_path) for a in args])
     assert r.exit_code == 2, r.output
     assert r.output.strip().count("\n") == 0 and r.output.startswith("error: ") and words in r.output
+
+
+def test_console_script_reports_a_bug_after_the_library_call(small_run, tmp_path, monkeypatch, capsys):
+    """The console entry (sonarslam.cli:main) applies the rule to a command's own printing too."""
+    import sys
+
+    from sonarslam.cli import commands as cli_main
+    out = tmp_path / "o"
+    assert runner.invoke(app, ["map", str(small_run / "run.mcap"), "-b", "odometry", "-o", str(out)]).exit_code == 0
+
+    def broken_table(m, output):
+        raise IndexError("table row")
+    monkeypatch.setattr(cli_main, "_metrics_table", broken_table)
+    monkeypatch.setattr(sys, "argv", ["sonarslam", "evaluate", str(out), "--truth", str(small_run / "run.mcap")])
+    with pytest.raises(SystemExit) as e:
+        cli_main.main()
+    assert e.value.code == 1
+    err = capsys.readouterr().err
+    assert "IndexError: table row" in err and "this is a bug in sonarslam, please report it" in err
+    assert (out / "metrics.json").exists()       # the library call itself had finished

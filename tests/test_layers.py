@@ -75,7 +75,7 @@ def violations(module: str, source: str, is_package: bool = False) -> list[str]:
 
 def test_no_lower_layer_imports_a_higher_one():
     mods = package_modules()
-    assert {"sonarslam", "sonarslam.cli.main", "sonarslam.pipeline.run", "sonarslam.factors.se2",
+    assert {"sonarslam", "sonarslam.cli.commands", "sonarslam.pipeline.run", "sonarslam.factors.se2",
             "sonarslam.evaluation.sim.world", "sonarslam.gridmap.fusion"} <= set(mods)
     bad, n_imports, pending_seen = [], 0, set()
     for name, f in sorted(mods.items()):
@@ -95,10 +95,10 @@ def test_no_lower_layer_imports_a_higher_one():
 def test_the_checker_finds_upward_imports():
     assert violations("sonarslam.pipeline.demo", "from sonarslam.evaluation.sim import simulate\n")
     assert violations("sonarslam.pipeline.backends.graph.x", "def f():\n    from ....evaluation import metrics\n")
-    assert violations("sonarslam.evaluation.compare_cli", "from sonarslam.cli.main import errors\n")
+    assert violations("sonarslam.evaluation.compare_cli", "from sonarslam.cli.commands import errors\n")
     assert violations("sonarslam.factors.se2", "from sonarslam import Recording\n")
     assert violations("sonarslam.gridmap", "from ..pipeline import recording\n", is_package=True)
     assert violations("sonarslam.errors", "import sonarslam.factors.se2\n")
     assert not violations("sonarslam.evaluation.metrics", "from sonarslam.factors.se2 import compose\n"
                                                            "from ..pipeline.recording import Recording\n")
-    assert not violations("sonarslam.cli.main", "from sonarslam.evaluation import sim\nfrom . import common\n")
+    assert not violations("sonarslam.cli.commands", "from sonarslam.evaluation import sim\nfrom . import common\n")

@@ -1,5 +1,5 @@
-"""The ``sonarslam`` command line (``sonarslam.cli.main``): the top layer, the only one that imports the
+"""The ``sonarslam`` command line (``sonarslam.cli.commands``): the top layer, the only one that imports the
 pipeline, the evaluation and the robot client together."""
-from .main import app, main
+from .commands import app, main
 
 __all__ = ["app", "main"]

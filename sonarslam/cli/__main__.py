@@ -1,4 +1,4 @@
 """``python -m sonarslam.cli``: the same as the ``sonarslam`` console script."""
-from .main import app
+from .commands import main
 
-app(prog_name="sonarslam")
+main()

@@ -13,7 +13,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from .common import CliError, console, errors, fail, progress_bar
+from sonarslam.errors import SonarslamError
+
+from .common import CliError, bug, console, errors, fail, progress_bar
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Mapping for robots with a few sonars or ToF rangers and wheel odometry.")
@@ -243,9 +245,25 @@ from .robot import robot_app  # noqa: E402  (the robot server's client)
 app.add_typer(robot_app, name="robot")
 
 
-def main() -> None:  # pragma: no cover - console entry
-    app()
+def main() -> None:
+    """The ``sonarslam`` console script: ``app`` with the error rule also around what a command does
+    after its library calls (printing its table, say), so that every bug ends with the same line."""
+    try:
+        app(prog_name="sonarslam")
+    except SystemExit:
+        raise
+    except SonarslamError as e:      # pragma: no cover - the commands turn these into exit 2 themselves
+        _exit(fail, e)
+    except Exception as e:  # noqa: BLE001 - the rule: anything else is a bug
+        _exit(bug, e)
+
+
+def _exit(report, e: BaseException) -> None:
+    try:
+        report(e)
+    except typer.Exit as x:
+        sys.exit(x.exit_code)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    main()
