@@ -9,6 +9,7 @@ from typing import Any, Callable, Optional
 
 import typer
 
+from sonarslam.errors import user_path
 from sonarslam.pipeline.robot_client import (RobotClient, load_trajectory, parse_host, read_access_file,
                                              record_live)
 
@@ -95,7 +96,8 @@ def run_cmd(trajectory: Path = typer.Argument(..., help="Trajectory YAML (waypoi
                        f"faults {st['faults']}")
             if fetch and rep.get("recording"):
                 c.wait_until(lambda s: True, timeout_s=1)
-                c.fetch(rep["recording"], fetch)
+                with user_path(fetch, "--fetch file"):
+                    c.fetch(rep["recording"], fetch)
                 typer.echo(f"wrote {fetch}")
     _guard(go)
 
