@@ -18,3 +18,27 @@ def test_every_subpackage_is_listed():
             rel = init.parent.relative_to(REPO / folder)
             found.add(".".join([pkg, *rel.parts]))
     assert found == listed, f"not listed: {sorted(found - listed)}; listed but absent: {sorted(listed - found)}"
+
+
+def test_open3d_and_kiss_icp_are_the_icp_extra_only():
+    """The ~1 GB of Open3D (and KISS-ICP) come only with ``sonarslam[icp]``, and only the ICP front-end
+    module imports them (inside its functions, so that importing it costs nothing)."""
+    import ast
+
+    from test_layers import package_modules
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    core = " ".join(project["dependencies"]).lower()
+    assert "open3d" not in core and "kiss-icp" not in core
+    assert {d.split(">")[0] for d in project["optional-dependencies"]["icp"]} == {"open3d", "kiss-icp"}
+    users = {}
+    for name, f in package_modules().items():
+        tree = ast.parse(f.read_text())
+        for node in ast.walk(tree):
+            mods = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                    else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if any(m.split(".")[0] in ("open3d", "kiss_icp") for m in mods):
+                users.setdefault(name, []).append(node)
+    assert set(users) == {"sonarslam.factors.registration_icp"}
+    top_level = {n.lineno for n in ast.parse((REPO / "factors" / "registration_icp.py").read_text()).body
+                 if isinstance(n, (ast.Import, ast.ImportFrom))}
+    assert top_level and not top_level & {n.lineno for n in users["sonarslam.factors.registration_icp"]}
