@@ -38,12 +38,13 @@ from typing import Any, Optional
 
 import numpy as np
 
-from sonarslam.pipeline.recording import between, interpolate_poses, wrap_angle
+from sonarslam.factors.se2 import between, interpolate_poses, wrap_angle
 
 from .reference import Reference
+from sonarslam.errors import SonarslamError
 
 
-class LoopsError(ValueError):
+class LoopsError(SonarslamError):
     """A summary whose back-end extras break the contract in the module docstring."""
 
 

@@ -23,10 +23,11 @@ import numpy as np
 from scipy import ndimage
 
 from sonarslam.factors.odometry import path_length
-from sonarslam.pipeline.recording import between, compose, interpolate_poses, wrap_angle
+from sonarslam.errors import SonarslamError
+from sonarslam.factors.se2 import between, compose, interpolate_poses, wrap_angle
 
 
-class MetricsError(ValueError):
+class MetricsError(SonarslamError):
     """Inputs a metric cannot be computed on; the message names the argument and the rule."""
 
 

@@ -28,10 +28,11 @@ import numpy as np
 
 from sonarslam.pipeline.formats import is_number
 
-from sonarslam.pipeline.recording import between, interpolate_poses, wrap_angle
+from sonarslam.factors.se2 import between, interpolate_poses, wrap_angle
+from sonarslam.errors import PATH_ERRORS, SonarslamError, path_error_text
 
 
-class RelationsError(ValueError):
+class RelationsError(SonarslamError):
     """A malformed relation file or an estimate the relations cannot be looked up in."""
 
 
@@ -87,6 +88,8 @@ def load_relations(path: str | Path) -> Relations:
         raise RelationsError(f"relation file {p} does not exist")
     try:
         text = p.read_text(encoding="utf-8")
+    except PATH_ERRORS as e:
+        raise RelationsError(f"relation file {p}: {path_error_text(e)}") from None
     except UnicodeDecodeError as e:
         raise RelationsError(f"relation file {p} is not text: {e}") from None
     return parse_relations(text, str(p))
@@ -112,7 +115,7 @@ def _check_estimate(t_est: np.ndarray, poses_est: np.ndarray) -> tuple[np.ndarra
 
 def poses_at(t_query: np.ndarray, t_est: np.ndarray, poses_est: np.ndarray) -> np.ndarray:
     """The estimate's poses at ``t_query`` (K,) by linear interpolation (x, y, and the yaw unwrapped along
-    the estimate, ``pipeline.recording.interpolate_poses``).
+    the estimate, ``factors.se2.interpolate_poses``).
 
     The estimate's stamps must strictly increase; a query outside [t_est[0], t_est[-1]] is an error
     (callers mask those first, see ``inside``): extrapolating a trajectory would invent poses.

@@ -17,7 +17,8 @@ from typing import Any, Optional
 import numpy as np
 
 from sonarslam.factors.odometry import path_length
-from sonarslam.pipeline.recording import Recording, compose
+from sonarslam.pipeline.recording import Recording
+from sonarslam.factors.se2 import compose
 
 from . import metrics
 from .relations import RelationErrors, Relations, RelationsError, relation_errors

@@ -49,6 +49,7 @@ from typing import Any, Optional
 
 from pydantic import Field, ValidationError, model_validator
 
+from sonarslam.errors import SonarslamError
 from sonarslam.gridmap.config import StrictModel
 from sonarslam.pipeline.backends import BACKENDS
 from sonarslam.pipeline.config import Config, ConfigError, apply_overrides, deep_merge
@@ -59,7 +60,7 @@ SUITES_DIR = Path(__file__).resolve().parent / "suites"
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
-class SuiteError(ValueError):
+class SuiteError(SonarslamError):
     """A suite file that cannot be used; the message names the file and the key."""
 
 

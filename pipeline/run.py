@@ -17,6 +17,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from sonarslam.errors import user_path
 from sonarslam.gridmap import export
 
 from .backends import get_backend
@@ -76,6 +77,9 @@ def map_recording(rec: Recording, config: Config, progress: Optional[ProgressFn]
     refused first (``check_map_extent``)."""
     check_map_extent(rec, config)
     backend = get_backend(config.backend)
+    if config.backend == "graph":      # an optional front-end that is not installed: say so before the run
+        from sonarslam.factors.registration_icp import require_front_end
+        require_front_end(config.graph.matching.front_end)
     t0 = time.perf_counter()
     result = backend(rec, config, progress)
     result.timings_s.setdefault("total", time.perf_counter() - t0)
@@ -118,6 +122,10 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
                   load_time_s: Optional[float] = None) -> dict[str, Any]:
     """Write OUT/map.yaml, map.pgm, map.png, trajectory.tum, result.mcap, [graph.g2o], summary.json, config.yaml."""
     out = Path(out_dir)
+    if result.grid.empty:       # the log's fault (every range rejected), not a bug: say why, write nothing
+        rej = {k: v for k, v in _reading_counts(result.counts)["rejected"].items() if v}
+        raise RecordingError(f"{rec.metadata.get('source', 'the recording')}: no reading was mapped "
+                             f"(of {rec.n_readings}; rejected {rej or 'none'}), so there is no map to write")
     t0 = time.perf_counter()
     pgm, yaml_text = export.to_map_server(result.grid, "map.pgm", config.grid.occupied_prob,
                                           config.grid.free_prob)
@@ -126,7 +134,8 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
     result.timings_s["export"] = time.perf_counter() - t0
     if load_time_s is not None:
         result.timings_s["load"] = load_time_s
-    out.mkdir(parents=True, exist_ok=True)
+    with user_path(out, "output folder"):
+        out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     write_results_mcap(out / "result.mcap", rec, result.t, result.poses, result.grid,
                        config.grid.occupied_prob, config.grid.free_prob)

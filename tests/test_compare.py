@@ -24,7 +24,7 @@ from sonarslam.evaluation.suite_metrics import NONDETERMINISTIC_PREFIXES
 from sonarslam.evaluation.suite_schema import SuiteError, builtin_suites, load_suite
 from sonarslam.evaluation.report import write_report
 from sonarslam.pipeline.backends import BACKENDS
-from sonarslam.pipeline.recording import between, interpolate_poses
+from sonarslam.factors.se2 import between, interpolate_poses
 
 TINY = {
     "name": "tiny",
@@ -296,7 +296,7 @@ def test_builtin_suites_load(tmp_path):
 def test_cli_command(tmp_path):
     import typer
     from typer.testing import CliRunner
-    from sonarslam.evaluation.compare_cli import compare_command
+    from sonarslam.cli.compare import compare_command
     app = typer.Typer()
     app.command("compare")(compare_command)
     app.command("noop")(lambda: None)       # two commands, so "compare" is a sub-command as in the real app

@@ -10,7 +10,7 @@ from sonarslam.pipeline.backends.graph.builder import GraphBuilder
 from sonarslam.pipeline.backends.graph.config import HeadingConfig
 from sonarslam.pipeline.backends.graph.heading import wall_frame, wall_runs, wrap_quarter
 from sonarslam.pipeline.config import Config, apply_overrides
-from sonarslam.pipeline.recording import interpolate_poses
+from sonarslam.factors.se2 import interpolate_poses
 
 
 def _trail(angle: float, length: float, offset: np.ndarray, n: int, rng, noise: float = 0.005) -> np.ndarray:

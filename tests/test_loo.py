@@ -12,7 +12,7 @@ from sonarslam.evaluation.loo import (CHI2_95_3DOF, LooError, OdometrySamples, f
                                       leave_one_out, main, nees_stats, relation_samples, yaw_drift)
 from sonarslam.evaluation.relations import Relations
 from sonarslam.factors.odometry import OdometryNoise
-from sonarslam.pipeline.recording import between, compose
+from sonarslam.factors.se2 import between, compose
 
 from conftest import dataset_path
 
@@ -137,6 +137,7 @@ def test_relation_samples_from_odometry_and_path_limit():
     assert s.path_m[0] == pytest.approx(2.0) and s.rot_rad[0] == pytest.approx(0.0)
 
 
+@pytest.mark.slow
 def test_freiburg_leave_one_out_runs(capsys):
     import json
     root = dataset_path("freiburg").parent

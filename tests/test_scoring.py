@@ -10,7 +10,7 @@ from sonarslam.evaluation.metrics import MetricsError
 from sonarslam.evaluation.scoring import POSITION_ERROR_KIND, MapEstimate, score_result
 from sonarslam.evaluation.suite_schema import suite_from_dict
 from sonarslam.pipeline.config import Config
-from sonarslam.pipeline.recording import compose
+from sonarslam.factors.se2 import compose
 from sonarslam.pipeline.run import map_recording
 
 

@@ -9,7 +9,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from sonarslam.gridmap import OccupancyGrid
 from sonarslam.pipeline.g2o import g2o_text, parse_g2o
-from sonarslam.pipeline.recording import compose
+from sonarslam.factors.se2 import compose
 from sonarslam.pipeline.result_mcap import write_results_mcap
 
 

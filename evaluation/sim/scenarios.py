@@ -33,15 +33,17 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sonarslam.pipeline.recording import Recording, Ring, compose
+from sonarslam.pipeline.recording import Recording, Ring
+from sonarslam.factors.se2 import compose
 from sonarslam.pipeline.rings import ring_from_name
 
 from .robot import OdometryModel, plan_waypoints, simulate_odometry
 from .sonar import SonarModel, reading_schedule, simulate_ranges
 from .world import World
+from sonarslam.errors import SonarslamError
 
 
-class ScenarioError(ValueError):
+class ScenarioError(SonarslamError):
     """An unknown scenario or a bad simulation parameter; the message names it and the choices."""
 
 

@@ -36,7 +36,8 @@ from typing import Any, Iterable, Optional
 
 import numpy as np
 
-from ..recording import Ring, compose
+from ..recording import Ring
+from sonarslam.factors.se2 import compose
 from . import FormatError, make_recording, order_odometry
 from .rosbag_readings import ScanMessages, crazyflie_readings, range_readings, scan_readings
 

@@ -13,7 +13,8 @@ from typing import Any, Optional
 
 import numpy as np
 
-from ..recording import Ring, Sensor, wrap_angle
+from ..recording import Ring, Sensor
+from sonarslam.factors.se2 import wrap_angle
 from ..rings import ring_from_name
 from ..virtual_ring import laser_to_readings
 from . import FormatError, check_times

@@ -11,7 +11,8 @@ from sonarslam.factors.lines import extract_lines
 from sonarslam.factors.odometry import path_increments
 from sonarslam.gridmap import fuse_readings
 
-from ...recording import Recording, between, compose
+from ...recording import Recording
+from sonarslam.factors.se2 import between, compose
 from ...render import ReadingProjector
 from ..base import ProgressFn, progress_or_null
 from .heading import side_looking, wall_frame
