@@ -258,6 +258,7 @@ app.command("compare")(compare_command)
 from sonarslam.pipeline.robot_client import robot_app  # noqa: E402  (the robot server's client)
 
 app.add_typer(robot_app, name="robot")
+from sonarslam.pipeline.live.cli import register as register_live; register_live(app)  # noqa: E402,E702
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -110,6 +110,56 @@ def _echo_points(proj: ReadingProjector, recording: Recording, anchor: np.ndarra
     return pts, recording.range_sensor[idx[ok]], robot[:, 2]
 
 
+def submap_end(sub_cfg, cum_used: np.ndarray, dist_r: np.ndarray, rot_r: np.ndarray, s: int, m: int) -> int:
+    """The end (exclusive) of the submap that starts at reading ``s`` of ``m``: the first index at which
+    each rule (``maturity_readings`` kept readings, ``max_distance_m``, ``max_rotation_rad``) is met.
+    ``cum_used`` (m+1,): kept readings in [0, k); ``dist_r``, ``rot_r`` (m,) cumulative path and rotation."""
+    e_count = int(np.searchsorted(cum_used, cum_used[s] + sub_cfg.maturity_readings, side="left"))
+    e_dist = int(np.searchsorted(dist_r, dist_r[s] + sub_cfg.max_distance_m, side="left"))
+    e_rot = int(np.searchsorted(rot_r, rot_r[s] + sub_cfg.max_rotation_rad, side="left"))
+    return max(s + 1, min(e_count, e_dist, e_rot, m))
+
+
+def make_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, odom_r: np.ndarray,
+                dist_r: np.ndarray, rot_r: np.ndarray, keep: np.ndarray, far: Optional[np.ndarray], index: int,
+                s: int, e: int, prev_d: float, prev_r: float) -> Submap:
+    """Submap ``index`` of readings [s, e) fused in the frame of reading s's odometry pose (``cfg`` the
+    ``graph`` section; ``prev_d``, ``prev_r``: the path and rotation at the previous anchor)."""
+    idx = s + np.flatnonzero(keep[s:e])
+    anchor = odom_r[s]
+    sparse = False
+    if len(idx):
+        lo, off, pts = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, far)
+        if far is not None and len(pts) < cfg.submaps.sparse_min_points:
+            # Open area: the near readings found (almost) nothing, so the far arcs are the only
+            # structure there is. The far-arc rule exists for corridors (an arc that spans the
+            # corridor lies wherever the nearest wall in the cone is); a submap with fewer than
+            # submap_sparse_min_points near occupied cells has no such walls in reach, and its far
+            # echoes come from isolated objects, where the summed arcs of several readings meet.
+            lo2, off2, pts2 = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, None)
+            if len(pts2) > len(pts):
+                lo, off, pts, sparse = lo2, off2, pts2, True
+    else:
+        lo, off, pts = np.zeros((1, 1), dtype=np.float32), (0, 0), np.zeros((0, 2))
+    grid_empty = not np.any(lo)
+    lines = []
+    # No walls from a submap that turned: a sonar sweeping round smears its arcs into curves that
+    # pass for short walls, and odometry's own yaw is at its worst there.
+    if cfg.lines.enabled and not grid_empty and rot_r[e - 1] - rot_r[s] <= cfg.lines.max_rotation_rad:
+        jj, ii = np.nonzero(lo >= cfg.lines.occupied_logodds)
+        lines = extract_lines(np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c], seed=index,
+                              inlier_m=cfg.lines.inlier_m, min_points=cfg.lines.min_points,
+                              min_length_m=cfg.lines.min_length_m, max_sagitta_m=cfg.lines.max_sagitta_m)
+    frame = None
+    if cfg.heading.enabled and len(idx):
+        frame = wall_frame(*_echo_points(proj, recording, anchor, odom_r, idx, cfg.heading.echo_max_range_m),
+                           cfg.heading)
+    return Submap(index, s, e, float(recording.range_t[s]), anchor.copy(),
+                  float(dist_r[s]), float(dist_r[e - 1]), lo, (int(off[0]), int(off[1])), pts,
+                  int(len(idx)), float(dist_r[s] - prev_d), float(rot_r[s] - prev_r), lines,
+                  sparse, frame)
+
+
 def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] = None) -> list[Submap]:
     """Cut ``recording`` into submaps (see the module docstring). Readings are all assigned to a submap;
     a recording without readings gives no submap."""
@@ -137,44 +187,9 @@ def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] =
     prev_r = rot_r[0]
     report = progress_or_null(progress)
     while s < m:
-        # First index at which each rule is met; the submap is [s, e).
-        e_count = int(np.searchsorted(cum_used, cum_used[s] + cfg.submaps.maturity_readings, side="left"))
-        e_dist = int(np.searchsorted(dist_r, dist_r[s] + cfg.submaps.max_distance_m, side="left"))
-        e_rot = int(np.searchsorted(rot_r, rot_r[s] + cfg.submaps.max_rotation_rad, side="left"))
-        e = max(s + 1, min(e_count, e_dist, e_rot, m))
-        idx = s + np.flatnonzero(keep[s:e])
-        anchor = odom_r[s]
-        sparse = False
-        if len(idx):
-            lo, off, pts = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, far)
-            if far is not None and len(pts) < cfg.submaps.sparse_min_points:
-                # Open area: the near readings found (almost) nothing, so the far arcs are the only
-                # structure there is. The far-arc rule exists for corridors (an arc that spans the
-                # corridor lies wherever the nearest wall in the cone is); a submap with fewer than
-                # submap_sparse_min_points near occupied cells has no such walls in reach, and its far
-                # echoes come from isolated objects, where the summed arcs of several readings meet.
-                lo2, off2, pts2 = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, None)
-                if len(pts2) > len(pts):
-                    lo, off, pts, sparse = lo2, off2, pts2, True
-        else:
-            lo, off, pts = np.zeros((1, 1), dtype=np.float32), (0, 0), np.zeros((0, 2))
-        grid_empty = not np.any(lo)
-        lines = []
-        # No walls from a submap that turned: a sonar sweeping round smears its arcs into curves that
-        # pass for short walls, and odometry's own yaw is at its worst there.
-        if cfg.lines.enabled and not grid_empty and rot_r[e - 1] - rot_r[s] <= cfg.lines.max_rotation_rad:
-            jj, ii = np.nonzero(lo >= cfg.lines.occupied_logodds)
-            lines = extract_lines(np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c], seed=len(submaps),
-                                  inlier_m=cfg.lines.inlier_m, min_points=cfg.lines.min_points,
-                                  min_length_m=cfg.lines.min_length_m, max_sagitta_m=cfg.lines.max_sagitta_m)
-        frame = None
-        if cfg.heading.enabled and len(idx):
-            frame = wall_frame(*_echo_points(proj, recording, anchor, odom_r, idx, cfg.heading.echo_max_range_m),
-                               cfg.heading)
-        submaps.append(Submap(len(submaps), s, e, float(recording.range_t[s]), anchor.copy(),
-                              float(dist_r[s]), float(dist_r[e - 1]), lo, (int(off[0]), int(off[1])), pts,
-                              int(len(idx)), float(dist_r[s] - prev_d), float(rot_r[s] - prev_r), lines,
-                              sparse, frame))
+        e = submap_end(cfg.submaps, cum_used, dist_r, rot_r, s, m)
+        submaps.append(make_submap(cfg, c, proj, recording, odom_r, dist_r, rot_r, keep, far, len(submaps), s, e,
+                                   prev_d, prev_r))
         prev_d, prev_r = dist_r[s], rot_r[s]
         s = e
         report(s, m, "submaps")

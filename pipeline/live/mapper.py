@@ -1,0 +1,195 @@
+"""The graph back-end run online: readings and odometry in time order, ISAM2 updated at every submap.
+
+    mapper = LiveMapper(ring, config)
+    mapper.add_odometry(t, pose); mapper.add_readings(t, sensor, range_m)   # in time order, any chunks
+    for event in mapper.poll(): ...        # the submaps that closed, with the estimate after each
+    result = mapper.finish()               # a BackendResult, as graph.run gives with graph.solver.online
+
+``LiveMapper`` drives ``GraphBuilder``'s incremental interface (``add_submap``, ``estimate``, ``solve``)
+with submaps cut by ``SubmapCutter`` (the batch ``build_submaps``'s submaps, bit for bit), so the final
+trajectory is that of the offline ``online: true`` run on the same readings.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from sonarslam.factors.calibration import correct_odometry, segments_from_odometry
+
+from ..backends.base import BackendResult
+from ..backends.graph import GraphBuilder, correct_poses
+from ..backends.graph import _render_mask  # the batch run's render mask, so that the two renders agree
+from ..config import apply_overrides
+from ..recording import Recording, Ring, interpolate_poses
+from ..render import render_grid
+from .cutter import LiveInputError, SubmapCutter
+from ..backends.graph.submaps import Submap
+
+
+class LiveConfigError(ValueError):
+    """A configuration the live mapper cannot run as the offline run does."""
+
+
+def live_config(config):
+    """``config`` with ``graph.solver.online`` on; refuses the options that need the whole log first."""
+    if config.backend != "graph":
+        raise LiveConfigError(f"live mapping runs the graph back-end, the config says backend: {config.backend}")
+    o = config.graph.odometry
+    need_all = [name for name, on in (("graph.odometry.despike", o.despike),
+                                      ("graph.odometry.yaw_bias_auto", o.yaw_bias_auto),
+                                      ("graph.odometry.yaw_bias_rad_per_m", o.yaw_bias_rad_per_m != 0.0),
+                                      ("graph.odometry.calibration_passes", o.calibration_passes > 0),
+                                      ("graph.loops.debug_injected", bool(config.graph.loops.debug_injected)))
+                if on]
+    if need_all:
+        raise LiveConfigError(f"{', '.join(need_all)}: needs the whole log before the first submap; "
+                              "not available in live mapping (set it off / to 0)")
+    return apply_overrides(config, {"graph": {"solver": {"online": True}}}, "live")
+
+
+@dataclass
+class SubmapEvent:
+    """One submap closed and added to the graph."""
+
+    submap: Submap
+    t_wall_closed: float          # time.perf_counter() when the cutter returned it [s]
+    t_wall_added: float           # ... when the builder had added it (ISAM2 updated) [s]
+    estimate: np.ndarray          # (K, 3) every anchor's estimate after it
+    new_loops: list               # FactorRecords of the loop factors it brought
+
+
+class LiveMapper:
+    """Readings and odometry in time order in, submaps and an ISAM2 estimate as they come, the
+    offline ``online: true`` result at the end."""
+
+    def __init__(self, ring: Ring, config) -> None:
+        self.config = live_config(config)
+        self.ring = ring
+        self.cutter = SubmapCutter(ring, self.config)
+        self.builder = GraphBuilder(self.config)
+        self.submaps: list[Submap] = []
+        self.timings = {"submaps": 0.0, "graph": 0.0}
+        self.t_wall_start = time.perf_counter()
+        self._calibrated = bool(self.config.graph.odometry.calibration)
+
+    # --- input ------------------------------------------------------------------------------------------
+    def add_odometry(self, t, pose) -> None:
+        """Odometry samples (stamps [s] increasing strictly, poses (N, 3) [m, m, rad] in the odom frame)."""
+        self.cutter.add_odometry(t, pose)
+
+    def add_readings(self, t, sensor, range_m) -> None:
+        """Range readings (stamps [s] non-decreasing, sensor index into the ring, range [m], NaN = no echo)."""
+        self.cutter.add_readings(t, sensor, range_m)
+
+    # --- output as it goes ------------------------------------------------------------------------------
+    @property
+    def estimate(self) -> np.ndarray:
+        """(K, 3) the current ISAM2 estimate of every anchor (map frame)."""
+        return self.builder.estimate
+
+    @property
+    def input_time(self) -> float:
+        """The latest stamp received [s] (odometry or reading)."""
+        c = self.cutter
+        t = [c.odometry.t_last]
+        if c.range_t.n:
+            t.append(float(c.range_t.view[-1]))
+        return max(t)
+
+    @property
+    def mapped_time(self) -> float:
+        """The stamp of the latest reading in a closed submap [s] (-inf before the first)."""
+        c = self.cutter
+        return float(c.range_t.view[c.start - 1]) if c.start else -np.inf
+
+    def poll(self, final: bool = False) -> list[SubmapEvent]:
+        """Close the submaps whose end is known, add each to the graph; returns them in order."""
+        t0 = time.perf_counter()
+        closed = self.cutter.poll(final)
+        self.timings["submaps"] += time.perf_counter() - t0
+        events = []
+        for sm in closed:
+            t_closed = time.perf_counter()
+            n_loops = len(self.builder.loop_records)
+            self.builder.add_submap(sm, self._segment(sm))
+            self.submaps.append(sm)
+            t_added = time.perf_counter()
+            self.timings["graph"] += t_added - t_closed
+            events.append(SubmapEvent(sm, t_closed, t_added, self.builder.estimate,
+                                      list(self.builder.loop_records[n_loops:])))
+        return events
+
+    def _segment(self, sm: Submap):
+        """The odometry samples from the previous anchor to this one, as ``build_graph`` gives them."""
+        if not self._calibrated or not self.submaps:
+            return None
+        odo = self.cutter.odometry
+        t_anchor = np.array([self.submaps[-1].t_anchor, sm.t_anchor])
+        return segments_from_odometry(odo.t.view, odo.pose.view, t_anchor)[0]
+
+    # --- the end ----------------------------------------------------------------------------------------
+    def finish(self, metadata: Optional[dict] = None) -> tuple[Recording, BackendResult, list[SubmapEvent]]:
+        """Every remaining reading into submaps, the final solve, corrected trajectory and render (as
+        ``graph.run`` does after its one pass); returns the whole input as a Recording, the result and the
+        events of the last submaps."""
+        events = self.poll(final=True)
+        rec = self.cutter.recording(metadata=dict(metadata or {}))
+        return rec, self._result(rec), events
+
+    def _result(self, rec: Recording) -> BackendResult:
+        # This mirrors the tail of backends.graph.run for one pass with prepare_odometry a no-op (what
+        # live_config allows); tests/test_live.py checks the two agree.
+        config, builder, cfg = self.config, self.builder, self.config.graph
+        timings = {"prepare_odometry": 0.0, **self.timings}
+        for k, v in builder.timings.items():
+            timings[f"graph_{k}"] = v
+        extra: dict = {"registration": cfg.matching.front_end, "online": True,
+                       "odometry_yaw_bias_rad_per_m": 0.0, "submaps": len(self.submaps)}
+        submaps = self.submaps
+        if not submaps:
+            grid, counts = render_grid(rec, np.zeros((0, 3)), config)
+            extra.update({"nodes": 0, "factors": {}, "loop_closures_accepted": 0, "loop_closures_rejected": 0,
+                          "optimizer_iterations": 0, "final_error": 0.0, "registration_rejected": {}, "loops": []})
+            return BackendResult("graph", rec.odom_t.copy(), rec.odom_pose.copy(), grid, counts, timings, extra)
+        t0 = time.perf_counter()
+        solution = builder.solve()
+        timings["optimize"] = time.perf_counter() - t0
+        recording = rec
+        if solution.calibration is not None:
+            cov = builder.calibration_covariance(solution)
+            chi2 = (float(solution.calibration @ np.linalg.solve(cov, solution.calibration)) if cov is not None
+                    else 0.0)
+            extra["calibration_passes"] = [{"calibration": [float(v) for v in solution.calibration], "chi2": chi2,
+                                            "sigmas": None if cov is None else np.sqrt(np.diag(cov)).tolist()}]
+        if cfg.odometry.calibration:
+            last = np.zeros(3) if solution.calibration is None else solution.calibration
+            extra["calibration"] = {"drift_rad_per_m": float(last[0]), "distance_scale": float(last[1]),
+                                    "rotation_scale": float(last[2]), "held_at_zero": solution.calibration is None}
+            if np.any(last != 0):
+                recording = dataclasses.replace(rec, odom_pose=correct_odometry(rec.odom_pose, last))
+        t0 = time.perf_counter()
+        anchors = solution.poses
+        t_anchor = np.array([s.t_anchor for s in submaps])
+        anchor_odom = interpolate_poses(t_anchor, recording.odom_t, recording.odom_pose)
+        odom_out = (rec.odom_pose if recording is rec
+                    else interpolate_poses(rec.odom_t, recording.odom_t, recording.odom_pose))
+        poses = correct_poses(rec.odom_t, odom_out, t_anchor, anchor_odom, anchors)
+        poses_r = correct_poses(recording.range_t, recording.reading_poses(), t_anchor, anchor_odom, anchors)
+        timings["correct"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        grid, counts = render_grid(recording, poses_r, config, mask=_render_mask(recording, config))
+        timings["render_map"] = time.perf_counter() - t0
+        extra.update(builder.details(solution))
+        extra.update({"submap_points_mean": float(np.mean([len(s.points) for s in submaps])),
+                      "anchor_t": t_anchor.tolist(),
+                      "anchor_end_t": [float(recording.range_t[s.stop - 1]) for s in submaps],
+                      "anchor_odom": [s.anchor_odom.tolist() for s in submaps], "anchor_poses": anchors.tolist()})
+        return BackendResult("graph", rec.odom_t.copy(), poses, grid, counts, timings, extra,
+                             pose_graph=(anchors.copy(), builder.edges()))
+
+
+__all__ = ["LiveConfigError", "LiveInputError", "LiveMapper", "SubmapEvent", "live_config"]
