@@ -25,7 +25,9 @@ def live_cmd(output: Path = typer.Option(..., "-o", "--output", help="Output fol
              no_foxglove: bool = typer.Option(False, "--no-foxglove", help="No Foxglove server."),
              wait_client_s: float = typer.Option(0.0, "--wait-client", help="Wait up to this many seconds for a "
                                                  "Foxglove client to subscribe before starting."),
-             hold_s: float = typer.Option(0.0, "--hold", help="Keep serving this many seconds after the end.")):
+             hold_s: float = typer.Option(0.0, "--hold", help="Keep serving this many seconds after the end."),
+             map_interval_s: float = typer.Option(0.5, "--map-interval", help="Send the live map at most this "
+                                                  "often [s] (and at every loop closure).")):
     """Map live with the graph back-end (ISAM2) from a replayed log or a robot, served to Foxglove."""
     from sonarslam.pipeline.cli import _errors, console
     with _errors():
@@ -49,8 +51,10 @@ def live_cmd(output: Path = typer.Option(..., "-o", "--output", help="Output fol
             recording = None
         if not no_foxglove:
             from .foxglove_viewer import FoxgloveViewer
-            viewer = FoxgloveViewer(ring_used, cfg.grid.cell_size_m, host=foxglove_host, port=foxglove_port)
-            console.print(f"Foxglove: ws://{foxglove_host}:{viewer.port} (layout docs/foxglove/live-layout.json)")
+            viewer = FoxgloveViewer(ring_used, cfg.grid.cell_size_m, host=foxglove_host, port=foxglove_port,
+                                    map_interval_s=map_interval_s)
+            console.print(f"Foxglove: ws://{foxglove_host}:{viewer.port} (layout docs/foxglove/live-layout.json)",
+                          markup=False, highlight=False, soft_wrap=True)
             if wait_client_s > 0:
                 viewer.wait_for_client(wait_client_s)
         try:

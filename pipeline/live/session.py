@@ -24,8 +24,10 @@ from .sources import Chunk
 class LiveViewer(Protocol):
     """What the session tells a viewer (``foxglove.FoxgloveViewer``)."""
 
-    def update(self, mapper: LiveMapper, chunk: Chunk, events: list[SubmapEvent], status: dict) -> Optional[float]:
-        """After each chunk; returns the perf_counter time the map including ``events`` was sent, if sent."""
+    map_latencies_s: list[float]     # per submap: from its closing to the first map sent with it [s]
+
+    def update(self, mapper: LiveMapper, chunk: Chunk, events: list[SubmapEvent], status: dict) -> None:
+        """After each chunk, with the submaps that closed in it."""
 
     def final(self, mapper: LiveMapper, rec: Recording, result, status: dict) -> None:
         """Once, after the output files are written."""
@@ -60,7 +62,6 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
     wall0 = time.perf_counter()
     lags: list[float] = []
     close_to_graph: list[float] = []
-    close_to_sent: list[float] = []
     last_log = wall0
     lag_warned = False
     t_first = t_last = None
@@ -77,9 +78,7 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
         t_last = chunk.t_end
         status = status_of(mapper, lag, "running", chunk.queued)
         if viewer is not None:
-            sent = viewer.update(mapper, chunk, events, status)
-            if sent is not None:
-                close_to_sent += [sent - e.t_wall_closed for e in events]
+            viewer.update(mapper, chunk, events, status)
         if log is not None and (now - last_log >= log_every_s or (lag > 1.0 and not lag_warned)):
             log(f"live: {status['submaps']} submaps, {status['nodes']} nodes, loops "
                 f"{status['loop_closures_accepted']} accepted / {status['loop_closures_rejected']} rejected, "
@@ -87,6 +86,7 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
                 + (f", {chunk.queued} chunks queued" if chunk.queued else ""))
             last_log, lag_warned = now, lag > 1.0
     rec_live, result, events = mapper.finish(metadata)
+    close_to_sent = list(viewer.map_latencies_s) if viewer is not None else []
     close_to_graph += [e.t_wall_added - e.t_wall_closed for e in events]
     wall = time.perf_counter() - wall0
     rec = recording if recording is not None else rec_live

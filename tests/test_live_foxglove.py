@@ -1,0 +1,203 @@
+"""`sonarslam live --replay ... --rate max` watched as a Foxglove client would: the WebSocket handshake with
+the SDK's subprotocol, advertise, subscribe, message data; the map and trajectory decoded and checked
+against the files written at the end.
+
+The client is a few lines of RFC 6455 over a socket (no WebSocket package is a dependency of the project);
+the Foxglove protocol itself is spoken by the server (foxglove-sdk) only."""
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import os
+import re
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sonarslam.evaluation.sim import simulate
+from sonarslam.gridmap.export import load_map_server
+from sonarslam.pipeline.config import Config
+from sonarslam.pipeline.mcap_io import write_recording
+
+SUBPROTOCOL = "foxglove.sdk.v1"      # foxglove-sdk 0.30 (older servers: foxglove.websocket.v1)
+GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
+
+
+class WsClient:
+    """The client side of RFC 6455: handshake, masked text frames out, frames in."""
+
+    def __init__(self, host: str, port: int, subprotocol: str, timeout_s: float = 30.0) -> None:
+        self.sock = socket.create_connection((host, port), timeout=timeout_s)
+        key = base64.b64encode(os.urandom(16)).decode()
+        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                           f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                           f"Sec-WebSocket-Protocol: {subprotocol}\r\n\r\n").encode())
+        head = b""
+        while b"\r\n\r\n" not in head:
+            chunk = self.sock.recv(4096)
+            if not chunk:
+                raise ConnectionError("closed during the handshake")
+            head += chunk
+        head, self._buf = head.split(b"\r\n\r\n", 1)
+        lines = head.decode().split("\r\n")
+        assert lines[0].split()[1] == "101", lines[0]
+        hdr = {k.strip().lower(): v.strip() for k, v in (ln.split(":", 1) for ln in lines[1:])}
+        accept = base64.b64encode(hashlib.sha1((key + GUID).encode()).digest()).decode()
+        assert hdr["sec-websocket-accept"] == accept
+        self.subprotocol = hdr.get("sec-websocket-protocol")
+
+    def _read(self, n: int) -> bytes:
+        while len(self._buf) < n:
+            chunk = self.sock.recv(1 << 20)
+            if not chunk:
+                raise ConnectionError("closed")
+            self._buf += chunk
+        out, self._buf = self._buf[:n], self._buf[n:]
+        return out
+
+    def send_text(self, text: str) -> None:
+        payload = text.encode()
+        mask = os.urandom(4)
+        n = len(payload)
+        head = bytes([0x81]) + (bytes([0x80 | n]) if n < 126 else
+                                bytes([0x80 | 126]) + struct.pack(">H", n) if n < 65536 else
+                                bytes([0x80 | 127]) + struct.pack(">Q", n))
+        masked = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+        self.sock.sendall(head + mask + masked)
+
+    def recv(self) -> tuple[int, bytes]:
+        """(opcode, payload) of the next whole message (continuations joined; pings answered)."""
+        data, opcode = b"", None
+        while True:
+            b0, b1 = self._read(2)
+            op, fin = b0 & 0x0F, b0 & 0x80
+            n = b1 & 0x7F
+            if n == 126:
+                n = struct.unpack(">H", self._read(2))[0]
+            elif n == 127:
+                n = struct.unpack(">Q", self._read(8))[0]
+            mask = self._read(4) if b1 & 0x80 else None
+            payload = self._read(n)
+            if mask:
+                payload = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+            if op == 0x9:                                   # ping -> pong
+                self.sock.sendall(bytes([0x8A, 0x80 | len(payload)]) + b"\0\0\0\0" + payload)
+                continue
+            if op != 0:
+                opcode = op
+            data += payload
+            if fin:
+                return opcode, data
+
+
+def _collect(port: int, proc: subprocess.Popen) -> tuple[str, dict, list]:
+    """Connect, subscribe to every advertised channel, read until the 'done' status; returns the
+    subprotocol, {channel id: advertisement} and [(topic, log_time_ns, decoded JSON)]."""
+    ws = WsClient("127.0.0.1", port, SUBPROTOCOL)
+    channels: dict = {}
+    msgs: list = []
+    subs: dict = {}
+    done = False
+    deadline = time.monotonic() + 240
+    while not done and time.monotonic() < deadline:
+        op, data = ws.recv()
+        if op == 0x1:
+            m = json.loads(data)
+            if m["op"] == "advertise":
+                new = [c for c in m["channels"] if c["id"] not in channels]
+                for c in new:
+                    channels[c["id"]] = c
+                    subs[len(subs) + 1] = c["id"]
+                ws.send_text(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": sid, "channelId": cid} for sid, cid in subs.items() if cid in {c["id"] for c in new}]}))
+        elif op == 0x2:
+            assert data[0] == 0x01                          # message data
+            sid, log_ns = struct.unpack_from("<IQ", data, 1)
+            topic = channels[subs[sid]]["topic"]
+            body = json.loads(data[13:])
+            msgs.append((topic, log_ns, body))
+            done = topic == "/status" and body.get("state") == "done"
+        elif op == 0x8:
+            break
+    return ws.subprotocol, channels, msgs
+
+
+@pytest.mark.slow
+def test_live_replay_seen_by_a_foxglove_client(tmp_path):
+    rec = simulate("thesis-hallway", seed=2, duration_s=240.0)
+    write_recording(rec, tmp_path / "h.mcap")
+    out = tmp_path / "out"
+    env = {**os.environ, "COLUMNS": "200"}
+    proc = subprocess.Popen([sys.executable, "-m", "sonarslam.pipeline.cli", "live", "--replay", str(tmp_path / "h.mcap"),
+                             "--rate", "max", "-o", str(out), "--foxglove-port", "0", "--wait-client", "60",
+                             "--hold", "2", "--map-interval", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        port = None
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            m = re.search(r"ws://127\.0\.0\.1:(\d+)", line)
+            if m:
+                port = int(m.group(1))
+                break
+        assert port, "".join(lines)
+        subprotocol, channels, msgs = _collect(port, proc)
+        rest = proc.communicate(timeout=120)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, "".join(lines) + rest
+    assert subprotocol == SUBPROTOCOL
+    topics = {c["topic"]: c for c in channels.values()}
+    assert topics["/map_grid"]["schemaName"] == "foxglove.Grid" and topics["/map_grid"]["encoding"] == "json"
+    assert topics["/trajectory"]["schemaName"] == "foxglove.PosesInFrame"
+    grids = [b for t, _, b in msgs if t == "/map_grid"]
+    trajs = [b for t, _, b in msgs if t == "/trajectory"]
+    assert len(grids) >= 2 and len(trajs) >= 2          # live ones and the final one
+    c = Config().grid.cell_size_m
+    for g in grids:
+        assert g["cell_size"] == {"x": c, "y": c} and g["frame_id"] == "map"
+        cells = np.frombuffer(base64.b64decode(g["data"]), dtype="<f4")
+        assert len(cells) == g["column_count"] * (len(cells) // g["column_count"])
+        assert np.all((cells >= 0) & (cells <= 1)) and np.any(cells > 0.5)
+    # the last map is the final render: map.yaml's resolution, origin and the pgm's size
+    trinary, resolution, origin = load_map_server(out / "map.yaml")
+    last = grids[-1]
+    rows = len(base64.b64decode(last["data"])) // last["row_stride"]
+    assert resolution == pytest.approx(c)
+    assert (rows, last["column_count"]) == trinary.shape
+    assert last["pose"]["position"]["x"] == pytest.approx(origin[0], abs=1e-9)
+    assert last["pose"]["position"]["y"] == pytest.approx(origin[1], abs=1e-9)
+    # the live maps grow towards it: the last live map covers most of the final extent
+    live = grids[-2]
+    live_rows = len(base64.b64decode(live["data"])) // live["row_stride"]
+    assert live_rows * live["column_count"] > 0.5 * rows * last["column_count"]
+    # the last trajectory ends where trajectory.tum ends
+    tum = np.loadtxt(out / "trajectory.tum")
+    end = trajs[-1]["poses"][-1]["position"]
+    assert (end["x"], end["y"]) == pytest.approx((tum[-1, 1], tum[-1, 2]), abs=1e-6)
+    statuses = [b for t, _, b in msgs if t == "/status"]
+    assert statuses[-1]["state"] == "done" and statuses[-1]["submaps"] == json.loads(
+        (out / "summary.json").read_text())["backend_details"]["submaps"]
+    assert any(t == "/tf" for t, _, _ in msgs) and any(t == "/sonar/points" for t, _, _ in msgs)
+
+
+def test_layout_file_is_the_generated_one_and_names_the_viewer_topics():
+    import sonarslam.pipeline.live.layout as layout
+    from sonarslam.pipeline.live.foxglove_viewer import TOPICS
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "foxglove" / "live-layout.json").read_text()
+    assert text == layout.layout_json(), "regenerate: python -m sonarslam.pipeline.live.layout docs/foxglove/live-layout.json"
+    d = json.loads(text)
+    three_d = d["content"]["items"][0]["content"]
+    assert three_d["panelType"] == "ThreeDee"
+    assert set(three_d["config"]["topics"]) <= set(TOPICS.values())
+    assert three_d["config"]["topics"]["/map_grid"]["colorField"] == "occupancy_probability"
