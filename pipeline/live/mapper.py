@@ -132,12 +132,14 @@ class LiveMapper:
         return segments_from_odometry(odo.t.view, odo.pose.view, t_anchor)[0]
 
     # --- the end ----------------------------------------------------------------------------------------
-    def finish(self, metadata: Optional[dict] = None) -> tuple[Recording, BackendResult, list[SubmapEvent]]:
+    def finish(self, metadata: Optional[dict] = None, truth: Optional[tuple[np.ndarray, np.ndarray]] = None
+               ) -> tuple[Recording, BackendResult, list[SubmapEvent]]:
         """Every remaining reading into submaps, the final solve, corrected trajectory and render (as
-        ``graph.run`` does after its one pass); returns the whole input as a Recording, the result and the
-        events of the last submaps."""
+        ``graph.run`` does after its one pass); returns the whole input as a Recording (with ``truth``,
+        (stamps, (K, 3) poses), where known), the result and the events of the last submaps."""
         events = self.poll(final=True)
-        rec = self.cutter.recording(metadata=dict(metadata or {}))
+        kw = {} if truth is None else {"truth_t": truth[0], "truth_pose": truth[1]}
+        rec = self.cutter.recording(metadata=dict(metadata or {}), **kw)
         return rec, self._result(rec), events
 
     def _result(self, rec: Recording) -> BackendResult:

@@ -65,7 +65,12 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
     last_log = wall0
     lag_warned = False
     t_first = t_last = None
+    truth_t: list[np.ndarray] = []
+    truth_pose: list[np.ndarray] = []
     for chunk in chunks:
+        if chunk.truth is not None:
+            truth_t.append(chunk.truth[0])
+            truth_pose.append(chunk.truth[1])
         if t_first is None and (len(chunk.odom_t) or len(chunk.range_t)):
             t_first = float(min(np.r_[chunk.odom_t[:1], chunk.range_t[:1]]))
         mapper.add_readings(chunk.range_t, chunk.range_sensor, chunk.range_m)
@@ -85,7 +90,8 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
                 f"input t = {chunk.t_end:.1f} s, lag {lag:.2f} s"
                 + (f", {chunk.queued} chunks queued" if chunk.queued else ""))
             last_log, lag_warned = now, lag > 1.0
-    rec_live, result, events = mapper.finish(metadata)
+    truth = (np.concatenate(truth_t), np.concatenate(truth_pose)) if truth_t else None
+    rec_live, result, events = mapper.finish(metadata, truth)
     close_to_sent = list(viewer.map_latencies_s) if viewer is not None else []
     close_to_graph += [e.t_wall_added - e.t_wall_closed for e in events]
     wall = time.perf_counter() - wall0
