@@ -190,18 +190,21 @@ def test_composed_map_moves_submaps_with_their_anchors():
     sm = Submap(0, 0, 1, 0.0, np.zeros(3), 0.0, 0.0, lo, (10, -3), np.zeros((0, 2)), 1, 0.0, 0.0)
     comp = SubmapComposer(c)
     comp.add(sm)
+
+    def cell(m, i, j):
+        return m.logodds[j - int(round(m.origin_xy[1] / c)), i - int(round(m.origin_xy[0] / c))]
     m = comp.compose(np.zeros((1, 3)))
     # at the identity every 2 x 2 sample of a cell falls in that cell: the submap comes back unchanged,
     # its non-zero cells at lattice (10 + 2, -3 + 1) and (10 + 5, -3 + 3)
-    assert m.origin_xy == pytest.approx((12 * c, -2 * c))
-    assert m.logodds.shape == (3, 4)
-    assert m.logodds[0, 0] == pytest.approx(2.0) and m.logodds[2, 3] == pytest.approx(-1.0)
-    # moved by 3 cells in x and turned by pi/2: cell centre (12.5, -1.5) c -> (3 + 1.5, 12.5) c
+    assert cell(m, 12, -2) == 2.0 and cell(m, 15, 0) == -1.0 and np.count_nonzero(m.logodds) == 2
+    # a move below a quarter cell at the farthest sample keeps the contribution
+    comp.compose(np.array([[1e-4, 0.0, 0.0]]))
+    assert comp.moved == 0
+    # moved by 3 cells in x and turned by pi/2: cell centre (12.5, -1.5) c -> (3 + 1.5, 12.5) c and
+    # (15.5, 0.5) c -> (3 - 0.5, 15.5) c; the old cells are emptied exactly
     m2 = comp.compose(np.array([[3 * c, 0.0, np.pi / 2]]))
-    assert m2.logodds.sum() == pytest.approx(1.0)
-    i = int(np.floor(4.5)) - int(round(m2.origin_xy[0] / c))
-    j = int(np.floor(12.5)) - int(round(m2.origin_xy[1] / c))
-    assert m2.logodds[j, i] == pytest.approx(2.0)
+    assert comp.moved == 1
+    assert cell(m2, 4, 12) == 2.0 and cell(m2, 2, 15) == -1.0 and np.count_nonzero(m2.logodds) == 2
 
 
 def test_cli_live_bad_input_is_one_line_and_exit_2(tmp_path):

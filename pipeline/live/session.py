@@ -87,7 +87,7 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
         if log is not None and (now - last_log >= log_every_s or (lag > 1.0 and not lag_warned)):
             log(f"live: {status['submaps']} submaps, {status['nodes']} nodes, loops "
                 f"{status['loop_closures_accepted']} accepted / {status['loop_closures_rejected']} rejected, "
-                f"input t = {chunk.t_end:.1f} s, lag {lag:.2f} s"
+                f"input t = {chunk.t_end - t_first:.1f} s, lag {lag:.2f} s"
                 + (f", {chunk.queued} chunks queued" if chunk.queued else ""))
             last_log, lag_warned = now, lag > 1.0
     truth = (np.concatenate(truth_t), np.concatenate(truth_pose)) if truth_t else None
