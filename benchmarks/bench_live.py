@@ -1,6 +1,6 @@
 """Live mapping speed: a replay at --rate max through the whole live session (a benchmark, not a test).
 
-    .venv/bin/python benchmarks/bench_live.py [--runs 3] [--no-intel] [--map-interval 0.5]
+    .venv/bin/python benchmarks/bench_live.py [--runs 3] [--no-intel] [--map-interval 0.5] [--datasets ROOT]
 
 Inputs: the simulated corridor log ``thesis-hallway`` (seed 0, thesis-ez0-5 ring) and, if
 freiburg/intel/intel.orig.bag under the datasets root exists, the Intel lab log (pioneer-front8 ring),
@@ -54,11 +54,12 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--no-intel", action="store_true")
     ap.add_argument("--map-interval", type=float, default=0.5, help="FoxgloveViewer.map_interval_s [s]")
+    ap.add_argument("--datasets", default=None, help="Datasets root (default: $SONARSLAM_DATASETS, ../shared/datasets)")
     args = ap.parse_args()
     from sonarslam.evaluation.sim import simulate
     from sonarslam.pipeline.config import Config
     inputs = [("thesis-hallway seed 0", lambda: simulate("thesis-hallway", seed=0))]
-    intel = default_datasets_root() / "freiburg" / "intel" / "intel.orig.bag"
+    intel = default_datasets_root(args.datasets) / "freiburg" / "intel" / "intel.orig.bag"
     if not args.no_intel and intel.exists():
         from sonarslam.pipeline.readers import load_recording
         from sonarslam.pipeline.rings import load_ring

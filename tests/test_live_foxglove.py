@@ -137,7 +137,7 @@ def test_live_replay_seen_by_a_foxglove_client(tmp_path):
     env = {**os.environ, "COLUMNS": "200"}
     proc = subprocess.Popen([sys.executable, "-m", "sonarslam.pipeline.cli", "live", "--replay", str(tmp_path / "h.mcap"),
                              "--rate", "max", "-o", str(out), "--foxglove-port", "0", "--wait-client", "60",
-                             "--hold", "2", "--map-interval", "0"],
+                             "--hold", "2", "--map-interval", "0", "--record-view", str(tmp_path / "view.mcap")],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         port = None
@@ -188,6 +188,12 @@ def test_live_replay_seen_by_a_foxglove_client(tmp_path):
     assert statuses[-1]["state"] == "done" and statuses[-1]["submaps"] == json.loads(
         (out / "summary.json").read_text())["backend_details"]["submaps"]
     assert any(t == "/tf" for t, _, _ in msgs) and any(t == "/sonar/points" for t, _, _ in msgs)
+    # --record-view holds the same messages; the snapshot draws them
+    from sonarslam.pipeline.live.snapshot import draw, last_messages
+    rec = last_messages(tmp_path / "view.mcap")
+    assert rec["/map_grid"] == last and rec["/trajectory"] == trajs[-1] and rec["/status"]["state"] == "done"
+    draw(rec, tmp_path / "view.png")
+    assert (tmp_path / "view.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_layout_file_is_the_generated_one_and_names_the_viewer_topics():

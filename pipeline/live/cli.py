@@ -27,7 +27,9 @@ def live_cmd(output: Path = typer.Option(..., "-o", "--output", help="Output fol
                                                  "Foxglove client to subscribe before starting."),
              hold_s: float = typer.Option(0.0, "--hold", help="Keep serving this many seconds after the end."),
              map_interval_s: float = typer.Option(0.5, "--map-interval", help="Send the live map at most this "
-                                                  "often [s] (and at every loop closure).")):
+                                                  "often [s] (and at every loop closure)."),
+             record_view: Optional[Path] = typer.Option(None, "--record-view", help="Also write every message "
+                                                        "sent to Foxglove into this MCAP (see pipeline/live/snapshot.py).")):
     """Map live with the graph back-end (ISAM2) from a replayed log or a robot, served to Foxglove."""
     from sonarslam.pipeline.cli import _errors, console
     with _errors():
@@ -52,7 +54,7 @@ def live_cmd(output: Path = typer.Option(..., "-o", "--output", help="Output fol
         if not no_foxglove:
             from .foxglove_viewer import FoxgloveViewer
             viewer = FoxgloveViewer(ring_used, cfg.grid.cell_size_m, host=foxglove_host, port=foxglove_port,
-                                    map_interval_s=map_interval_s)
+                                    map_interval_s=map_interval_s, record_path=record_view)
             console.print(f"Foxglove: ws://{foxglove_host}:{viewer.port} (layout docs/foxglove/live-layout.json)",
                           markup=False, highlight=False, soft_wrap=True)
             if wait_client_s > 0:

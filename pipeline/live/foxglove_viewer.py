@@ -120,7 +120,8 @@ class FoxgloveViewer:
     """A Foxglove WebSocket server fed by ``session.run_live`` (see the module docstring)."""
 
     def __init__(self, ring: Ring, cell_size_m: float, host: str = "127.0.0.1", port: int = 8765,
-                 map_interval_s: float = 0.5, pose_interval_s: float = 0.05) -> None:
+                 map_interval_s: float = 0.5, pose_interval_s: float = 0.05, record_path=None) -> None:
+        """``record_path``: also write every message sent into this MCAP file (``snapshot`` draws it)."""
         import foxglove
         self.ring = ring
         self.c = float(cell_size_m)
@@ -135,6 +136,8 @@ class FoxgloveViewer:
         self._listener = _Listener()
         self._ctx = foxglove.Context()
         self.channels = {k: foxglove.Channel(TOPICS[k], schema=SCHEMAS[k], context=self._ctx) for k in TOPICS}
+        self._mcap = (foxglove.open_mcap(str(record_path), allow_overwrite=True, context=self._ctx)
+                      if record_path is not None else None)
         try:
             self.server = foxglove.start_server(name="sonarslam live", host=host, port=port, context=self._ctx,
                                                 server_listener=self._listener)
@@ -156,6 +159,9 @@ class FoxgloveViewer:
         time.sleep(seconds)
 
     def close(self) -> None:
+        if self._mcap is not None:
+            self._mcap.close()
+            self._mcap = None
         self.server.stop()
 
     def _log(self, key: str, msg: dict, t: float) -> None:
