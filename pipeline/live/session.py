@@ -33,19 +33,26 @@ class LiveViewer(Protocol):
         """Once, after the output files are written."""
 
 
-def status_of(mapper: LiveMapper, lag_s: float, state: str, queued: int = 0) -> dict:
-    """The status message: graph size, loops, where the mapper is against its input."""
+def status_of(mapper: LiveMapper, lag_s: float, state: str, queued: int = 0, cache: Optional[dict] = None) -> dict:
+    """The status message: graph size, loops, where the mapper is against its input. ``cache``: a dict kept
+    by the caller, so that the loops' robust weights are evaluated only when the graph changed."""
     b = mapper.builder
-    est = b.estimate
-    accept = mapper.config.graph.loops.accept_weight
-    weights = [b.graph.factor_weight(r, est) for r in b.loop_records] if len(est) else []
-    acc = int(sum(w >= accept for w in weights))
+    key = (len(mapper.submaps), len(b.loop_records))
+    if cache is not None and cache.get("key") == key:
+        acc, n_loops = cache["loops"]
+    else:
+        est = b.estimate
+        accept = mapper.config.graph.loops.accept_weight
+        weights = [b.graph.factor_weight(r, est) for r in b.loop_records] if len(est) else []
+        acc, n_loops = int(sum(w >= accept for w in weights)), len(weights)
+        if cache is not None:
+            cache.update(key=key, loops=(acc, n_loops))
     tried = b.loops_tried + b.loop_search.tried
     c = mapper.cutter
     return {"state": state, "submaps": len(mapper.submaps), "nodes": int(b.graph.n_nodes),
             "factors": {k: int(v) for k, v in b.graph.counts().items()},
             "loop_closures_accepted": acc,
-            "loop_closures_rejected": int(tried - b.loops_added + (len(weights) - acc)),
+            "loop_closures_rejected": int(tried - b.loops_added + (n_loops - acc)),
             "readings": int(c.n_readings), "readings_waiting": int(c.n_readings - c.start),
             "input_time_s": float(mapper.input_time) if math.isfinite(mapper.input_time) else None,
             "mapped_time_s": float(mapper.mapped_time) if math.isfinite(mapper.mapped_time) else None,
@@ -65,6 +72,7 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
     last_log = wall0
     lag_warned = False
     t_first = t_last = None
+    status_cache: dict = {}
     truth_t: list[np.ndarray] = []
     truth_pose: list[np.ndarray] = []
     for chunk in chunks:
@@ -81,7 +89,7 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
         lags.append(lag)
         close_to_graph += [e.t_wall_added - e.t_wall_closed for e in events]
         t_last = chunk.t_end
-        status = status_of(mapper, lag, "running", chunk.queued)
+        status = status_of(mapper, lag, "running", chunk.queued, status_cache)
         if viewer is not None:
             viewer.update(mapper, chunk, events, status)
         if log is not None and (now - last_log >= log_every_s or (lag > 1.0 and not lag_warned)):
