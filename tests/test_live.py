@@ -223,3 +223,18 @@ def test_cli_live_bad_input_is_one_line_and_exit_2(tmp_path):
                             "--rate", "max", "--no-foxglove"])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "o" / "map.yaml").exists() and (tmp_path / "o" / "summary.json").exists()
+
+
+def test_ctrl_c_ends_the_input_and_the_outputs_are_written(hallway, tmp_path):
+    def chunks():
+        for k, c in enumerate(replay_chunks(hallway, math.inf, chunk_s=10.0)):
+            if k == 20:
+                raise KeyboardInterrupt
+            yield c
+    lines = []
+    summary = run_live(chunks(), hallway.ring, Config(backend="graph"), tmp_path, recording=hallway, log=lines.append)
+    assert any("interrupted" in ln for ln in lines)
+    # 20 chunks of 10 s: the first 200 s of the log were mapped, and that is what the files describe
+    assert summary["input"]["duration_s"] == pytest.approx(200.0, abs=0.1)
+    tum = np.loadtxt(tmp_path / "trajectory.tum")
+    assert tum[-1, 0] <= hallway.odom_t[0] + 200.0 and len(tum) < len(hallway.odom_t)

@@ -73,32 +73,44 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
     lag_warned = False
     t_first = t_last = None
     status_cache: dict = {}
+    interrupted = False
     truth_t: list[np.ndarray] = []
     truth_pose: list[np.ndarray] = []
-    for chunk in chunks:
-        if chunk.truth is not None:
-            truth_t.append(chunk.truth[0])
-            truth_pose.append(chunk.truth[1])
-        if t_first is None and (len(chunk.odom_t) or len(chunk.range_t)):
-            t_first = float(min(np.r_[chunk.odom_t[:1], chunk.range_t[:1]]))
-        mapper.add_readings(chunk.range_t, chunk.range_sensor, chunk.range_m)
-        mapper.add_odometry(chunk.odom_t, chunk.odom_pose)
-        events = mapper.poll()
-        now = time.perf_counter()
-        lag = max(0.0, now - chunk.due_wall)
-        lags.append(lag)
-        close_to_graph += [e.t_wall_added - e.t_wall_closed for e in events]
-        t_last = chunk.t_end
-        status = status_of(mapper, lag, "running", chunk.queued, status_cache)
-        if viewer is not None:
-            viewer.update(mapper, chunk, events, status)
-        if log is not None and (now - last_log >= log_every_s or (lag > 1.0 and not lag_warned)):
-            log(f"live: {status['submaps']} submaps, {status['nodes']} nodes, loops "
-                f"{status['loop_closures_accepted']} accepted / {status['loop_closures_rejected']} rejected, "
-                f"input t = {chunk.t_end - t_first:.1f} s, lag {lag:.2f} s"
-                + (f", {chunk.queued} chunks queued" if chunk.queued else ""))
-            last_log, lag_warned = now, lag > 1.0
+    try:
+        for chunk in chunks:
+            if chunk.truth is not None:
+                truth_t.append(chunk.truth[0])
+                truth_pose.append(chunk.truth[1])
+            if t_first is None and (len(chunk.odom_t) or len(chunk.range_t)):
+                t_first = float(min(np.r_[chunk.odom_t[:1], chunk.range_t[:1]]))
+            mapper.add_readings(chunk.range_t, chunk.range_sensor, chunk.range_m)
+            mapper.add_odometry(chunk.odom_t, chunk.odom_pose)
+            events = mapper.poll()
+            now = time.perf_counter()
+            lag = max(0.0, now - chunk.due_wall)
+            lags.append(lag)
+            close_to_graph += [e.t_wall_added - e.t_wall_closed for e in events]
+            t_last = chunk.t_end
+            status = status_of(mapper, lag, "running", chunk.queued, status_cache)
+            if viewer is not None:
+                viewer.update(mapper, chunk, events, status)
+            if log is not None and (now - last_log >= log_every_s or (lag > 1.0 and not lag_warned)):
+                log(f"live: {status['submaps']} submaps, {status['nodes']} nodes, loops "
+                    f"{status['loop_closures_accepted']} accepted / {status['loop_closures_rejected']} rejected, "
+                    f"input t = {chunk.t_end - t_first:.1f} s, lag {lag:.2f} s"
+                    + (f", {chunk.queued} chunks queued" if chunk.queued else ""))
+                last_log, lag_warned = now, lag > 1.0
+    except KeyboardInterrupt:      # Ctrl-C ends the input, not the session: what was received is mapped
+        interrupted = True
+        if log is not None:
+            log("live: interrupted; mapping what was received and writing the outputs")
+    finally:
+        if hasattr(chunks, "close"):
+            chunks.close()         # a generator source: its connection and thread end here
     truth = (np.concatenate(truth_t), np.concatenate(truth_pose)) if truth_t else None
+    if interrupted and recording is not None:
+        metadata = {**recording.metadata, "interrupted": True}
+        recording = None           # the outputs describe what was mapped, not the whole log
     rec_live, result, events = mapper.finish(metadata, truth)
     close_to_sent = list(viewer.map_latencies_s) if viewer is not None else []
     close_to_graph += [e.t_wall_added - e.t_wall_closed for e in events]
