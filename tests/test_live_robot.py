@@ -8,12 +8,9 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import subprocess
 import sys
-import time
 
-import numpy as np
 import pytest
 
 from sonarslam.pipeline.live.robot import frame_chunk
