@@ -5,7 +5,8 @@
   offline ``graph.solver.online: true`` run;
 - ``compose.SubmapComposer``: the live map as the submaps' grids at their current anchors;
 - ``sources``: replay chunks at a rate; ``robot``: the robot-server's telemetry, drained in a thread;
-- ``foxglove_viewer.FoxgloveViewer``: the Foxglove WebSocket server (foxglove-sdk);
+- ``foxglove_viewer.FoxgloveViewer``: the Foxglove WebSocket server (foxglove-sdk); ``layout``: its Foxglove
+  layout (docs/foxglove/live-layout.json); ``snapshot``: the messages it sent, drawn headless;
 - ``session.run_live``: the whole session, writing the files of ``sonarslam map``; ``cli``: the command.
 """
 from __future__ import annotations
