@@ -243,6 +243,8 @@ app.command("compare")(compare_command)
 from .robot import robot_app  # noqa: E402  (the robot server's client)
 
 app.add_typer(robot_app, name="robot")
+from .live import register as register_live  # noqa: E402  (sonarslam live)
+register_live(app)
 
 
 def main() -> None:
