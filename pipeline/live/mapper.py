@@ -23,7 +23,7 @@ from sonarslam.factors.calibration import correct_odometry, segments_from_odomet
 
 from ..backends.base import BackendResult
 from ..backends.graph import GraphBuilder, correct_poses
-from ..backends.graph import _render_mask  # the batch run's render mask, so that the two renders agree
+from ..backends.graph import render_mask  # the batch run's, so that the two renders agree
 from ..config import apply_overrides
 from ..recording import Recording, Ring
 from sonarslam.factors.se2 import interpolate_poses
@@ -185,7 +185,7 @@ class LiveMapper:
         poses_r = correct_poses(recording.range_t, recording.reading_poses(), t_anchor, anchor_odom, anchors)
         timings["correct"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        grid, counts = render_grid(recording, poses_r, config, mask=_render_mask(recording, config))
+        grid, counts = render_grid(recording, poses_r, config, mask=render_mask(recording, config))
         timings["render_map"] = time.perf_counter() - t0
         extra.update(builder.details(solution))
         extra.update({"submap_points_mean": float(np.mean([len(s.points) for s in submaps])),

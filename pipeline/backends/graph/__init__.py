@@ -37,7 +37,7 @@ from .correction import correct_poses
 from .odometry_prep import prepare_odometry
 from .submaps import Submap, build_submaps, spaced_readings
 
-__all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "run"]
+__all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "render_mask", "run"]
 
 
 def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = None,
@@ -123,7 +123,7 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     poses_r = correct_poses(recording.range_t, recording.reading_poses(), t_anchor, anchor_odom, anchors)
     add_time("correct", t0)
     t0 = time.perf_counter()
-    grid, counts = render_grid(recording, poses_r, config, mask=_render_mask(recording, config), progress=progress)
+    grid, counts = render_grid(recording, poses_r, config, mask=render_mask(recording, config), progress=progress)
     add_time("render_map", t0)
     extra.update(builder.details(solution))
     extra.update({"submap_points_mean": float(np.mean([len(s.points) for s in submaps])),
@@ -133,7 +133,7 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
                          pose_graph=(anchors.copy(), builder.edges()))
 
 
-def _render_mask(recording: Recording, config) -> Optional[np.ndarray]:
+def render_mask(recording: Recording, config) -> Optional[np.ndarray]:
     """One reading per sensor per ``render.reading_spacing_*`` of motion: a slow robot's consecutive
     readings repeat each other, and the render's cost should grow with the path, not the sample rate. The
     readings left out are counted by render_grid as masked_out. None: every used reading."""
