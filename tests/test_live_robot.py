@@ -1,20 +1,54 @@
 """`sonarslam live --robot` against the simulated robot-server (the setup of tests/test_robot_e2e.py):
 the live map of the hallway drive scored against the simulator's truth, and the telemetry-frame parsing.
 
-The server runs ``--sim`` on the hallway world at 50x real time (the beam-cone world model read directly,
-no board in the loop); ``sonarslam live`` subscribes as a monitor with history before the control client
-starts the run, and stops when the run ends."""
+The server runs ``--sim`` on the hallway world at 50x real time, its readings either the beam-cone world
+model read directly or, with the board in the loop as in test_robot_e2e, the firmware's packets from
+``board_sim --feed`` on a pseudo-terminal; ``sonarslam live`` subscribes as a monitor with history before
+the control client starts the run, and stops when the run ends."""
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import subprocess
 import sys
 
 import pytest
 
 from sonarslam.pipeline.live.robot import frame_chunk
-from test_robot_e2e import HALLWAY, MONITOR, ROOT, WORLD, Server
+from test_robot_e2e import HALLWAY, MONITOR, ROOT, WORLD, Server, _board_sim
+
+
+@contextlib.contextmanager
+def _robot(tmp_path, board: bool):
+    """The simulated robot server on the hallway world; with ``board``, its readings through the board."""
+    if not board:
+        srv = Server(tmp_path, "--world", str(WORLD), "--seed", "3", time_scale=50.0)
+        try:
+            yield srv
+        finally:
+            srv.close()
+        return
+    fifo = tmp_path / "board.feed"
+    os.mkfifo(fifo)
+    sim = subprocess.Popen([str(_board_sim()), "--feed", str(fifo)], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        pty = sim.stdout.readline().strip()
+        assert pty.startswith("/dev/"), pty
+        srv = Server(tmp_path, "--world", str(WORLD), "--board-feed", str(fifo), "--sonar-serial", pty,
+                     "--seed", "3", time_scale=50.0)
+        try:
+            yield srv
+        finally:
+            srv.close()
+    finally:
+        try:
+            sim.wait(15)          # the server closed the feed: EOF ends the board's run
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait()
 
 
 def test_telemetry_frame_to_chunk():
@@ -33,32 +67,35 @@ def test_telemetry_frame_to_chunk():
 
 
 @pytest.mark.slow
-def test_live_robot_hallway_map_ate(tmp_path):
-    srv = Server(tmp_path, "--world", str(WORLD), "--seed", "3", time_scale=50.0)
+@pytest.mark.parametrize("board", [False, True], ids=["world-model", "board-in-the-loop"])
+def test_live_robot_hallway_map_ate(tmp_path, board):
     out = tmp_path / "live"
     live = None
-    try:
-        live = subprocess.Popen([sys.executable, "-m", "sonarslam.cli", "live", "--robot",
-                                 f"127.0.0.1:{srv.port}", "--token", MONITOR, "-o", str(out), "--no-foxglove"],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
-        lines = []
-        for line in live.stdout:
-            lines.append(line)
-            if "robot: subscribed" in line:
-                break
-        assert any("robot: subscribed" in ln for ln in lines), "".join(lines)
-        with srv.client("control") as c:
-            rep = c.run(HALLWAY, speed_mps=0.08, corner_radius_m=1.0)
-            c.wait_run(rep["run_id"], False, 10)
-            st = c.wait_run(rep["run_id"], True, timeout_s=120)
-            assert st["mode"] == "done"
-            c.wait_until(lambda s: all(r["complete"] for r in c.recordings()), timeout_s=10)
-            c.fetch("run-001.mcap", tmp_path / "hallway.mcap")
-        rest = live.communicate(timeout=120)[0]
-    finally:
-        if live is not None and live.poll() is None:
-            live.kill()
-        srv.close()
+    with _robot(tmp_path, board) as srv:
+        try:
+            live = subprocess.Popen([sys.executable, "-m", "sonarslam.cli", "live", "--robot",
+                                     f"127.0.0.1:{srv.port}", "--token", MONITOR, "-o", str(out), "--no-foxglove"],
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+            lines = []
+            for line in live.stdout:
+                lines.append(line)
+                if "robot: subscribed" in line:
+                    break
+            assert any("robot: subscribed" in ln for ln in lines), "".join(lines)
+            with srv.client("control") as c:
+                rep = c.run(HALLWAY, speed_mps=0.08, corner_radius_m=1.0)
+                c.wait_run(rep["run_id"], False, 10)
+                st = c.wait_run(rep["run_id"], True, timeout_s=120)
+                assert st["mode"] == "done"
+                c.wait_until(lambda s: all(r["complete"] for r in c.recordings()), timeout_s=10)
+                c.fetch("run-001.mcap", tmp_path / "hallway.mcap")
+                if board:
+                    son = st["sonar"]
+                    assert son["source"] == "serial" and son["board_feed"] is True, son
+            rest = live.communicate(timeout=120)[0]
+        finally:
+            if live is not None and live.poll() is None:
+                live.kill()
     text = "".join(lines) + rest
     assert live.returncode == 0, text
     summary = json.loads((out / "summary.json").read_text())
