@@ -24,18 +24,28 @@ if TYPE_CHECKING:  # the heavy imports wait until the command runs (keeps `sonar
 
 def compare(suite: str, output: Path, backends: Optional[list[str]] = None, logs: Optional[list[str]] = None,
             datasets: Optional[Path] = None, progress: "Optional[ProgressFn]" = None,
-            log: Optional[Callable[[str], None]] = None, isolate: Optional[bool] = None) -> "SuiteResult":
+            log: Optional[Callable[[str], None]] = None, isolate: Optional[bool] = None,
+            ray: Optional[str] = None) -> "SuiteResult":
     """Load ``suite`` (a built-in name or a YAML path), run it, write OUTPUT/index.html, results.json/.csv.
 
     ``backends`` / ``logs`` select subsets by name; ``datasets`` overrides the datasets root; ``log``
-    receives skip / failure messages as they happen. Raises ``SuiteError`` on a bad suite before running.
+    receives skip / failure messages as they happen; ``ray``: run on Ray (``"local"``: a runtime on this
+    machine's cores; ``auto`` / ``ray://host:10001``: that cluster; evaluation.ray_runner). Raises
+    ``SuiteError`` on a bad suite before running.
     """
     from .report import write_report
     from .suite import run_suite
     from .suite_schema import load_suite
+    from .threads import pin_threads
+    pin_threads()            # the same BLAS / OpenMP thread counts in both runners (evaluation.threads)
     s = load_suite(suite, datasets_root=datasets)
-    result = run_suite(s, backends=backends or None, logs=logs or None, progress=progress, log=log,
-                       isolate=isolate)
+    if ray is not None:
+        from .ray_runner import run_suite_ray
+        result = run_suite_ray(s, backends=backends or None, logs=logs or None, progress=progress, log=log,
+                               address=None if ray == "local" else ray)
+    else:
+        result = run_suite(s, backends=backends or None, logs=logs or None, progress=progress, log=log,
+                           isolate=isolate)
     write_report(result, output)
     return result
 
@@ -47,7 +57,13 @@ def compare_command(
                                                     help="Only this back-end (repeatable)."),
         log: Optional[List[str]] = typer.Option(None, "--log", help="Only this log of the suite (repeatable)."),
         datasets: Optional[Path] = typer.Option(None, "--datasets",
-                                                help="Datasets root (default $SONARSLAM_DATASETS or ../shared/datasets).")):
+                                                help="Datasets root (default $SONARSLAM_DATASETS or ../shared/datasets)."),
+        ray: bool = typer.Option(False, "--ray", help="Run each (log, back-end) as a Ray task, on a local Ray "
+                                                      "runtime on this machine's cores (or --ray-address)."),
+        ray_address: Optional[str] = typer.Option(
+            None, "--ray-address", metavar="ADDRESS",
+            help="With --ray (implied): an existing cluster, auto or ray://host:10001; every node must see the "
+                 "logs at the same path.")):
     """Run back-ends over a suite of logs and write a report comparing them (REPORT/index.html)."""
     from rich.console import Console
     from rich.table import Table
@@ -61,7 +77,8 @@ def compare_command(
             messages.append(msg)
             console.print(msg, style="yellow", markup=False, highlight=False, soft_wrap=True)
         with _progress("compare") as progress:
-            result = compare(suite, output, backend, log, datasets, progress, say)
+            result = compare(suite, output, backend, log, datasets, progress, say,
+                             ray=ray_address or ("local" if ray else None))
     table = Table(title=f"sonarslam compare: {result.suite.name}")
     table.add_column("log")
     table.add_column("backend")
