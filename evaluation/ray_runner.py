@@ -2,9 +2,9 @@
 
 ``run_suite_ray(suite, address=None)`` gives the same ``SuiteResult`` as ``evaluation.suite.run_suite``
 and every metric but the times and the memory is the same number (tests/test_ray_runner.py). Each task
-runs the local runner's own code for one log and one back-end (``suite._run_log``: load, map, score), in
-the Ray worker's process: peak memory is then the ``tracemalloc`` figure, as in the local runner without
-``fork``. Ray does the scheduling: one CPU per task and a memory hint from the log's size
+runs the local runner's own code for one log and one back-end (``suite._run_log``: load, map, score), the
+mapping in a process forked from the Ray worker, so that the peak memory is measured as the local runner
+measures it (``evaluation.isolation``; ``tracemalloc`` in-process where there is no ``fork``). Ray does the scheduling: one CPU per task and a memory hint from the log's size
 (``memory_hint_bytes``), so that a node does not take more big logs than it holds.
 
 Where the logs are read: on the worker, from the path the suite resolves (``FileSource.path``). On a
@@ -27,6 +27,7 @@ from typing import Any, Callable, Optional
 
 from sonarslam.pipeline.backends.base import ProgressFn, progress_or_null
 
+from .isolation import fork_available, memory_method
 from .suite import LogResult, RunResult, SuiteResult
 from .suite_schema import FileSource, LogSpec, Suite, SuiteError
 from .threads import THREAD_ENV
@@ -40,8 +41,8 @@ BYTES_PER_LOG_BYTE = 20
 MAX_RETRIES = 3
 
 
-class RayRunnerError(RuntimeError):
-    """Ray is missing, or the cluster cannot be reached or cannot run a task."""
+class RayRunnerError(ValueError):
+    """Ray is missing, or the cluster cannot be reached (a ValueError: the CLI shows it as one line)."""
 
 
 def memory_hint_bytes(spec: LogSpec) -> int:
@@ -74,10 +75,12 @@ def init_ray(address: Optional[str] = None, num_cpus: Optional[int] = None) -> b
 
 
 def _task(suite: Suite, spec: LogSpec, backend: str) -> LogResult:
-    """One (log, back-end) on a Ray worker: the local runner's ``_run_log`` for that back-end alone."""
+    """One (log, back-end) on a Ray worker: the local runner's ``_run_log`` for that back-end alone, the
+    mapping in a process forked from the worker as there (``evaluation.isolation``)."""
+    from .isolation import fork_available
     from .suite import _run_log, _Ticker
     ticks = _Ticker(lambda d, t, s: None, 1)
-    return _run_log(suite, spec, [backend], False, ticks, lambda s: None)
+    return _run_log(suite, spec, [backend], fork_available(), ticks, lambda s: None)
 
 
 def _plan(suite: Suite, backends: Optional[list[str]], logs: Optional[list[str]]) -> list[tuple[LogSpec, list[str]]]:
@@ -170,5 +173,4 @@ def run_suite_ray(suite: Suite, backends: Optional[list[str]] = None, logs: Opti
         parts = [results[k][b] for b in bnames]
         out.append(parts[0] if parts and parts[0].status == "skipped" else
                    _merge(spec, parts) if parts else LogResult(spec, "ok"))
-    return SuiteResult(suite, out, time.perf_counter() - t_start,
-                       "tracemalloc peak in the Ray worker process (Python and numpy allocations only)")
+    return SuiteResult(suite, out, time.perf_counter() - t_start, memory_method(fork_available()))

@@ -39,8 +39,9 @@ VICTIM = "sonarslam:room-s1/graph"       # the task whose worker is killed
 
 
 def _task_pids(name: str) -> list[int]:
-    """PIDs of the processes whose title is Ray's title for a worker running the task ``name``."""
-    out = []
+    """PIDs of the Ray workers whose title is Ray's title for a worker running the task ``name`` (not the
+    process each forks for the mapping, which inherits the title)."""
+    out = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
@@ -49,8 +50,11 @@ def _task_pids(name: str) -> list[int]:
         except OSError:
             continue
         if cmd.startswith("ray::") and name in cmd:
-            out.append(int(d.name))
-    return out
+            try:
+                out[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+    return sorted(p for p, parent in out.items() if parent not in out)
 
 
 class _Killer(threading.Thread):
