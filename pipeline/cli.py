@@ -254,6 +254,8 @@ def config_dump(config: Optional[Path] = typer.Option(None, "--config", "-c", he
 from sonarslam.evaluation.compare_cli import compare_command  # noqa: E402  (defined with the suite runner)
 
 app.command("compare")(compare_command)
+from sonarslam.evaluation.tune_cli import tune_command  # noqa: E402  (ray.tune + Optuna, sonarslam[cluster])
+app.command("tune")(tune_command)
 
 from sonarslam.pipeline.robot_client import robot_app  # noqa: E402  (the robot server's client)
 

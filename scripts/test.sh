@@ -4,6 +4,7 @@
 set -uo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh --all || { echo "install failed"; exit 1; }
+.venv/bin/python -m pip install -q -e ".[test,cluster]" || { echo "install of the cluster extra (Ray, Optuna) failed"; exit 1; }
 status=0
 results=()
 run() {  # run NAME CMD...: record pass/fail of one part
