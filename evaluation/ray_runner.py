@@ -7,10 +7,11 @@ mapping in a process forked from the Ray worker, so that the peak memory is meas
 measures it (``evaluation.isolation``; ``tracemalloc`` in-process where there is no ``fork``). Ray does the scheduling: one CPU per task and a memory hint from the log's size
 (``memory_hint_bytes``), so that a node does not take more big logs than it holds.
 
-Where the logs are read: on the worker, from the path the suite resolves (``FileSource.path``). On a
-cluster every node must see the datasets under the same absolute path (a shared file system, or the same
-copy on each node); simulated logs are simulated on the worker from their scenario and seed. Nothing is
-shipped through the object store but the small suite description and the results.
+Where the logs are read: a simulated log, or a file of at most ``SHIP_MAX_BYTES``, is loaded (simulated)
+once by a Ray task and shipped to its back-end tasks through the object store; a larger file is read by
+each task's worker. Either way a file is read on a worker, from the path the suite resolves
+(``FileSource.path``): on a cluster every node must see the datasets under the same absolute path (a
+shared file system, or the same copy on each node).
 
 Failures: a worker that dies during a task (killed, out of memory) has its task run again by Ray, up to
 ``max_retries`` times; a log that does not load or a back-end that raises is a failed run in the report
@@ -20,7 +21,12 @@ the local runner (``evaluation.threads``).
 """
 from __future__ import annotations
 
+import contextlib
+import copy
+import ctypes
 import os
+import signal
+import sys
 import time
 from dataclasses import replace
 from typing import Any, Callable, Optional
@@ -39,6 +45,7 @@ LogFn = Callable[[str], None]
 BASE_MEMORY_BYTES = 400 * 2**20
 BYTES_PER_LOG_BYTE = 20
 MAX_RETRIES = 3
+SHIP_MAX_BYTES = 256 * 2**20      # logs up to this size are loaded once and shipped through the object store
 
 
 class RayRunnerError(ValueError):
@@ -74,13 +81,69 @@ def init_ray(address: Optional[str] = None, num_cpus: Optional[int] = None) -> b
     return True
 
 
-def _task(suite: Suite, spec: LogSpec, backend: str) -> LogResult:
+def _load_task(spec: LogSpec) -> tuple[Any, str, float]:
+    """Load (or simulate) a log once on a worker for every back-end task of it: (recording or None, the
+    local runner's failure message, load time [s])."""
+    from .suite import _load
+    t0 = time.perf_counter()
+    try:
+        return _load(spec), "", time.perf_counter() - t0
+    except Exception as e:  # noqa: BLE001 - any reader failure: the log fails, the suite goes on
+        return None, f"could not load: {type(e).__name__}: {e}", time.perf_counter() - t0
+
+
+@contextlib.contextmanager
+def _loaded_as(spec: LogSpec, rec):
+    """Within the block, the local runner's loader returns ``rec`` for ``spec`` (a task runs one at a time
+    in its worker), so that ``_run_log`` runs unchanged on a log shipped through the object store."""
+    from . import suite as suite_module
+    load = suite_module._load
+    suite_module._load = lambda s: rec if s == spec else load(s)
+    try:
+        yield
+    finally:
+        suite_module._load = load
+
+
+_PDEATHSIG = [False]
+_PR_SET_PDEATHSIG = 1                  # linux/prctl.h
+
+
+def _children_die_with_worker() -> None:
+    """Make every process this Ray worker forks get SIGKILL when the worker dies (Linux). A forked mapping
+    process holds copies of the worker's sockets: left alive, it hides the worker's death from Ray (in
+    tests/test_ray_runner.py one run took 379 s with it, 20 s without)."""
+    if _PDEATHSIG[0] or not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    os.register_at_fork(after_in_child=lambda: libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0))
+    _PDEATHSIG[0] = True
+
+
+def _task(suite: Suite, spec: LogSpec, backend: str, loaded=None) -> LogResult:
     """One (log, back-end) on a Ray worker: the local runner's ``_run_log`` for that back-end alone, the
-    mapping in a process forked from the worker as there (``evaluation.isolation``)."""
-    from .isolation import fork_available
+    mapping in a process forked from the worker as there (``evaluation.isolation``). ``loaded``: the
+    ``_load_task`` result when the log was shipped through the object store (else it is read here)."""
     from .suite import _run_log, _Ticker
+    _children_die_with_worker()
     ticks = _Ticker(lambda d, t, s: None, 1)
-    return _run_log(suite, spec, [backend], fork_available(), ticks, lambda s: None)
+    if loaded is None:
+        return _run_log(suite, spec, [backend], fork_available(), ticks, lambda s: None)
+    rec, failure, load_s = loaded
+    if rec is None:
+        return LogResult(spec, "failed", failure)
+    with _loaded_as(spec, copy.deepcopy(rec)):      # the object store's arrays are read-only
+        out = _run_log(suite, spec, [backend], fork_available(), ticks, lambda s: None)
+    out.info["time_load_s"] = load_s
+    return out
+
+
+def ships(spec: LogSpec) -> bool:
+    """Whether a log is loaded once and shipped through the object store (simulated, or a file of at most
+    ``SHIP_MAX_BYTES``) rather than read by every task's worker."""
+    if isinstance(spec.source, FileSource):
+        return spec.source.path.exists() and spec.source.path.stat().st_size <= SHIP_MAX_BYTES
+    return True
 
 
 def _plan(suite: Suite, backends: Optional[list[str]], logs: Optional[list[str]]) -> list[tuple[LogSpec, list[str]]]:
@@ -131,7 +194,7 @@ def run_suite_ray(suite: Suite, backends: Optional[list[str]] = None, logs: Opti
     started = init_ray(address, num_cpus)
     t_start = time.perf_counter()
     try:
-        remote = ray.remote(_task)
+        remote, load_remote = ray.remote(_task), ray.remote(_load_task)
         suite_ref = ray.put(suite)
         pending: dict[Any, tuple[int, str]] = {}
         results: dict[int, dict[str, LogResult]] = {}
@@ -145,9 +208,11 @@ def run_suite_ray(suite: Suite, backends: Optional[list[str]] = None, logs: Opti
                 done += len(bnames)
                 continue
             hint = memory_hint_bytes(spec)
+            loaded = (load_remote.options(num_cpus=1, memory=hint, max_retries=max_retries, retry_exceptions=False,
+                                          name=f"sonarslam:{spec.name}/load").remote(spec) if ships(spec) else None)
             for b in bnames:
                 ref = remote.options(num_cpus=1, memory=hint, max_retries=max_retries, retry_exceptions=False,
-                                     name=f"sonarslam:{spec.name}/{b}").remote(suite_ref, spec, b)
+                                     name=f"sonarslam:{spec.name}/{b}").remote(suite_ref, spec, b, loaded)
                 pending[ref] = (k, b)
         show(done, total, f"{len(pending)} task(s) on Ray")
         while pending:
