@@ -46,7 +46,20 @@ FAIL_RATIO = 100.0        # the score of a log whose run failed: far worse than 
 OBJECTIVE_TEXT = ("mean over logs of error / odometry error (relation error, translation mean, for logs with "
                   "relations; ATE RMSE after SE(2) alignment otherwise)")
 
+SELF_TEXT = ("no ground truth: mean over logs of the map's mean cell entropy / the odometry map's "
+             "(evaluation.self_score); reported, not optimised")
+
 ProgressFn = Callable[[int, int, str], None]
+
+
+def self_rank_correlation(result: "TuneResult") -> float:
+    """Spearman's rho between the no-ground-truth score and the objective over the trials (NaN if < 3)."""
+    from scipy.stats import spearmanr
+    a = np.array([t.self_objective for t in result.trials])
+    b = np.array([t.objective for t in result.trials])
+    if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return float("nan")
+    return float(spearmanr(a, b).statistic)
 
 
 class TuneError(ValueError):
@@ -60,6 +73,8 @@ class Trial:
     objective: float
     ratios: dict[str, float]           # by log name
     errors: dict[str, float]           # [m]
+    self_objective: float = float("nan")       # the no-ground-truth score (evaluation.self_score), mean
+    self_ratios: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
 
@@ -99,7 +114,7 @@ def scorable(spec: LogSpec) -> bool:
     return spec.relations is not None and spec.relations.exists() and spec.source.path.exists()
 
 
-_CACHE: dict[tuple, tuple] = {}        # per worker process: (suite source, log) -> (rec, relations, odom error)
+_CACHE: dict[tuple, tuple] = {}   # per worker process: (suite source, log) -> (rec, relations, odom error, odom MME)
 
 
 def _error(sc) -> float:
@@ -111,34 +126,46 @@ def _error(sc) -> float:
 
 
 def _prepared(suite: Suite, spec: LogSpec):
+    """The log, its relations, the odometry's error and mean map entropy; simulated logs stay cached (a
+    trial walks every log), of file logs only the last one."""
     key = (suite.source, spec.name)
     if key not in _CACHE:
+        from sonarslam.pipeline.run import map_recording
+
         from .relations import load_relations
         from .scoring import score_result
+        from .self_score import mean_map_entropy
         from .suite import _load
+        if isinstance(spec.source, FileSource):
+            for k in [k for k, v in _CACHE.items() if v[4]]:
+                del _CACHE[k]
         rec = _load(spec)
         rel = load_relations(spec.relations) if spec.relations is not None else None
         odom = _error(score_result(rec, rec.odom_t, rec.odom_pose, relations=rel))
-        _CACHE.clear()                   # one log at a time in memory: a trial walks the logs in order
-        _CACHE[key] = (rec, rel, odom)
-    return _CACHE[key]
+        odom_map = map_recording(rec, suite.config_for(spec, "odometry")).grid
+        _CACHE[key] = (rec, rel, odom, mean_map_entropy(odom_map.logodds), isinstance(spec.source, FileSource))
+    return _CACHE[key][:4]
 
 
 def score_log(suite: Suite, spec: LogSpec, backend: str, over: dict[str, Any]) -> dict[str, Any]:
-    """Map ``spec`` with ``backend`` and the suite's config plus ``over``; its error and odometry error."""
+    """Map ``spec`` with ``backend`` and the suite's config plus ``over``: its error and the odometry's,
+    their ratio, and the no-ground-truth ratio (mean map entropy over the odometry map's)."""
     from sonarslam.pipeline.run import map_recording
 
     from .scoring import score_result
-    rec, rel, odom = _prepared(suite, spec)
+    from .self_score import mean_map_entropy
+    rec, rel, odom, odom_mme = _prepared(suite, spec)
     cfg = apply_overrides(suite.config_for(spec, backend), over, f"trial of {spec.name}")
     try:
         res = map_recording(rec, cfg)
         err = _error(score_result(rec, np.asarray(res.t), np.asarray(res.poses), relations=rel))
+        mme = mean_map_entropy(res.grid.logodds)
     except Exception as e:  # noqa: BLE001 - a configuration that breaks a run scores badly, the search goes on
-        return {"error": float("nan"), "odometry_error": odom, "ratio": FAIL_RATIO,
+        return {"error": float("nan"), "odometry_error": odom, "ratio": FAIL_RATIO, "self": FAIL_RATIO,
                 "note": f"{spec.name}: {type(e).__name__}: {e}"}
     ratio = err / odom if odom > 0 and math.isfinite(err) else FAIL_RATIO
-    return {"error": err, "odometry_error": odom, "ratio": float(ratio), "note": ""}
+    self_ratio = mme / odom_mme if odom_mme > 0 and math.isfinite(mme) else FAIL_RATIO
+    return {"error": err, "odometry_error": odom, "ratio": float(ratio), "self": float(self_ratio), "note": ""}
 
 
 def score_logs(suite: Suite, names: list[str], backend: str, over: dict[str, Any]) -> dict[str, dict]:
@@ -150,9 +177,11 @@ def _trainable(config: dict[str, Any], suite: Suite, names: list[str], backend: 
     from .threads import pin_threads
     pin_threads()
     scores = score_logs(suite, names, backend, overrides(config))
-    out: dict[str, Any] = {"objective": float(np.mean([s["ratio"] for s in scores.values()]))}
+    out: dict[str, Any] = {"objective": float(np.mean([s["ratio"] for s in scores.values()])),
+                           "self_objective": float(np.mean([s["self"] for s in scores.values()]))}
     for n, s in scores.items():
         out[f"ratio/{n}"], out[f"error/{n}"], out[f"odometry/{n}"] = s["ratio"], s["error"], s["odometry_error"]
+        out[f"self/{n}"] = s["self"]
     out["notes"] = "; ".join(s["note"] for s in scores.values() if s["note"])
     return out
 
@@ -230,17 +259,17 @@ def tune_suite(suite: Suite, space: list[Dimension], trials: int, backend: str =
                 say(f"a trial failed: {r.error}")
                 continue
             m = r.metrics
-            out.append((m.get("trial_id", ""), Trial(
+            out.append((len(out), Trial(
                 0, {d.key: r.config[d.key] for d in space}, float(m["objective"]),
                 {n: float(m[f"ratio/{n}"]) for n in names}, {n: float(m[f"error/{n}"]) for n in names},
+                float(m["self_objective"]), {n: float(m[f"self/{n}"]) for n in names},
                 [m["notes"]] if m.get("notes") else [])))
             odometry = {n: float(m[f"odometry/{n}"]) for n in names}
     finally:
         shutil.rmtree(storage, ignore_errors=True)
     if not out:
         raise TuneError("every trial failed")
-    out.sort(key=lambda x: x[0])           # trial ids count up in the order trials were started
-    for k, (_, t) in enumerate(out):
+    for k, (_, t) in enumerate(out):       # the result grid lists the trials in the order they were created
         t.number = k
     return TuneResult(backend, seed, names, [t for _, t in out], odometry)
 
@@ -293,17 +322,20 @@ def write_tuned(out_dir, suite: Suite, space: list[Dimension], result: TuneResul
     keys = [d.key for d in space]
     with (out / "trials.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["trial", "objective", *keys, *(f"ratio/{n}" for n in result.logs),
-                    *(f"error_m/{n}" for n in result.logs)])
+        w.writerow(["trial", "objective", "self_objective", *keys, *(f"ratio/{n}" for n in result.logs),
+                    *(f"error_m/{n}" for n in result.logs), *(f"self/{n}" for n in result.logs)])
         for t in result.trials:
-            w.writerow([t.number, repr(t.objective), *(t.params[k] for k in keys),
-                        *(repr(t.ratios[n]) for n in result.logs), *(repr(t.errors[n]) for n in result.logs)])
+            w.writerow([t.number, repr(t.objective), repr(t.self_objective), *(t.params[k] for k in keys),
+                        *(repr(t.ratios[n]) for n in result.logs), *(repr(t.errors[n]) for n in result.logs),
+                        *(repr(t.self_ratios[n]) for n in result.logs)])
     doc = {"suite": suite.name, "suite_source": suite.source, "backend": result.backend, "seed": result.seed,
            "objective": OBJECTIVE_TEXT, "space": [{"key": d.key, d.kind: list(d.values)} for d in space],
            "logs": result.logs, "odometry_error_m": result.odometry_errors, "elapsed_s": elapsed_s,
            "best": {"trial": result.best.number, "objective": result.best.objective, "params": result.best.params},
+           "self_objective": SELF_TEXT, "self_rank_correlation": self_rank_correlation(result),
            "trials": [{"trial": t.number, "objective": t.objective, "params": t.params, "ratios": t.ratios,
-                       "errors_m": t.errors, "notes": t.notes} for t in result.trials],
+                       "errors_m": t.errors, "self_objective": t.self_objective, "self_ratios": t.self_ratios,
+                       "notes": t.notes} for t in result.trials],
            "leave_one_out": [vars(fd) for fd in folds] if folds else None}
     (out / "trials.json").write_text(json.dumps(doc, indent=1, default=str) + "\n")
     write_report(out, suite, space, result, folds)
@@ -312,8 +344,10 @@ def write_tuned(out_dir, suite: Suite, space: list[Dimension], result: TuneResul
 def run_tune(suite_name: str, output, space_path=None, trials: int = 20, backend: str = "graph", seed: int = 0,
              cv: Optional[str] = None, address: Optional[str] = None, num_cpus: Optional[int] = None,
              datasets=None, max_concurrent: Optional[int] = None, progress: Optional[ProgressFn] = None,
-             say: Callable[[str], None] = lambda s: None) -> tuple[TuneResult, Optional[list[Fold]]]:
-    """The ``tune`` command as a library call: load, start or join Ray, tune (and cross-validate), write."""
+             say: Callable[[str], None] = lambda s: None,
+             logs: Optional[list[str]] = None) -> tuple[TuneResult, Optional[list[Fold]]]:
+    """The ``tune`` command as a library call: load, start or join Ray, tune (and cross-validate), write.
+    ``logs``: a subset of the suite's logs by name."""
     import ray
 
     from .ray_runner import init_ray
@@ -328,7 +362,7 @@ def run_tune(suite_name: str, output, space_path=None, trials: int = 20, backend
     started = init_ray(address, num_cpus)
     t0 = time.perf_counter()
     try:
-        full = tune_suite(suite, space, trials, backend, seed, None, max_concurrent, progress, say)
+        full = tune_suite(suite, space, trials, backend, seed, logs, max_concurrent, progress, say)
         folds = leave_one_out(suite, space, trials, full, backend, seed, max_concurrent, progress, say) if cv else None
     finally:
         if started:

@@ -10,7 +10,7 @@ Only typer is imported at import time (Ray and Optuna when the command runs: ``p
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import typer
 
@@ -32,6 +32,7 @@ def tune_command(
         concurrent: Optional[int] = typer.Option(None, "--concurrent", min=1,
                                                  help="Trials at once (default: one per CPU; 1: a seed "
                                                       "repeats the same trials)."),
+        log: Optional[List[str]] = typer.Option(None, "--log", help="Only this log of the suite (repeatable)."),
         datasets: Optional[Path] = typer.Option(None, "--datasets", help="Datasets root.")):
     """Tune configuration keys on a suite's logs (ray.tune + Optuna TPE) and write the best config."""
     from sonarslam.pipeline.cli import _errors, _progress, console
@@ -43,7 +44,7 @@ def tune_command(
             console.print(msg, style="yellow", markup=False, highlight=False, soft_wrap=True)
         with _progress("tune") as progress:
             full, folds = run_tune(suite, output, space, trials, backend, seed, cv, ray_address, None, datasets,
-                                   concurrent, progress, say)
+                                   concurrent, progress, say, log or None)
     b = full.best
     console.print(f"best of {len(full.trials)} trials: objective {b.objective:.4f} (trial {b.number})")
     for k, v in b.params.items():

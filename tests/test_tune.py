@@ -117,6 +117,7 @@ def test_tune_writes_trials_report_and_a_loadable_best_config(tuned):
         assert float(row["error_m/loop-s0"]) / js["odometry_error_m"]["loop-s0"] == pytest.approx(t["objective"])
         assert 0.4 <= t["params"]["graph.loops.min_inlier_fraction"] <= 0.8
         assert 1.5 <= t["params"]["graph.submaps.max_distance_m"] <= 4.0
+        assert float(row["self_objective"]) == t["self_objective"] > 0
     best = min(js["trials"], key=lambda t: t["objective"])
     assert js["best"]["objective"] == best["objective"] and math.isfinite(best["objective"])
     cfg = load_config(out / "config.yaml")
@@ -153,3 +154,14 @@ def test_leave_one_out_holds_out_a_scenario_with_its_seeds(ray_runtime, tmp_path
     write_tuned(tmp_path / "T", suite, space, full, folds)
     assert "Leave one out" in (tmp_path / "T" / "report.html").read_text()
     assert len(json.loads((tmp_path / "T" / "trials.json").read_text())["leave_one_out"]) == 2
+
+
+def test_mean_map_entropy_by_hand():
+    import numpy as np
+
+    from sonarslam.evaluation.self_score import mean_map_entropy
+    # l = +-ln 3 -> p = 0.75 / 0.25 -> H = -(0.75 ln 0.75 + 0.25 ln 0.25) = 0.562335 nats; l = 0 is unknown
+    # and left out; l = 40 -> p = 1 - 4e-18 -> H ~ 1.7e-16
+    l = np.array([[math.log(3.0), -math.log(3.0), 0.0], [0.0, 40.0, 0.0]])
+    assert mean_map_entropy(l) == pytest.approx((2 * 0.5623351446188083 + 0.0) / 3, abs=1e-12)
+    assert math.isnan(mean_map_entropy(np.zeros((2, 2))))
