@@ -159,3 +159,22 @@ def test_memory_hint_grows_with_the_log_file(runs, tmp_path):
     suite = runs["suite"]
     sim, bad = suite.logs[0], suite.logs[2]
     assert memory_hint_bytes(bad) - memory_hint_bytes(sim) == 20 * bad.source.path.stat().st_size > 0
+
+
+def test_compare_cli_with_ray(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from sonarslam.pipeline.cli import app
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(
+        {"backends": ["odometry"], "logs": [{"sim": {"scenario": "open-hall", "seed": 0, "duration_scale": 0.03}}]}))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)      # the command joins this runtime
+    try:
+        res = CliRunner().invoke(app, ["compare", str(tmp_path / "s.yaml"), "-o", str(tmp_path / "R"), "--ray"])
+    finally:
+        ray.shutdown()
+    assert res.exit_code == 0, res.output
+    js = json.loads((tmp_path / "R" / "results.json").read_text())
+    assert [r["status"] for lg in js["logs"] for r in lg["runs"]] == ["ok"]
+    assert (tmp_path / "R" / "index.html").is_file()
