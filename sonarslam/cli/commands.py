@@ -239,6 +239,8 @@ def config_dump(config: Optional[Path] = typer.Option(None, "--config", "-c", he
 from .compare import compare_command  # noqa: E402  (the suite runner's command)
 
 app.command("compare")(compare_command)
+from .tune import tune_command  # noqa: E402  (ray.tune + Optuna, sonarslam[cluster])
+app.command("tune")(tune_command)
 
 from .robot import robot_app  # noqa: E402  (the robot server's client)
 
