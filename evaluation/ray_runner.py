@@ -35,8 +35,8 @@ from sonarslam.errors import SonarslamError
 from sonarslam.pipeline.backends.base import ProgressFn, progress_or_null
 
 from .isolation import fork_available, memory_method
-from .suite import LogResult, RunResult, SuiteResult
-from .suite_schema import FileSource, LogSpec, Suite, SuiteError
+from .suite import LogResult, RunResult, SuiteResult, plan_runs
+from .suite_schema import FileSource, LogSpec, Suite
 from .threads import THREAD_ENV
 
 LogFn = Callable[[str], None]
@@ -147,20 +147,6 @@ def ships(spec: LogSpec) -> bool:
     return True
 
 
-def _plan(suite: Suite, backends: Optional[list[str]], logs: Optional[list[str]]) -> list[tuple[LogSpec, list[str]]]:
-    if backends:
-        bad = [b for b in backends if b not in suite.backends]
-        if bad:
-            raise SuiteError(f"{suite.source}: back-end(s) {bad} not in the suite's back-ends {list(suite.backends)}")
-    if logs:
-        names = {lg.name for lg in suite.logs}
-        bad = [n for n in logs if n not in names]
-        if bad:
-            raise SuiteError(f"{suite.source}: log(s) {bad} not in the suite; its logs are {sorted(names)}")
-    specs = [lg for lg in suite.logs if not logs or lg.name in logs]
-    return [(lg, [b for b in lg.backends if not backends or b in backends]) for lg in specs]
-
-
 def _skipped(suite: Suite, spec: LogSpec) -> Optional[LogResult]:
     """The local runner's skip of an absent file, decided here (the driver sees the same paths)."""
     if isinstance(spec.source, FileSource) and not spec.source.path.exists():
@@ -191,7 +177,7 @@ def run_suite_ray(suite: Suite, backends: Optional[list[str]] = None, logs: Opti
     import ray
     say = log or (lambda s: None)
     show = progress_or_null(progress)
-    plan = _plan(suite, backends, logs)
+    plan = plan_runs(suite, backends, logs)
     started = init_ray(address, num_cpus)
     t_start = time.perf_counter()
     try:

@@ -118,16 +118,10 @@ def score_run(rec, run: RunResult, cfg: Config, relations: Optional[Relations],
         run.err_dist, run.err_kind = sc.err_dist, sc.err_kind
 
 
-def run_suite(suite: Suite, backends: Optional[list[str]] = None, logs: Optional[list[str]] = None,
-              progress: Optional[ProgressFn] = None, log: Optional[LogFn] = None,
-              isolate: Optional[bool] = None) -> SuiteResult:
-    """Run every (log, back-end) of the suite and score it.
-
-    ``backends`` / ``logs``: optional subsets (names); ``progress(done, total, stage)`` counts runs;
-    ``log(message)`` receives skips and failures as they happen; ``isolate``: run each back-end in a forked
-    worker (default: where fork exists) - needed for a real peak-memory figure.
-    """
-    say = log or (lambda s: None)
+def plan_runs(suite: Suite, backends: Optional[list[str]] = None, logs: Optional[list[str]] = None
+              ) -> list[tuple[LogSpec, list[str]]]:
+    """The (log, back-end names) pairs a run covers, for the optional subsets of names; a name the suite
+    does not have is a SuiteError (shared by the local and the Ray runner)."""
     if backends:
         bad = [b for b in backends if b not in suite.backends]
         if bad:
@@ -138,7 +132,20 @@ def run_suite(suite: Suite, backends: Optional[list[str]] = None, logs: Optional
         if bad:
             raise SuiteError(f"{suite.source}: log(s) {bad} not in the suite; its logs are {sorted(names)}")
     specs = [lg for lg in suite.logs if not logs or lg.name in logs]
-    plan = [(lg, [b for b in lg.backends if not backends or b in backends]) for lg in specs]
+    return [(lg, [b for b in lg.backends if not backends or b in backends]) for lg in specs]
+
+
+def run_suite(suite: Suite, backends: Optional[list[str]] = None, logs: Optional[list[str]] = None,
+              progress: Optional[ProgressFn] = None, log: Optional[LogFn] = None,
+              isolate: Optional[bool] = None) -> SuiteResult:
+    """Run every (log, back-end) of the suite and score it.
+
+    ``backends`` / ``logs``: optional subsets (names); ``progress(done, total, stage)`` counts runs;
+    ``log(message)`` receives skips and failures as they happen; ``isolate``: run each back-end in a forked
+    worker (default: where fork exists) - needed for a real peak-memory figure.
+    """
+    say = log or (lambda s: None)
+    plan = plan_runs(suite, backends, logs)
     ticks = _Ticker(progress_or_null(progress), sum(len(bs) for _, bs in plan))
     use_fork = fork_available() if isolate is None else bool(isolate)
     t_start = time.perf_counter()

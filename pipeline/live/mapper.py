@@ -22,11 +22,10 @@ from sonarslam.errors import SonarslamError
 from sonarslam.factors.calibration import correct_odometry, segments_from_odometry
 
 from ..backends.base import BackendResult
-from ..backends.graph import GraphBuilder, correct_poses
-from ..backends.graph import render_mask  # the batch run's, so that the two renders agree
+from ..backends.graph import GraphBuilder
+from ..backends.graph import corrected_poses, render_mask  # the batch run's, so that both agree
 from ..config import apply_overrides
 from ..recording import Recording, Ring
-from sonarslam.factors.se2 import interpolate_poses
 from ..render import render_grid
 from .cutter import LiveInputError, SubmapCutter
 from ..backends.graph.submaps import Submap
@@ -178,11 +177,7 @@ class LiveMapper:
         t0 = time.perf_counter()
         anchors = solution.poses
         t_anchor = np.array([s.t_anchor for s in submaps])
-        anchor_odom = interpolate_poses(t_anchor, recording.odom_t, recording.odom_pose)
-        odom_out = (rec.odom_pose if recording is rec
-                    else interpolate_poses(rec.odom_t, recording.odom_t, recording.odom_pose))
-        poses = correct_poses(rec.odom_t, odom_out, t_anchor, anchor_odom, anchors)
-        poses_r = correct_poses(recording.range_t, recording.reading_poses(), t_anchor, anchor_odom, anchors)
+        poses, poses_r = corrected_poses(rec, recording, t_anchor, anchors)
         timings["correct"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         grid, counts = render_grid(recording, poses_r, config, mask=render_mask(recording, config))

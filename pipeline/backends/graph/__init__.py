@@ -37,7 +37,7 @@ from .correction import correct_poses
 from .odometry_prep import prepare_odometry
 from .submaps import Submap, build_submaps, spaced_readings
 
-__all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "render_mask", "run"]
+__all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "corrected_poses", "render_mask", "run"]
 
 
 def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = None,
@@ -115,12 +115,7 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     t0 = time.perf_counter()
     anchors = solution.poses
     t_anchor = np.array([s.t_anchor for s in submaps])
-    anchor_odom = interpolate_poses(t_anchor, recording.odom_t, recording.odom_pose)
-    # The corrected trajectory is reported at every original odometry stamp, from the prepared odometry.
-    odom_out = (original.odom_pose if recording is original
-                else interpolate_poses(original.odom_t, recording.odom_t, recording.odom_pose))
-    poses = correct_poses(original.odom_t, odom_out, t_anchor, anchor_odom, anchors)
-    poses_r = correct_poses(recording.range_t, recording.reading_poses(), t_anchor, anchor_odom, anchors)
+    poses, poses_r = corrected_poses(original, recording, t_anchor, anchors)
     add_time("correct", t0)
     t0 = time.perf_counter()
     grid, counts = render_grid(recording, poses_r, config, mask=render_mask(recording, config), progress=progress)
@@ -131,6 +126,19 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
                   "anchor_odom": [s.anchor_odom.tolist() for s in submaps], "anchor_poses": anchors.tolist()})
     return BackendResult("graph", original.odom_t.copy(), poses, grid, counts, timings, extra,
                          pose_graph=(anchors.copy(), builder.edges()))
+
+
+def corrected_poses(original: Recording, recording: Recording, t_anchor: np.ndarray, anchors: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The corrected trajectory at every odometry stamp of ``original`` and the corrected pose of every
+    reading, each through its two surrounding anchors; ``recording`` is the odometry the submaps were cut
+    from (``original`` prepared and calibrated, or ``original`` itself)."""
+    anchor_odom = interpolate_poses(t_anchor, recording.odom_t, recording.odom_pose)
+    odom_out = (original.odom_pose if recording is original
+                else interpolate_poses(original.odom_t, recording.odom_t, recording.odom_pose))
+    poses = correct_poses(original.odom_t, odom_out, t_anchor, anchor_odom, anchors)
+    poses_r = correct_poses(recording.range_t, recording.reading_poses(), t_anchor, anchor_odom, anchors)
+    return poses, poses_r
 
 
 def render_mask(recording: Recording, config) -> Optional[np.ndarray]:
