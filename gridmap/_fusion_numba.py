@@ -403,6 +403,17 @@ def _fuse_band(t, x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _work_sizes(bi0, bj0, bi1, bj1):
+    """The largest cone bounding box (cells) and its longest side: the per-reading work buffers' sizes."""
+    amax = 1
+    lmax = 1
+    for k in range(len(bi0)):
+        amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
+        lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
+    return amax, lmax
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def fuse_kernel(x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1,
                 c, w, max_occupied, p_floor, free_weight, out, outT, oi0, oj0, band):
     """Add every reading's increments into ``out`` (L, ny, nx) whose element [l, 0, 0] is global (oi0, oj0),
@@ -419,7 +430,6 @@ def fuse_kernel(x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0,
     touched box (i_min, j_min, i_max, j_max) (i_min > i_max if the thread touched nothing), the cells
     evaluated and those that took the exact path.
     """
-    n = len(x)
     nthreads = len(band) - 1
     L, ny, nx = out.shape
     of = out.reshape(L * ny * nx)
@@ -427,11 +437,7 @@ def fuse_kernel(x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0,
     touched = np.zeros((nthreads, 6), dtype=np.int64)
     lo_p = p_floor
     hi_p = 1.0 - p_floor
-    amax = 1
-    lmax = 1
-    for k in range(n):
-        amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
-        lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
+    amax, lmax = _work_sizes(bi0, bj0, bi1, bj1)
     for t in range(nthreads):
         _fuse_band(t, x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
                    max_occupied, lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax,
@@ -444,7 +450,6 @@ def fuse_kernel_parallel(x, y, yaw, trig, s, beta, R, reach, echo, free_only, la
                          c, w, max_occupied, p_floor, free_weight, out, outT, oi0, oj0, band):
     """``fuse_kernel`` with the bands on numba's threads (the same result). Only for threads > 1: a
     process that never calls it never starts numba's thread pool (which a fork would inherit)."""
-    n = len(x)
     nthreads = len(band) - 1
     L, ny, nx = out.shape
     of = out.reshape(L * ny * nx)
@@ -452,11 +457,7 @@ def fuse_kernel_parallel(x, y, yaw, trig, s, beta, R, reach, echo, free_only, la
     touched = np.zeros((nthreads, 6), dtype=np.int64)
     lo_p = p_floor
     hi_p = 1.0 - p_floor
-    amax = 1
-    lmax = 1
-    for k in range(n):
-        amax = max(amax, (bi1[k] - bi0[k] + 1) * (bj1[k] - bj0[k] + 1))
-        lmax = max(lmax, bi1[k] - bi0[k] + 1, bj1[k] - bj0[k] + 1)
+    amax, lmax = _work_sizes(bi0, bj0, bi1, bj1)
     for t in prange(nthreads):
         _fuse_band(t, x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi0, bj0, bi1, bj1, c, w,
                    max_occupied, lo_p, hi_p, free_weight, of, oTf, nx, ny, oi0, oj0, band, amax, lmax,
