@@ -333,6 +333,9 @@ def test_a_first_generation_config_file_is_refused_naming_the_new_key(tmp_path):
     p.write_text("graph:\n  odometry: {yaw_bias_refine_passes: 2}\n")   # superseded by the calibration
     with pytest.raises(ConfigError, match=r"yaw_bias_refine_passes is gone.*graph\.odometry\.calibration"):
         load_config(p)
+    p.write_text("graph:\n  odometry: {yaw_bias_auto: true}\n")   # the map-blur search, replaced by it too
+    with pytest.raises(ConfigError, match=r"yaw_bias_auto is gone.*graph\.odometry\.calibration"):
+        load_config(p)
     p.write_text("graph:\n  sequential: true\n")       # the old flat bool, now a section
     with pytest.raises(ConfigError, match=r"use graph\.sequential\.enabled"):
         load_config(p)

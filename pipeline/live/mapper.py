@@ -41,7 +41,6 @@ def live_config(config):
         raise LiveConfigError(f"live mapping runs the graph back-end, the config says backend: {config.backend}")
     o = config.graph.odometry
     need_all = [name for name, on in (("graph.odometry.despike", o.despike),
-                                      ("graph.odometry.yaw_bias_auto", o.yaw_bias_auto),
                                       ("graph.odometry.yaw_bias_rad_per_m", o.yaw_bias_rad_per_m != 0.0),
                                       ("graph.odometry.calibration_passes", o.calibration_passes > 0),
                                       ("graph.loops.debug_injected", bool(config.graph.loops.debug_injected)))

@@ -68,19 +68,15 @@ class OdometryConfig(_Section):
     despike_tolerance_rad: float = Field(0.02, gt=0.0)
     # A known heading drift per metre of path, removed before anything else.
     yaw_bias_rad_per_m: float = 0.0
-    # Estimate the drift from the sharpness of long submaps (graph.odometry.estimate_yaw_bias).
-    yaw_bias_auto: bool = False
-    yaw_bias_max_rad_per_m: float = Field(0.07, gt=0.0)        # 4 deg/m
-    yaw_bias_step_rad_per_m: float = Field(0.0175, gt=0.0)     # 1 deg/m
-    yaw_bias_window_m: float = Field(10.0, gt=0.0)
-    yaw_bias_path_m: float = Field(100.0, gt=0.0)
 
     @model_validator(mode="before")
     @classmethod
     def _refuse_refine_passes(cls, data: Any) -> Any:
         # The first generation's drift refinement from a solved graph is the calibration variable now.
         if isinstance(data, dict):
-            for key in ("yaw_bias_refine_passes", "yaw_bias_refine_tol_rad_per_m"):
+            for key in ("yaw_bias_refine_passes", "yaw_bias_refine_tol_rad_per_m", "yaw_bias_auto",
+                        "yaw_bias_max_rad_per_m", "yaw_bias_step_rad_per_m", "yaw_bias_window_m",
+                        "yaw_bias_path_m"):
                 if key in data:
                     raise ValueError(f"odometry.{key} is gone: the drift is estimated in the graph "
                                      "(graph.odometry.calibration, calibration_passes)")
@@ -257,8 +253,10 @@ LEGACY_KEYS: dict[str, tuple[str, str]] = {
         "reading_spacing_rad", "maturity_readings", "max_distance_m", "max_rotation_rad", "occupied_logodds")},
     **{f"odometry_{k}": ("odometry", k) for k in (
         "floor_xy_m", "xy_var_m2_per_m", "floor_yaw_rad", "yaw_var_rad2_per_m", "yaw_var_rad2_per_rad",
-        "despike", "despike_tolerance_m", "despike_tolerance_rad", "yaw_bias_rad_per_m", "yaw_bias_auto",
-        "yaw_bias_max_rad_per_m", "yaw_bias_step_rad_per_m", "yaw_bias_window_m", "yaw_bias_path_m")},
+        "despike", "despike_tolerance_m", "despike_tolerance_rad", "yaw_bias_rad_per_m")},
+    **{f"odometry_{k}": ("odometry", "calibration") for k in (
+        "yaw_bias_auto", "yaw_bias_max_rad_per_m", "yaw_bias_step_rad_per_m", "yaw_bias_window_m",
+        "yaw_bias_path_m")},
     "odometry_yaw_bias_refine_passes": ("odometry", "calibration"),
     "odometry_yaw_bias_refine_tol_rad_per_m": ("odometry", "calibration"),
     **{k: ("solver", k) for k in ("prior_sigma_xy_m", "prior_sigma_yaw_rad", "online", "max_iterations",

@@ -1,5 +1,6 @@
-"""Preparing the odometry stream: despiking, and a heading drift per metre removed (given, or estimated from
-the sharpness of long submaps)."""
+"""Preparing the odometry stream: despiking, and a known heading drift per metre removed. (The drift is
+estimated in the graph, graph.odometry.calibration; the first generation's search for the drift that makes
+long submaps sharpest is gone: docs/experiments.md, "A loop-free drift bootstrap".)"""
 from __future__ import annotations
 
 import dataclasses
@@ -7,11 +8,9 @@ from typing import Optional
 
 import numpy as np
 
-from sonarslam.factors.odometry import path_increments
 
 from ...recording import Recording
 from sonarslam.factors.se2 import wrap_angle
-from .submaps import build_submaps
 
 
 def despike_odometry(poses: np.ndarray, tol_m: float, tol_rad: float, rounds: int = 20) -> np.ndarray:
@@ -58,57 +57,11 @@ def correct_yaw_bias(poses: np.ndarray, bias_rad_per_m: float) -> np.ndarray:
     return out
 
 
-def map_blur(recording: Recording, config, bias_rad_per_m: float) -> int:
-    """Cells of positive log-odds in the long submaps (``odometry_yaw_bias_window_m`` of path each, no
-    rotation or count limit) of ``recording`` with its odometry corrected by ``bias_rad_per_m``: the
-    fewer, the sharper (a wall seen twice under a wrong heading drift lies in two places)."""
-    cal = config.model_copy(deep=True)
-    g = cal.graph
-    g.submaps.max_distance_m = g.odometry.yaw_bias_window_m
-    g.submaps.max_rotation_rad = 1e9
-    g.submaps.maturity_readings = 10 ** 9
-    g.lines.enabled = False
-    rec = dataclasses.replace(recording, odom_pose=correct_yaw_bias(recording.odom_pose, bias_rad_per_m))
-    return int(sum(np.count_nonzero(sm.logodds > 0) for sm in build_submaps(rec, cal)))
-
-
-def estimate_yaw_bias(recording: Recording, config) -> tuple[float, dict[float, int]]:
-    """The heading drift per metre whose long submaps are sharpest (``map_blur``), searched over the first
-    ``odometry_yaw_bias_path_m`` of path on a grid of ``odometry_yaw_bias_step_rad_per_m`` within
-    +-``odometry_yaw_bias_max_rad_per_m``; the minimum refined by the vertex of the parabola through it
-    and its two neighbours (at the grid's edge: the edge). Returns the bias and every candidate's blur.
-
-    The range must stay small against the window: a drift that turns a window's path by much more than
-    a right angle folds the path onto itself and piles every reading up, the degenerate sharpest map
-    (measured on intel with 20 m windows and +-6 deg/m: the blur falls all the way to -6 deg/m)."""
-    g = config.graph
-    cum, _ = path_increments(recording.odom_pose)
-    stop = int(np.searchsorted(cum, g.odometry.yaw_bias_path_m, side="right"))
-    stop = max(stop, min(2, len(cum)))
-    t_end = recording.odom_t[stop - 1]
-    mr = recording.range_t <= t_end
-    head = dataclasses.replace(recording, odom_t=recording.odom_t[:stop], odom_pose=recording.odom_pose[:stop],
-                               range_t=recording.range_t[mr], range_sensor=recording.range_sensor[mr],
-                               range_m=recording.range_m[mr])
-    step = g.odometry.yaw_bias_step_rad_per_m
-    n = int(np.floor(g.odometry.yaw_bias_max_rad_per_m / step + 1e-9))
-    grid = np.arange(-n, n + 1) * step
-    blur = np.array([map_blur(head, config, float(b)) for b in grid], dtype=float)
-    scores = {float(b): int(v) for b, v in zip(grid, blur)}
-    k = int(np.argmin(blur))
-    if 0 < k < len(grid) - 1:
-        y0, y1, y2 = blur[k - 1], blur[k], blur[k + 1]
-        den = y0 - 2.0 * y1 + y2
-        off = 0.5 * (y0 - y2) / den if den > 0 else 0.0
-        return float(grid[k] + np.clip(off, -0.5, 0.5) * step), scores
-    return float(grid[k]), scores
-
-
 def prepare_odometry(recording: Recording, config, bias_rad_per_m: Optional[float] = None
                      ) -> tuple[Recording, dict]:
-    """The recording the graph works on: odometry despiked and its heading drift corrected if so
-    configured (``odometry_despike``, ``odometry_yaw_bias_*``), and what was done. ``bias_rad_per_m``
-    given: that drift is removed instead of the configured (or estimated) one."""
+    """The recording the graph works on: odometry despiked and a known heading drift removed if so
+    configured (``odometry.despike``, ``odometry.yaw_bias_rad_per_m``), and what was done.
+    ``bias_rad_per_m`` given: that drift is removed instead of the configured one."""
     g = config.graph
     info: dict = {}
     rec = recording
@@ -117,11 +70,6 @@ def prepare_odometry(recording: Recording, config, bias_rad_per_m: Optional[floa
         info["odometry_despiked"] = int(np.sum(~keep))
         rec = dataclasses.replace(rec, odom_t=rec.odom_t[keep], odom_pose=rec.odom_pose[keep])
     bias = float(g.odometry.yaw_bias_rad_per_m) if bias_rad_per_m is None else float(bias_rad_per_m)
-    if bias_rad_per_m is None and g.odometry.yaw_bias_auto and rec.n_readings:
-        est, scores = estimate_yaw_bias(rec, config)
-        info["odometry_yaw_bias_estimated_rad_per_m"] = est
-        info["odometry_yaw_bias_blur"] = {f"{k:.5f}": v for k, v in scores.items()}
-        bias += est
     if bias != 0.0:
         rec = dataclasses.replace(rec, odom_pose=correct_yaw_bias(rec.odom_pose, bias))
     info["odometry_yaw_bias_rad_per_m"] = bias
