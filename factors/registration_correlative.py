@@ -14,6 +14,8 @@ Search (after Olson 2009, "Real-time correlative scan matching"):
 """
 from __future__ import annotations
 
+from typing import Callable, Optional
+
 import numpy as np
 from scipy import ndimage, optimize
 
@@ -135,11 +137,14 @@ def _refine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.nda
 
 def match_correlative(source: np.ndarray, target: np.ndarray, guess: np.ndarray,
                       params: MatchParams, source_weights: np.ndarray | None = None,
-                      field: LikelihoodField | None = None) -> RegistrationResult:
+                      field: LikelihoodField | None = None,
+                      gate: Callable[[np.ndarray], Optional[str]] | None = None) -> RegistrationResult:
     """Register ``source`` (N, 2) to ``target`` (M, 2) about ``guess`` = target_T_source (3,).
 
     ``source_weights`` (N,) >= 0 (default 1); ``field`` may be given to reuse a likelihood field built
-    from ``target`` with ``build_likelihood_field(target, params, margin)``.
+    from ``target`` with ``build_likelihood_field(target, params, margin)``. ``gate(pose)``: the caller's
+    own acceptance test at the refined pose, a failure reason or None, asked before the score-surface
+    covariance (most of a refused match's cost) is computed.
     """
     src = check_points("source", source)
     tgt = check_points("target", target)
@@ -162,6 +167,11 @@ def match_correlative(source: np.ndarray, target: np.ndarray, guess: np.ndarray,
     score = float(mean_score(field.exact(transform_points(pose, src)), w, field, 0.0)[0])
     if frac < params.min_inlier_fraction:
         r = _fail(REASON_LOW_INLIER_FRACTION, guess, len(src), len(tgt))
+        r.pose, r.inlier_fraction, r.score, r.evaluations = pose, frac, score, evals
+        return r
+    reason = gate(pose) if gate is not None else None
+    if reason is not None:
+        r = _fail(reason, guess, len(src), len(tgt))
         r.pose, r.inlier_fraction, r.score, r.evaluations = pose, frac, score, evals
         return r
     cov, constrained = surface_covariance(field, src, w, pose, params)

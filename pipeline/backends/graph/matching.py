@@ -33,15 +33,22 @@ def match_params(cfg, cell_size_m: float, sequential: bool) -> MatchParams:
 
 
 def register(cfg, source: np.ndarray, target: np.ndarray, guess: np.ndarray,
-             params: MatchParams) -> RegistrationResult:
-    """Dispatch to the configured front-end (``registration: correlative | icp | kiss``)."""
+             params: MatchParams, gate=None) -> RegistrationResult:
+    """Dispatch to the configured front-end (``registration: correlative | icp | kiss``). ``gate(pose)``:
+    an acceptance test at the result (a failure reason or None); the correlative matcher asks it before
+    its covariance, so a refused match costs less."""
     if cfg.matching.front_end == "correlative":
-        return match_correlative(source, target, guess, params)
+        return match_correlative(source, target, guess, params, gate=gate)
     if cfg.matching.front_end == "icp":
-        return match_icp(source, target, guess, params, method=cfg.matching.icp_method)
-    if cfg.matching.front_end == "kiss":
-        return match_kiss(source, target, guess, params)
-    raise ValueError(f"graph.registration: unknown front-end {cfg.matching.front_end!r}")
+        r = match_icp(source, target, guess, params, method=cfg.matching.icp_method)
+    elif cfg.matching.front_end == "kiss":
+        r = match_kiss(source, target, guess, params)
+    else:
+        raise ValueError(f"graph.registration: unknown front-end {cfg.matching.front_end!r}")
+    reason = gate(r.pose) if (gate is not None and r.ok) else None
+    if reason is not None:
+        r.ok, r.reason = False, reason
+    return r
 
 
 def match_submap(cfg, sm: Submap, targets: list[Submap], target_poses: np.ndarray, guess: np.ndarray,
@@ -59,16 +66,19 @@ def match_submap(cfg, sm: Submap, targets: list[Submap], target_poses: np.ndarra
         if len(src) and len(tgt):
             # The acceptance test is made on the overlap at the result (below), not on all points: a
             # revisit from another side sees things the old submaps never saw.
-            r = register(cfg, src, tgt, guess, dataclasses.replace(params, min_inlier_fraction=0.0))
-            if not r.ok:
-                return r
-            frac, n_over = overlap_inliers(lm, transform_points(r.pose, src), tgt, params.inlier_distance_m)
-            r.inlier_fraction = frac
-            r.info["overlap_points"] = n_over
-            if n_over < params.min_source_points:
-                r.ok, r.reason = False, "low_overlap"
-            elif frac < params.min_inlier_fraction:
-                r.ok, r.reason = False, "low_inlier_fraction"
+            overlap: dict = {}
+
+            def gate(pose: np.ndarray):
+                frac, n_over = overlap_inliers(lm, transform_points(pose, src), tgt, params.inlier_distance_m)
+                overlap.update(frac=frac, n=n_over)
+                if n_over < params.min_source_points:
+                    return "low_overlap"
+                return "low_inlier_fraction" if frac < params.min_inlier_fraction else None
+
+            r = register(cfg, src, tgt, guess, dataclasses.replace(params, min_inlier_fraction=0.0), gate=gate)
+            if overlap:
+                r.inlier_fraction = overlap["frac"]
+                r.info["overlap_points"] = overlap["n"]
             return r
     if len(src) < cfg.matching.min_overlap_fraction * max(len(sm.points), 1):
         return RegistrationResult(False, guess.copy(), np.full((3, 3), np.nan), reason="low_overlap",
