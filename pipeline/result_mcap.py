@@ -24,6 +24,8 @@ from .outputs import atomic_open
 from .recording import Recording
 from sonarslam.factors.se2 import compose, inverse
 
+OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
+
 # foxglove_msgs (ROS 2) definitions, as published in the foxglove/schemas repository.
 _FOXGLOVE_MSGS = {
     "foxglove_msgs/msg/Vector2": "float64 x\nfloat64 y\n",
@@ -106,7 +108,7 @@ def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: n
     t0_ns = _stamp_ns(float(t[0]))
     with atomic_open(path, "wb") as f:
         w = _RosMcapWriter(f)
-        for topic, typ, latched in [("/map", "nav_msgs/msg/OccupancyGrid", True),
+        for topic, typ, latched in [("/map", OCCUPANCY_GRID, True),
                                     ("/map_grid", "foxglove_msgs/msg/Grid", True),
                                     ("/trajectory", "nav_msgs/msg/Path", True),
                                     ("/odometry_path", "nav_msgs/msg/Path", True),
@@ -123,6 +125,19 @@ def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: n
         w.finish()
 
 
+def occupancy_grid_msg(trinary: np.ndarray, origin_xy, cell_size_m: float, t_ns: int):
+    """nav_msgs/msg/OccupancyGrid (a rosbags typestore message) of an int8 (ny, nx) map of 100 occupied /
+    0 free / -1 unknown, row 0 = lowest y, cell (0, 0)'s corner at ``origin_xy`` [m]; frame ``map``,
+    stamped (and loaded) at ``t_ns``. Serialise with ``typestore().serialize_cdr(msg, OCCUPANCY_GRID)``."""
+    T = typestore().types
+    header = _msg_builders()[0]
+    ny, nx = trinary.shape
+    info = T["nav_msgs/msg/MapMetaData"](map_load_time=header(t_ns, "").stamp, resolution=float(cell_size_m),
+                                         width=nx, height=ny,
+                                         origin=_pose_msg(T, float(origin_xy[0]), float(origin_xy[1]), 0.0))
+    return T[OCCUPANCY_GRID](header=header(t_ns, "map"), info=info, data=trinary.astype(np.int8).ravel())
+
+
 def _write_latched(w: "_RosMcapWriter", rec: Recording, t: np.ndarray, poses: np.ndarray, grid: Any,
                    occupied_prob: float, free_prob: float, t0_ns: int) -> None:
     """The messages written once, at the first pose stamp: map, grid, paths, sensor transforms."""
@@ -132,10 +147,7 @@ def _write_latched(w: "_RosMcapWriter", rec: Recording, t: np.ndarray, poses: np
     ny, nx = occ.shape
     ox, oy = (float(v) for v in grid.origin_xy)
     c = float(grid.cell_size_m)
-    info = T["nav_msgs/msg/MapMetaData"](map_load_time=header(t0_ns, "").stamp, resolution=c, width=nx,
-                                         height=ny, origin=_pose_msg(T, ox, oy, 0.0))
-    w.write("/map", T["nav_msgs/msg/OccupancyGrid"](header=header(t0_ns, "map"), info=info,
-                                                    data=occ.astype(np.int8).ravel()), t0_ns)
+    w.write("/map", occupancy_grid_msg(occ, grid.origin_xy, c, t0_ns), t0_ns)
     prob = grid.probability().astype("<f4")
     field = T["foxglove_msgs/msg/PackedElementField"](name="occupancy_probability", offset=0, type=7)
     w.write("/map_grid", T["foxglove_msgs/msg/Grid"](

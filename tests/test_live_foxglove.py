@@ -1,6 +1,7 @@
 """`sonarslam live --replay ... --rate max` watched as a Foxglove client would: the WebSocket handshake with
-the SDK's subprotocol, advertise, subscribe, message data; the map and trajectory decoded and checked
-against the files written at the end.
+the SDK's subprotocol, advertise, subscribe, message data, each decoded per its channel's encoding (JSON, or
+CDR by the rosbags typestore's ROS 2 definitions); the map and trajectory checked against the files written
+at the end.
 
 The client is a few lines of RFC 6455 over a socket (no WebSocket package is a dependency of the project);
 the Foxglove protocol itself is spoken by the server (foxglove-sdk) only."""
@@ -24,7 +25,7 @@ import pytest
 from sonarslam.evaluation.sim import simulate
 from sonarslam.gridmap.export import load_map_server
 from sonarslam.pipeline.config import Config
-from sonarslam.pipeline.mcap_io import write_recording
+from sonarslam.pipeline.mcap_io import typestore, write_recording
 
 SUBPROTOCOL = "foxglove.sdk.v1"      # foxglove-sdk 0.30 (older servers: foxglove.websocket.v1)
 GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
@@ -99,7 +100,8 @@ class WsClient:
 
 def _collect(port: int, proc: subprocess.Popen) -> tuple[str, dict, list]:
     """Connect, subscribe to every advertised channel, read until the 'done' status; returns the
-    subprotocol, {channel id: advertisement} and [(topic, log_time_ns, decoded JSON)]."""
+    subprotocol, {channel id: advertisement} and [(topic, log_time_ns, decoded message, payload bytes)]: a
+    JSON channel's message as a dict, a ``cdr`` one's as the rosbags message of its advertised schema name."""
     ws = WsClient("127.0.0.1", port, SUBPROTOCOL)
     channels: dict = {}
     msgs: list = []
@@ -120,9 +122,14 @@ def _collect(port: int, proc: subprocess.Popen) -> tuple[str, dict, list]:
         elif op == 0x2:
             assert data[0] == 0x01                          # message data
             sid, log_ns = struct.unpack_from("<IQ", data, 1)
-            topic = channels[subs[sid]]["topic"]
-            body = json.loads(data[13:])
-            msgs.append((topic, log_ns, body))
+            ch = channels[subs[sid]]
+            topic, payload = ch["topic"], data[13:]
+            if ch["encoding"] == "json":
+                body = json.loads(payload)
+            else:
+                assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg", ch
+                body = typestore().deserialize_cdr(payload, ch["schemaName"])
+            msgs.append((topic, log_ns, body, payload))
             done = topic == "/status" and body.get("state") == "done"
         elif op == 0x8:
             break
@@ -159,8 +166,8 @@ def test_live_replay_seen_by_a_foxglove_client(tmp_path):
     topics = {c["topic"]: c for c in channels.values()}
     assert topics["/map_grid"]["schemaName"] == "foxglove.Grid" and topics["/map_grid"]["encoding"] == "json"
     assert topics["/trajectory"]["schemaName"] == "foxglove.PosesInFrame"
-    grids = [b for t, _, b in msgs if t == "/map_grid"]
-    trajs = [b for t, _, b in msgs if t == "/trajectory"]
+    grids = [b for t, _, b, _ in msgs if t == "/map_grid"]
+    trajs = [b for t, _, b, _ in msgs if t == "/trajectory"]
     assert len(grids) >= 2 and len(trajs) >= 2          # live ones and the final one
     c = Config().grid.cell_size_m
     for g in grids:
@@ -184,16 +191,69 @@ def test_live_replay_seen_by_a_foxglove_client(tmp_path):
     tum = np.loadtxt(out / "trajectory.tum")
     end = trajs[-1]["poses"][-1]["position"]
     assert (end["x"], end["y"]) == pytest.approx((tum[-1, 1], tum[-1, 2]), abs=1e-6)
-    statuses = [b for t, _, b in msgs if t == "/status"]
+    statuses = [b for t, _, b, _ in msgs if t == "/status"]
     assert statuses[-1]["state"] == "done" and statuses[-1]["submaps"] == json.loads(
         (out / "summary.json").read_text())["backend_details"]["submaps"]
-    assert any(t == "/tf" for t, _, _ in msgs) and any(t == "/sonar/points" for t, _, _ in msgs)
+    assert any(t == "/tf" for t, _, _, _ in msgs) and any(t == "/sonar/points" for t, _, _, _ in msgs)
+    _check_occupancy(topics, msgs, out, trinary, origin)
     # --record-view holds the same messages; the snapshot draws them
     from sonarslam.pipeline.live.snapshot import draw, last_messages
     rec = last_messages(tmp_path / "view.mcap")
     assert rec["/map_grid"] == last and rec["/trajectory"] == trajs[-1] and rec["/status"]["state"] == "done"
+    with open(tmp_path / "view.mcap", "rb") as f:
+        from mcap.reader import make_reader
+        reader = make_reader(f)
+        recorded = [(s.encoding, c.message_encoding, m.log_time, m.data)
+                    for s, c, m in reader.iter_messages(topics=["/map"], log_time_order=True)]
+    sent = [(ns, raw) for t, ns, _, raw in msgs if t == "/map"]
+    assert {(e, me) for e, me, _, _ in recorded} == {("ros2msg", "cdr")}
+    assert [(ns, raw) for _, _, ns, raw in recorded] == sent
+    # an independent decoder that reads the message definition from the file (as Foxglove does) agrees
+    from mcap_ros2.decoder import DecoderFactory
+    with open(tmp_path / "view.mcap", "rb") as f:
+        decoded = [m for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+            topics=["/map"], log_time_order=True)]
+    assert len(decoded) == len(sent)
+    assert np.array_equal(np.asarray(decoded[-1].data, dtype=np.int8).reshape(trinary.shape), trinary)
     draw(rec, tmp_path / "view.png")
     assert (tmp_path / "view.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _check_occupancy(topics: dict, msgs: list, out: Path, trinary: np.ndarray, origin) -> None:
+    """/map (nav_msgs/msg/OccupancyGrid, CDR) against /map_grid sent at the same log time, and its last
+    message against map.pgm / map.yaml and the schema against result.mcap's /map."""
+    ch = topics["/map"]
+    assert (ch["schemaName"], ch["schemaEncoding"], ch["encoding"]) == ("nav_msgs/msg/OccupancyGrid", "ros2msg", "cdr")
+    assert ch["schema"] == typestore().generate_msgdef("nav_msgs/msg/OccupancyGrid", ros_version=2)[0]
+    from mcap.reader import make_reader
+    with open(out / "result.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    result_map = next(c for c in summary.channels.values() if c.topic == "/map")
+    assert summary.schemas[result_map.schema_id].data.decode() == ch["schema"]
+    grids = [(ns, b) for t, ns, b, _ in msgs if t == "/map_grid"]
+    occs = [(ns, b) for t, ns, b, _ in msgs if t == "/map"]
+    assert [ns for ns, _ in occs] == [ns for ns, _ in grids]       # each Grid has its OccupancyGrid
+    cfg = Config()
+    c, p_occ, p_free = cfg.grid.cell_size_m, cfg.grid.occupied_prob, cfg.grid.free_prob
+    for (ns, g), (_, m) in zip(grids, occs):
+        assert m.header.frame_id == "map" and m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == ns
+        assert m.info.resolution == pytest.approx(c, rel=1e-6)         # float32 on the wire
+        prob = np.frombuffer(base64.b64decode(g["data"]), dtype="<f4").reshape(-1, g["column_count"])
+        assert (m.info.height, m.info.width) == prob.shape
+        assert (m.info.origin.position.x, m.info.origin.position.y) == (g["pose"]["position"]["x"],
+                                                                        g["pose"]["position"]["y"])
+        assert m.info.origin.orientation.w == 1.0
+        data = np.asarray(m.data, dtype=np.int8).reshape(prob.shape)
+        assert set(np.unique(data).tolist()) <= {-1, 0, 100} and np.any(data == 100) and np.any(data == 0)
+        # the Grid's probability thresholded as the final map is (cells within float32 rounding of a
+        # threshold may fall either way in the final render, which compares log-odds)
+        edge = (np.abs(prob - p_occ) < 1e-6) | (np.abs(prob - p_free) < 1e-6)
+        assert np.all(((data == 100) == (prob > p_occ)) | edge)
+        assert np.all(((data == 0) == (prob < p_free)) | edge)
+    # the last one is the final map: map.pgm cell for cell, map.yaml's origin
+    last = occs[-1][1]
+    assert np.array_equal(np.asarray(last.data, dtype=np.int8).reshape(last.info.height, last.info.width), trinary)
+    assert (last.info.origin.position.x, last.info.origin.position.y) == pytest.approx(origin[:2], abs=1e-9)
 
 
 def test_layout_file_is_the_generated_one_and_names_the_viewer_topics():

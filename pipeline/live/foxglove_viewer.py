@@ -1,11 +1,14 @@
 """The live map served to Foxglove over its WebSocket protocol, by the Foxglove SDK (``foxglove-sdk``).
 
-Topics (JSON-encoded Foxglove schemas, stamped with the input's log time; frames REP-105: ``map`` ->
-``odom`` -> ``base_link`` -> ``sonar_<i>``):
+Topics (JSON-encoded Foxglove schemas but ``/map``, stamped with the input's log time; frames REP-105:
+``map`` -> ``odom`` -> ``base_link`` -> ``sonar_<i>``):
 
 - ``/map_grid`` foxglove.Grid: float32 ``occupancy_probability`` per cell (row 0 = lowest y), the
   submaps composed at their current anchors (``compose``) after each submap, at most every
   ``map_interval_s``; at the end the final render (the map.pgm / map.yaml of the output);
+- ``/map`` nav_msgs/msg/OccupancyGrid, CDR (schema encoding ``ros2msg``, result.mcap's ``/map``): the same map
+  as each ``/map_grid`` message, same log time and origin, 100 where p > grid.occupied_prob, 0 where
+  p < grid.free_prob, -1 otherwise; the last one is map.pgm;
 - ``/trajectory`` foxglove.PosesInFrame: the corrected trajectory (odometry through the anchors' estimate);
 - ``/pose`` foxglove.PoseInFrame: the current corrected pose;
 - ``/tf`` foxglove.FrameTransforms: map -> odom (the correction), odom -> base_link (odometry),
@@ -15,7 +18,7 @@ Topics (JSON-encoded Foxglove schemas, stamped with the input's log time; frames
   robust kernel keeps it (weight >= loops.accept_weight), red when it switched it off;
 - ``/status`` sonarslam.LiveStatus: ``session.status_of``.
 
-The same topic names and grid field as result.mcap's ``/map_grid`` and ``/pose``, so one layout
+The same topic names and grid field as result.mcap's ``/map``, ``/map_grid`` and ``/pose``, so one layout
 (docs/foxglove/live-layout.json) shows both.
 """
 from __future__ import annotations
@@ -28,7 +31,9 @@ from typing import Optional
 import numpy as np
 
 from ..backends.graph import correct_poses
+from ..mcap_io import typestore
 from ..recording import Ring
+from ..result_mcap import OCCUPANCY_GRID, occupancy_grid_msg
 from sonarslam.factors.se2 import compose, inverse
 from .compose import SubmapComposer
 from .mapper import LiveMapper, SubmapEvent
@@ -72,7 +77,8 @@ SCHEMAS = {
     "status": _obj("sonarslam.LiveStatus"),
 }
 TOPICS = {"grid": "/map_grid", "poses": "/trajectory", "pose": "/pose", "tf": "/tf", "points": "/sonar/points",
-          "scene": "/loops", "status": "/status"}
+          "scene": "/loops", "status": "/status", "occupancy": "/map"}
+CDR_TOPICS = {"occupancy": OCCUPANCY_GRID}     # the channels of TOPICS sent as ROS 2 messages, by type
 
 
 def _time(t: float) -> dict:
@@ -100,6 +106,31 @@ def grid_message(t: float, probability: np.ndarray, origin_xy, cell_size_m: floa
             "row_stride": 4 * int(nx), "cell_stride": 4,
             "fields": [{"name": "occupancy_probability", "offset": 0, "type": FLOAT32}],
             "data": base64.b64encode(prob.tobytes()).decode("ascii")}
+
+
+def trinary(probability: np.ndarray, occupied_prob: float, free_prob: float) -> np.ndarray:
+    """int8 100 where p > occupied_prob, 0 where p < free_prob, -1 otherwise (``OccupancyGrid.thresholded``'s
+    rule, on the probability a Grid message carries)."""
+    out = np.full(probability.shape, -1, dtype=np.int8)
+    out[probability > occupied_prob] = 100
+    out[probability < free_prob] = 0
+    return out
+
+
+def occupancy_cdr(t: float, trinary_map: np.ndarray, origin_xy, cell_size_m: float) -> bytes:
+    """CDR bytes of the nav_msgs/msg/OccupancyGrid of an int8 (ny, nx) 100 / 0 / -1 map (row 0 = lowest y)."""
+    msg = occupancy_grid_msg(trinary_map, origin_xy, cell_size_m, int(round(max(t, 0.0) * 1e9)))
+    return bytes(typestore().serialize_cdr(msg, OCCUPANCY_GRID))
+
+
+def _channel(foxglove, key: str, context):
+    """The SDK channel of ``TOPICS[key]``: a JSON schema, or a ROS 2 message definition with CDR messages."""
+    if key not in CDR_TOPICS:
+        return foxglove.Channel(TOPICS[key], schema=SCHEMAS[key], context=context)
+    name = CDR_TOPICS[key]
+    text = typestore().generate_msgdef(name, ros_version=2)[0]      # as _RosMcapWriter's schema records
+    return foxglove.Channel(TOPICS[key], message_encoding="cdr", context=context,
+                            schema=foxglove.Schema(name=name, encoding="ros2msg", data=text.encode()))
 
 
 class _Listener:
@@ -136,7 +167,7 @@ class FoxgloveViewer:
         self._points_from = 0
         self._listener = _Listener()
         self._ctx = foxglove.Context()
-        self.channels = {k: foxglove.Channel(TOPICS[k], schema=SCHEMAS[k], context=self._ctx) for k in TOPICS}
+        self.channels = {k: _channel(foxglove, k, self._ctx) for k in TOPICS}
         self._mcap = (foxglove.open_mcap(str(record_path), allow_overwrite=True, context=self._ctx)
                       if record_path is not None else None)
         try:
@@ -165,7 +196,8 @@ class FoxgloveViewer:
             self._mcap = None
         self.server.stop()
 
-    def _log(self, key: str, msg: dict, t: float) -> None:
+    def _log(self, key: str, msg, t: float) -> None:
+        """``msg``: a dict on a JSON channel, the serialised bytes on a CDR one."""
         self.channels[key].log(msg, log_time=int(round(max(t, 0.0) * 1e9)))
 
     # --- what the session calls -------------------------------------------------------------------------------
@@ -186,7 +218,10 @@ class FoxgloveViewer:
     def _send_map(self, mapper: LiveMapper, t: float) -> None:
         est = mapper.estimate
         m = self.composer.compose(est)
-        self._log("grid", grid_message(t, m.probability(), m.origin_xy, self.c), t)
+        prob = m.probability()
+        self._log("grid", grid_message(t, prob, m.origin_xy, self.c), t)
+        gc = mapper.config.grid
+        self._log("occupancy", occupancy_cdr(t, trinary(prob, gc.occupied_prob, gc.free_prob), m.origin_xy, self.c), t)
         self._send_trajectory(mapper, t)
         self._send_loops(mapper, t)
         sent = time.perf_counter()
@@ -263,6 +298,9 @@ class FoxgloveViewer:
         t = float(rec.odom_t[-1])
         g = result.grid
         self._log("grid", grid_message(t, g.probability(), g.origin_xy, g.cell_size_m), t)
+        gc = mapper.config.grid
+        self._log("occupancy", occupancy_cdr(t, g.thresholded(gc.occupied_prob, gc.free_prob), g.origin_xy,
+                                             g.cell_size_m), t)
         sel = np.unique(np.linspace(0, len(result.t) - 1, min(len(result.t), MAX_TRAJECTORY_POSES)).round().astype(int))
         self._log("poses", {"timestamp": _time(t), "frame_id": "map",
                             "poses": [_pose(*p) for p in result.poses[sel]]}, t)

@@ -25,7 +25,8 @@ def last_messages(mcap_path: str | Path, at_fraction: float = 1.0) -> dict[str, 
     msgs: list[tuple[int, str, bytes]] = []
     with open(mcap_path, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            msgs.append((message.log_time, channel.topic, message.data))
+            if channel.message_encoding == "json":      # not /map (CDR); /map_grid is the same map
+                msgs.append((message.log_time, channel.topic, message.data))
     if not msgs:
         return {}
     t0, t1 = msgs[0][0], msgs[-1][0]
