@@ -379,3 +379,19 @@ def test_calibration_is_held_at_zero_without_broad_support():
     assert res.extra["calibration"]["held_at_zero"] and res.extra["calibration"]["drift_rad_per_m"] == 0.0
     off = graph.run(rec, small_config(odometry__calibration=False))
     assert np.allclose(res.poses, off.poses, atol=1e-6)
+
+
+def test_the_loop_window_grows_with_the_path_no_kept_loop_spans():
+    # anchors 10 m apart along one path: 0, 10, ..., 90 m
+    from sonarslam.pipeline.backends.graph.loops import untied_path_m
+    path = [10.0 * q for q in range(10)]
+    assert untied_path_m(path, [], 1, 8) == 70.0
+    # a loop between 6 and 8 (the latest, where the first generation reset its window to the 0 m since it)
+    # ties only the stretch 6-8: 1 -> 6 is 50 m
+    assert untied_path_m(path, [(6, 8)], 1, 8) == 50.0
+    # loops 2-7 and 7-8: 1 -> 2 (10 m), then through both loops; with 2-7 alone, 7 -> 8 adds 10 m
+    assert untied_path_m(path, [(7, 8), (2, 7)], 1, 8) == 10.0
+    assert untied_path_m(path, [(2, 7)], 1, 8) == 20.0
+    # two loops in a row: 0 -> 3 -> 6 -> (9), and k = 9 behind the second
+    assert untied_path_m(path, [(0, 3), (3, 6)], 0, 9) == 30.0
+    assert untied_path_m(path, [(2, 7)], 4, 5) == 10.0    # the chain is shorter than the way round

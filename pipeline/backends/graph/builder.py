@@ -33,7 +33,7 @@ from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import to_between_covariance, transform_points
 
 from sonarslam.factors.se2 import between, compose
-from .loops import LoopCandidate, LoopSearch, injected_loops, odometry_chain
+from .loops import LoopCandidate, LoopSearch, injected_loops, odometry_chain, untied_path_m
 from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
                        odometry_disagreement, reframe)
 from .heading import HeadingTracker
@@ -79,6 +79,7 @@ class GraphBuilder:
         self.timings = {"sequential": 0.0, "loop": 0.0, "reoptimize": 0.0}
         self._last_good_loop_path = -np.inf      # path length at the last loop the optimiser kept
         self._last_tie = 0                       # the latest node whose loop the optimiser kept
+        self._ties: list[tuple[int, int]] = []   # (i, k) of every loop the optimiser kept when it was added
         self.loop_search = LoopSearch(cfg, self.c, self.noise, self.loop_params)
         self.candidates: list[LoopCandidate] = []          # every loop the front-end found (bnb search)
         self._cand_rec: dict[int, FactorRecord] = {}        # candidate index -> its factor, once in the graph
@@ -131,6 +132,7 @@ class GraphBuilder:
         if real_loop is not None and self.graph.factor_weight(real_loop, self.estimate) >= self.cfg.loops.accept_weight:
             self._last_good_loop_path = sm.path_m
             self._last_tie = k
+            self._ties.append((real_loop.i, real_loop.j))
         self.timings["reoptimize"] += time.perf_counter() - t0
 
     # --- the steps ---------------------------------------------------------------------------------
@@ -297,7 +299,10 @@ class GraphBuilder:
             return False, None
         j = int(near[np.argmin(d[d <= lc.search_radius_m])])
         self.loops_tried += 1
-        drift_path = sm.path_m - max(self.submaps[j].path_m, self._last_good_loop_path)
+        if lc.drift_path == "graph":
+            drift_path = untied_path_m([q.path_m for q in self.submaps], self._ties, j, k)
+        else:
+            drift_path = sm.path_m - max(self.submaps[j].path_m, self._last_good_loop_path)
         r = match_submap(self.cfg, sm, [self.submaps[q] for q in near], between(est[j], est[near]),
                          between(est[j], est[k]), loop_search_params(self.cfg, self.loop_params, drift_path),
                          self.c, crop=False)

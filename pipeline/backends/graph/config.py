@@ -216,7 +216,10 @@ class LoopsConfig(_Section):
     min_separation_m: float = Field(8.0, ge=0.0)               # ... and at least this much path ago
     window_xy_m: float = Field(2.0, ge=0.0)                    # largest search window
     window_yaw_rad: float = Field(0.25, ge=0.0)
-    # The window grows with the path since the estimate was last tied down, from the tracking window.
+    # The window grows with the path since the estimate was last tied down, from the tracking window:
+    # "graph", the path between the two anchors that no kept loop spans (the shortest way through the kept
+    # loops); "last_loop" (first generation), the path since the latest kept loop anywhere.
+    drift_path: Literal["graph", "last_loop"] = "graph"
     drift_xy_per_m: float = Field(0.04, ge=0.0)
     drift_yaw_per_m: float = Field(0.006, ge=0.0)
     tracking_window_xy_m: float = Field(0.3, ge=0.0)

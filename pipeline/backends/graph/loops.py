@@ -217,3 +217,24 @@ def injected_loops(loops_cfg, n: int) -> dict[int, list[tuple[int, np.ndarray, n
         cov = np.diag([q.sigma_xy_m ** 2, q.sigma_xy_m ** 2, q.sigma_yaw_rad ** 2])
         out.setdefault(j, []).append((i, np.array(q.pose, dtype=float), cov))
     return out
+
+
+def untied_path_m(path_m, ties: list[tuple[int, int]], j: int, k: int) -> float:
+    """The odometry path between anchors ``j`` and ``k`` that no kept loop spans: the shortest way from j to
+    k along the chain (a stretch is as long as the path between its ends, ``path_m`` per anchor) and through
+    the kept loops ``ties`` (pairs of anchors, length zero). A loop elsewhere does not tie j to k, only one
+    whose ends lie on a short way between them. Dijkstra over j, k and the loops' ends."""
+    nodes = sorted({j, k, *[n for tie in ties for n in tie]})
+    where = {n: q for q, n in enumerate(nodes)}
+    path = np.array([path_m[n] for n in nodes], dtype=float)
+    dist = np.abs(path[:, None] - path[None, :])
+    for a, b in ties:
+        dist[where[a], where[b]] = dist[where[b], where[a]] = 0.0
+    best = np.full(len(nodes), np.inf)
+    best[where[j]] = 0.0
+    todo = np.ones(len(nodes), dtype=bool)
+    while todo.any():
+        q = int(np.flatnonzero(todo)[np.argmin(best[todo])])
+        todo[q] = False
+        best = np.minimum(best, best[q] + dist[q])
+    return float(best[where[k]])
