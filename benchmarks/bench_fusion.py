@@ -1,6 +1,6 @@
 """Fused readings per second: the compiled kernel against the numpy model it replaced (a benchmark, not a test).
 
-    .venv/bin/python benchmarks/bench_fusion.py [--runs 3] [--no-intel] [--compare-rev REV]
+    .venv/bin/python benchmarks/bench_fusion.py [--runs 3] [--no-intel] [--no-templates] [--compare-rev REV]
 
 Inputs: the simulated corridor log ``thesis-hallway`` (seed 0, thesis-ez0-5 ring, 15 deg half-cone) and,
 if freiburg/intel/intel.orig.bag under the datasets root (or --intel PATH) exists, the Intel lab log
@@ -14,9 +14,13 @@ For each input, median (and min) of --runs runs, wall and CPU time of this proce
   copy, timed in turn with this one: a before/after in one process), with the cost per evaluated cell;
 - render_grid: the whole final-map path (filter, sensor poses, kernel, clamp per chunk) vs the same path
   with the numpy model (the pipeline before the kernel);
-and the largest log-odds difference between the two maps. Then the JIT cost of the first call in a
-fresh process (machine code from numba's cache, and compiled from scratch), and on intel the other fixed
-costs: reading the bag, writing result.mcap.
+and the largest log-odds difference between the two maps. Then what beam templates would give (the
+cells and weights of a cone precomputed per sub-cell position bin and yaw bin, stamped by a gather-add):
+the exact model at each reading's template pose (the sensor at the centre of its sub-cell bin, the yaw at
+its bin, the range exact), against the exact map: largest log-odds difference, thresholded cells that
+differ, and the templates' size at that resolution (--no-templates skips it). Then the JIT cost of the
+first call in a fresh process (machine code from numba's cache, and compiled from scratch), and on intel
+the other fixed costs: reading the bag, writing result.mcap.
 
 Timings on a shared machine are upper bounds; CPU time excludes the time the process waited for a core.
 """
@@ -80,7 +84,7 @@ def row(name: str, n: int, med: float, mn: float, cpu: float, ref_cpu: float | N
     print(f"  {name:34s} {med:8.3f} {mn:8.3f} {cpu:8.3f} {n / med:12,.0f} {n / cpu:12,.0f}{speed}")
 
 
-def bench_input(label: str, rec, runs: int, compare=None) -> None:
+def bench_input(label: str, rec, runs: int, compare=None, templates: bool = True) -> None:
     from sonarslam.gridmap import fuse_readings
     from sonarslam.gridmap import fusion as fusion_mod
     from sonarslam.pipeline.config import Config
@@ -97,7 +101,7 @@ def bench_input(label: str, rec, runs: int, compare=None) -> None:
     fuse_readings(sp[:10], s[:10], beta[:10], R[:10], c, proj.params)     # JIT / cache load outside timing
     print(f"\n{label}: {rec.n_readings:,} readings, {n:,} fused (pass classify_readings), ring {rec.ring.name} "
           f"(half-cone {np.degrees(np.median(beta)):.1f} deg), cell {c * 1000:.0f} mm, model range "
-          f"{config.sonar_model.model_max_range_m} m; {runs} runs")
+          f"{config.sonar_model.model_max_range_m} m; {runs} runs; load average {os.getloadavg()[0]:.1f}")
     print(f"  {'':34s} {'wall med':>8s} {'wall min':>8s} {'CPU med':>8s} {'readings/s wall':>12s} "
           f"{'readings/s CPU':>12s}")
     rm, rn, rc, g_ref = timed(lambda: reference_kernel(sp, s, beta, R, c, proj.params, RENDER_CHUNK_READINGS),
@@ -140,6 +144,49 @@ def bench_input(label: str, rec, runs: int, compare=None) -> None:
     d = float(np.abs(g_new.logodds - g_old.logodds).max()) if same else float("nan")
     thr = same and np.array_equal(g_new.thresholded(0.7, 0.3), g_old.thresholded(0.7, 0.3))
     print(f"  maps: same block {same}, max |log-odds difference| {d:.2e}, thresholded maps identical {thr}")
+    if templates:
+        template_check(sp, s, beta, R, c, proj.params, config)
+    print(f"  (load average after this input {os.getloadavg()[0]:.1f})")
+
+
+TEMPLATE_BINS = ((4, 0.5), (16, 0.1), (64, 0.02), (256, 0.005))   # (sub-cell bins per cell side, yaw bin deg)
+
+
+def template_check(sp, s, beta, R, c, params, config) -> None:
+    """The map a beam-template method would give at each resolution of TEMPLATE_BINS, against the exact one
+    (both through fuse_into_grid, clamped per chunk as render_grid): a template holds the cone's cells
+    sorted by range with their free and occupied increments, so that a reading takes a prefix (free) and
+    the next cells up to s + w (occupied); its values are the model's at the bin's pose."""
+    from sonarslam.gridmap import OccupancyGrid, fuse_into_grid
+    from sonarslam.pipeline.render import RENDER_CHUNK_READINGS
+
+    def grid(p):
+        g = OccupancyGrid(c, config.grid.logodds_min, config.grid.logodds_max)
+        fuse_into_grid(g, p, s, beta, R, params, chunk_readings=RENDER_CHUNK_READINGS)
+        return g
+
+    lo, hi = config.grid.free_prob, config.grid.occupied_prob
+    ref = grid(sp)
+    reach = float(np.nanmax(s)) + params.region1_half_width_cells * c
+    cone_cells = float(np.max(beta)) * reach ** 2 / c ** 2
+    print(f"  beam templates (exact model at the template pose; {ref.known().sum():,} cells known):")
+    for S, deg in TEMPLATE_BINS:
+        q = sp.copy()
+        q[:, :2] = (np.floor(sp[:, :2] / (c / S)) + 0.5) * (c / S)
+        q[:, 2] = np.round(sp[:, 2] / np.radians(deg)) * np.radians(deg)
+        g = grid(q)
+        i0, j0 = min(g.offset[0], ref.offset[0]), min(g.offset[1], ref.offset[1])
+        nx = max(g.offset[0] + g.shape[1], ref.offset[0] + ref.shape[1]) - i0
+        ny = max(g.offset[1] + g.shape[0], ref.offset[1] + ref.shape[0]) - j0
+        a, b = g.window(i0, j0, nx, ny), ref.window(i0, j0, nx, ny)
+        ta = OccupancyGrid.from_logodds(a, (0, 0), c).thresholded(hi, lo)
+        tb = OccupancyGrid.from_logodds(b, (0, 0), c).thresholded(hi, lo)
+        # templates per sub-cell bin and yaw bin over 45 deg (the lattice's 8 symmetries give the rest),
+        # each the cone to the largest reach: cell offset (4 B) and two increments (2 x 8 B) a cell
+        size = S * S * (45.0 / deg) * cone_cells * 20
+        print(f"    sub-cell 1/{S:<3d} yaw {deg:5.3f} deg: max |log-odds difference| {np.abs(a - b).max():6.3f}, "
+              f"thresholded cells differing {int((ta != tb).sum()):6,d}, touched cells differing "
+              f"{int(((a != 0) != (b != 0)).sum()):5,d}; templates {size / 2**20:12,.0f} MiB")
 
 
 def first_call_cost() -> None:
@@ -195,6 +242,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--intel", type=Path, default=INTEL)
     ap.add_argument("--no-intel", action="store_true")
+    ap.add_argument("--no-templates", action="store_true", help="skip the beam-template comparison")
     ap.add_argument("--compare-rev", default=None, help="also time fuse_readings of gridmap/ at this git revision")
     args = ap.parse_args()
     compare = None
@@ -206,12 +254,12 @@ def main() -> None:
     print(f"fusion backend: {fusion_backend()}; machine: {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.1f}")
     bench_input("thesis-hallway (simulated corridor, seed 0)", simulate("thesis-hallway", seed=0), args.runs,
-                compare)
+                compare, not args.no_templates)
     if not args.no_intel and args.intel.exists():
         from sonarslam.pipeline.readers import load_recording
         from sonarslam.pipeline.rings import ring_from_name
         rec = load_recording(args.intel, ring=ring_from_name("pioneer-front8"))
-        bench_input(f"intel ({args.intel.name})", rec, args.runs, compare)
+        bench_input(f"intel ({args.intel.name})", rec, args.runs, compare, not args.no_templates)
         intel_fixed_costs(args.intel, rec, args.runs)
     elif not args.no_intel:
         print(f"\nintel: {args.intel} not found, skipped")

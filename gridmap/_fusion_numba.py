@@ -27,12 +27,10 @@ Evaluation, two paths per cell:
   another region than the numpy model does. Its increment is written before the reading's increments are
   added: each cell still receives its increments in reading order.
 
-Cost (thesis-hallway, 19,338 readings of 382 cells, one core of this shared machine, CPU time): ~32 ms in
-the flat loop (~4.3 ns a cell: the log-odds ~11 ms, the angle ~8 ms, the boundary test ~3 ms), ~9 ms
-filling the cells' coordinates, ~6 ms adding the lines into the block, ~7 ms per reading and line (spans,
-trig); ~20 ns per line in each per-line loop. Replacing every division and the square root by a product
-does not make the loop faster, nor do 512-bit vectors (LLVM -force-vector-width=8): it is bound by its
-~20 instructions per cell, not by the divider or the vector width.
+The per-cell loop is compiled twice: ``_cells_narrow`` for the usual cone (beta < pi/8, reach short of
+the range where P reaches 0), without the octant reduction and the P test, and ``_cells_fast`` with both
+(runtime flags that LLVM left inside the loop). Where the time goes, measured: docs/experiments.md
+(2026-12-16, issue 15).
 
 Sums: readings walked along rows add into ``out``, those walked along columns into its transpose
 ``outT`` (contiguous adds); each is summed in reading order and the caller adds the two.
@@ -123,6 +121,34 @@ def _cell_exact(i, j, c, xk, yk, yaw, b, Rk, sk, rk, ek, fo, w, max_occupied, lo
     return math.log(p) - math.log1p(-p)
 
 
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy", inline="always")
+def _atan_core(xr):
+    """atan(xr) for |xr| <= tan(pi/8) (the polynomial after the octant reduction)."""
+    z = xr * xr
+    z2 = z * z                 # Estrin's scheme: a short dependency chain (the loop is latency-bound)
+    z4 = z2 * z2
+    a = (((_A0 + _A1 * z) + (_A2 + _A3 * z) * z2) + ((_A4 + _A5 * z) + (_A6 + _A7 * z) * z2) * z4
+         + (_A8 + _A9 * z) * (z4 * z4))
+    return xr + xr * z * a
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy", inline="always")
+def _ln_ratio(x):
+    """ln((1 + x) / (1 - x)) for 0 <= x < 1 (see ``_cells_fast``)."""
+    # k = round(log2(Bp / A)) from the bits (a float's bits / 2^52 are log2 of it within 0.0861), then
+    # Bp / (2^k A) is within 2^(+-0.5861) of 1 and ln of it = 2 atanh(sv), sv = (2^-k Bp - A) / (2^-k Bp + A),
+    # |sv| <= 0.2003
+    Bp = 1.0 + x
+    A = 1.0 - x
+    kk = (_f64_bits(Bp) - _f64_bits(A) + _HALF_EXP) >> 52
+    Bs = Bp * _bits_f64((_EXP_BIAS - kk) << 52)
+    sv = (Bs - A) / (Bs + A)
+    zz = sv * sv
+    zz2 = zz * zz
+    bb = ((_B0 + _B1 * zz) + (_B2 + _B3 * zz) * zz2) + ((_B4 + _B5 * zz) + _B6 * zz2) * (zz2 * zz2)
+    return sv * (2.0 + zz * bb) + np.float64(kk) * _LN2
+
+
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def _cells_fast(lbuf, flag, U, V, ncell, b, half_inv_b, half_inv_R, s_lo, rk, occ_ok,
                 max_occupied, x_max, free_weight, reduce_octants, check_p):
@@ -132,7 +158,8 @@ def _cells_fast(lbuf, flag, U, V, ncell, b, half_inv_b, half_inv_R, s_lo, rk, oc
     ``s_lo`` = s - w (1e300 without an echo): region 2 below, region 1 from it up to ``rk`` = s + w.
     ``x_max`` = 1 - 2 p_floor. ``reduce_octants``: beta >= pi/8, the atan needs its octant reduction
     (else t is capped at tan(pi/8), which puts every cell past it outside the cone). ``check_p``: the cone
-    reaches P = 0 (reach near R or beyond), where cells stop being touched.
+    reaches P = 0 (reach near R or beyond), where cells stop being touched. ``_cells_narrow`` is this
+    loop without either (the common case, compiled without their branches).
 
     The increment ln(p / (1 - p)), p = 0.5 +- 0.5 x (x = P Max_occupied in region 1, P in region 2,
     capped at x_max: the probability floor), is +-ln(y), y = (1 + x) / (1 - x) in [1, 99]: y = 2^k m with
@@ -158,33 +185,41 @@ def _cells_fast(lbuf, flag, U, V, ncell, b, half_inv_b, half_inv_R, s_lo, rk, oc
             num = min(v, _TAN_PI_8 * us)
             den = us
             off = 0.0
-        xr = num / den
-        z = xr * xr
-        z2 = z * z                 # Estrin's scheme: a short dependency chain (the loop is latency-bound)
-        z4 = z2 * z2
-        a = (((_A0 + _A1 * z) + (_A2 + _A3 * z) * z2) + ((_A4 + _A5 * z) + (_A6 + _A7 * z) * z2) * z4
-             + (_A8 + _A9 * z) * (z4 * z4))
-        alpha = off + (xr + xr * z * a)
+        alpha = off + _atan_core(num / den)
         Praw = 1.0 - r * half_inv_R - alpha * half_inv_b       # <= 1: r, alpha >= 0
         P = max(Praw, 0.0)
         free = r < s_lo                        # region 2; region 1 between s_lo and rk
         keep = (alpha <= b) & (r <= rk) & (free | occ_ok)
-        x = min(P if free else P * max_occupied, x_max)
-        # ln((1 + x) / (1 - x)) = ln(Bp / A) with Bp = 1 + x, A = 1 - x: k = round(log2(Bp / A)) from the
-        # bits (a float's bits / 2^52 are log2 of it within 0.0861), then Bp / (2^k A) is within
-        # 2^(+-0.5861) of 1 and ln of it = 2 atanh(sv), sv = (2^-k Bp - A) / (2^-k Bp + A), |sv| <= 0.2003
-        Bp = 1.0 + x
-        A = 1.0 - x
-        kk = (_f64_bits(Bp) - _f64_bits(A) + _HALF_EXP) >> 52
-        Bs = Bp * _bits_f64((_EXP_BIAS - kk) << 52)
-        sv = (Bs - A) / (Bs + A)
-        zz = sv * sv
-        zz2 = zz * zz
-        bb = ((_B0 + _B1 * zz) + (_B2 + _B3 * zz) * zz2) + ((_B4 + _B5 * zz) + _B6 * zz2) * (zz2 * zz2)
-        L = sv * (2.0 + zz * bb) + np.float64(kk) * _LN2
+        L = _ln_ratio(min(P if free else P * max_occupied, x_max))
         dmin = min(min(abs(alpha - b), abs(r - rk)), abs(r - s_lo))
         if check_p:
             dmin = min(dmin, abs(Praw))
+        near = (dmin < _EDGE) | (r < _APEX_M)
+        wdl = L * (-free_weight if free else 1.0)
+        lbuf[k] = wdl if (keep & (not near)) else 0.0
+        flag[k] = near
+        anynear |= near
+    return anynear
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def _cells_narrow(lbuf, flag, U, V, ncell, b, half_inv_b, half_inv_R, s_lo, rk, occ_ok,
+                  max_occupied, x_max, free_weight):
+    """``_cells_fast`` for beta < pi/8 and a cone that stays short of P = 0 (the same expressions, compiled
+    without the octant reduction and the P test: the runtime flags left both in the loop)."""
+    anynear = False
+    for k in range(ncell):
+        u = U[k]
+        vs = V[k]
+        r = math.sqrt(u * u + vs * vs)
+        v = abs(vs)
+        us = max(u, 1e-300)
+        alpha = _atan_core(min(v, _TAN_PI_8 * us) / us)
+        P = max(1.0 - r * half_inv_R - alpha * half_inv_b, 0.0)
+        free = r < s_lo
+        keep = (alpha <= b) & (r <= rk) & (free | occ_ok)
+        L = _ln_ratio(min(P if free else P * max_occupied, x_max))
+        dmin = min(min(abs(alpha - b), abs(r - rk)), abs(r - s_lo))
         near = (dmin < _EDGE) | (r < _APEX_M)
         wdl = L * (-free_weight if free else 1.0)
         lbuf[k] = wdl if (keep & (not near)) else 0.0
@@ -343,9 +378,14 @@ def _fuse_band(t, x, y, yaw, trig, s, beta, R, reach, echo, free_only, layer, bi
         n_eval += tot
         # 2. every cell of the reading in one vectorised pass
         s_lo = s[k] - w if ek else 1e300
-        anynear = _cells_fast(lbuf, flag, U, V, tot, b, 0.5 / b, 0.5 / Rk, s_lo, rk, not fo,
-                              max_occupied, x_max, free_weight, b >= 0.125 * math.pi,
-                              rk >= Rk * (1.0 - 1e-6))
+        wide = b >= 0.125 * math.pi
+        reach_p0 = rk >= Rk * (1.0 - 1e-6)
+        if wide or reach_p0:
+            anynear = _cells_fast(lbuf, flag, U, V, tot, b, 0.5 / b, 0.5 / Rk, s_lo, rk, not fo,
+                                  max_occupied, x_max, free_weight, wide, reach_p0)
+        else:
+            anynear = _cells_narrow(lbuf, flag, U, V, tot, b, 0.5 / b, 0.5 / Rk, s_lo, rk, not fo,
+                                    max_occupied, x_max, free_weight)
         # 3. the flagged cells by the numpy model's expressions
         if anynear:
             for li in range(nl):

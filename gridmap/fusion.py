@@ -21,10 +21,12 @@ code is cached next to this file, so only the first call after an install or an 
 compilation, ~10-30 s). Why numba: the model is a few dozen arithmetic operations per cell that LLVM
 vectorises once the cells are enumerated as one flat loop, with no build step for users (a C++
 extension would need a compiler at install time or per-platform wheels); precomputed beam templates
-cannot reproduce the model to 1e-6 (a cone's cells depend on the sensor's sub-cell position and yaw).
+cannot reproduce the model to 1e-6 (a cone's cells depend on the sensor's sub-cell position and yaw), nor
+keep the thresholded maps: even with 1/256-cell and 0.005 deg bins (terabytes of templates) some cells at
+the cones' edges change (``benchmarks/bench_fusion.py`` prints the comparison).
 ``backend="numpy"`` (or $SONARSLAM_FUSION=numpy, or numba missing) runs the numpy model instead: same
-results, 30-45x slower. See ``_fusion_numba`` for how cells are enumerated and evaluated and where the time
-goes (~4 ns per cell in the vectorised loop, ~20 ns per line in each per-line loop). The work buffers
+results, 30-50x slower. See ``_fusion_numba`` for how cells are enumerated and evaluated, and
+docs/experiments.md for where the time goes. The work buffers
 (a float64 block for the readings walked along rows and its transpose for those walked along columns) are
 kept per thread between calls and re-zeroed by the pass that sums them into the result (``_scratch``).
 """

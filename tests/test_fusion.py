@@ -341,3 +341,29 @@ def test_kernel_boxes_contain_the_numpy_models_boxes():
         assert np.all(np.abs(got - np.array(ref)) <= 1)
         np.testing.assert_allclose(trig, [np.cos(poses[:, 2]), np.sin(poses[:, 2]), np.cos(beta), np.sin(beta)],
                                    atol=1e-15)
+
+
+def test_narrow_cell_loop_equals_the_general_one():
+    """The loop compiled for beta < pi/8 short of P = 0 (_cells_narrow) gives the general loop's values and
+    flags on the same cells, including cells outside the cone, at the apex and on the region boundaries."""
+    if fusion_backend() != "numba":
+        pytest.skip("numba kernel only")
+    from sonarslam.gridmap._fusion_numba import _cells_fast, _cells_narrow
+    rng = np.random.default_rng(12)
+    for b, s_lo, rk, occ_ok, fw in ((0.2618, 1.2, 1.27, True, 1.0), (0.05, 1e300, 1.3, False, 0.25),
+                                    (0.39, 0.5, 0.535, True, 0.5)):
+        n = 3000
+        ang = rng.uniform(-2.5 * b, 2.5 * b, n)
+        r = rng.uniform(0.0, 1.5 * rk, n)
+        r[:40] = np.repeat([s_lo if s_lo < 1e9 else rk, rk], 20)      # on the region boundaries
+        ang[40:60] = b                                                 # on the cone's edge
+        r[60:70] = rng.uniform(0.0, 1e-4, 10)                         # at the apex
+        U, V = r * np.cos(ang), r * np.sin(ang)
+        out = [np.zeros(n), np.zeros(n, dtype=np.bool_), np.zeros(n), np.zeros(n, dtype=np.bool_)]
+        args = (n, b, 0.5 / b, 0.5 / 6.45, s_lo, rk, occ_ok, 0.98, 0.98, fw)
+        a1 = _cells_fast(out[0], out[1], U, V, *args, False, False)
+        a2 = _cells_narrow(out[2], out[3], U, V, *args)
+        assert a1 == a2 and out[1].any()
+        np.testing.assert_array_equal(out[1], out[3])
+        assert np.abs(out[0] - out[2]).max() <= 1e-15 and np.count_nonzero(out[0]) > n // 10
+        np.testing.assert_array_equal(out[0] != 0, out[2] != 0)
