@@ -3,7 +3,8 @@
 World: a corridor ring with five sides (8 m centreline sides, 2.4 m wide, recesses, pillars and a room on
 the walls; walls at multiples of 72 deg), driven twice counter-clockwise at 0.2 m/s with pioneer-front8.
 It is built here, not a built-in scenario (it exists to test one option); registered for this process
-only. Prints the graph back-end's ATE with heading off / factors + loop check / loop check only, per seed.
+only. Prints the graph back-end's ATE with heading off / factors + loop check / loop check only / auto
+(the default: the better of off and on by the held-out readings' likelihood, and which it chose), per seed.
 
     nice .venv/bin/python benchmarks/bench_heading.py [--seeds 0 1 2]
 """
@@ -48,8 +49,8 @@ def pentagon() -> tuple[S.Scenario, np.ndarray]:
     return S.Scenario("pentagon", world, [(0.0, 0.0)] + lap + lap, "pioneer-front8", {"speed_mps": 0.2}), p
 
 
-VARIANTS = {"heading off (default)": {}, "factors + loop check": {"enabled": True},
-            "loop check only": {"enabled": True, "factors": False}}
+VARIANTS = {"heading off": {"enabled": False}, "factors + loop check": {"enabled": True},
+            "loop check only": {"enabled": True, "factors": False}, "auto (default)": {"enabled": "auto"}}
 
 
 def main() -> None:
@@ -67,8 +68,9 @@ def main() -> None:
             cfg = apply_overrides(Config(backend="graph"), {"graph": {"heading": heading}})
             t0 = time.perf_counter()
             res = graph.run(rec, cfg)
+            chosen = res.extra.get("heading_selection", {}).get("chosen")
             row.append(f"{name} {ate_rmse(res.t, res.poses, rec.truth_t, rec.truth_pose):.3f} "
-                       f"({time.perf_counter() - t0:.1f} s)")
+                       f"({time.perf_counter() - t0:.1f} s{', chose ' + chosen if chosen else ''})")
         print("  " + "; ".join(row))
 
 

@@ -149,3 +149,45 @@ def test_a_side_looking_sensor_may_turn_more_along_its_run():
     side = np.array([True])
     assert len(wall_runs(tr, np.zeros(25, int), turning, hc, side)[0]) == 1
     assert len(wall_runs(tr, np.zeros(25, int), turning, hc, ~side)[0]) == 0
+
+
+def test_auto_returns_the_run_whose_trajectory_better_predicts_held_out_readings():
+    from sonarslam.pipeline.heldout import heldout_log_likelihood
+    rec = simulate("thesis-room", seed=0, duration_s=150.0)
+    base = Config(backend="graph")
+    assert base.graph.heading.enabled == "auto"
+    res = graph.run(rec, base)
+    sel = res.extra["heading_selection"]
+    runs = {name: graph.run_once(rec, graph.with_heading(base, name == "on")) for name in ("off", "on")}
+    for name, r in runs.items():
+        assert sel[name]["heldout_mean_ll"] == heldout_log_likelihood(rec, r.t, r.poses, base).mean_ll
+        assert sel[name]["scored"] > 500
+    best = max(("off", "on"), key=lambda n: sel[n]["heldout_mean_ll"])
+    assert sel["chosen"] == best
+    assert np.array_equal(res.poses, runs[best].poses)
+    assert "heading_select" in res.timings_s
+    # online (and live) mapping runs without wall frames, and says nothing of a choice
+    online = graph.run(rec, apply_overrides(base, {"graph": {"solver": {"online": True}}}))
+    assert "heading_selection" not in online.extra and online.extra["factors"].get("heading", 0) == 0
+
+
+@pytest.mark.slow
+def test_auto_keeps_the_wall_frames_out_of_a_building_whose_walls_do_not_meet_at_right_angles():
+    # benchmarks/bench_heading.py's five-sided corridor ring: with the frames forced on the map bends
+    # (measured 2.0 m ATE against 0.013 m); auto must choose the run without them.
+    import importlib.util
+    from pathlib import Path
+    from sonarslam.evaluation.metrics import ate_rmse
+    from sonarslam.evaluation.sim import scenarios as S
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_heading.py"
+    spec = importlib.util.spec_from_file_location("bench_heading", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    sc, _ = bench.pentagon()
+    S._SCENARIOS.setdefault("pentagon", sc)
+    rec = S.simulate("pentagon", seed=0)
+    res = graph.run(rec, Config(backend="graph"))
+    sel = res.extra["heading_selection"]
+    assert sel["chosen"] == "off", sel
+    assert sel["off"]["heldout_mean_ll"] > sel["on"]["heldout_mean_ll"] + 0.5
+    assert ate_rmse(res.t, res.poses, rec.truth_t, rec.truth_pose) < 0.05

@@ -48,6 +48,8 @@ def live_config(config):
     if need_all:
         raise LiveConfigError(f"{', '.join(need_all)}: needs the whole log before the first submap; "
                               "not available in live mapping (set it off / to 0)")
+    # graph.heading.enabled: auto (a choice between two finished runs) is run without wall frames here, as
+    # the offline online mode runs it (the builder and the cutter take only `true` as on).
     return apply_overrides(config, {"graph": {"solver": {"online": True}}}, "live")
 
 

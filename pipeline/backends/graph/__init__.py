@@ -15,6 +15,11 @@
    again;
 5. ``correction.correct_poses``: every odometry pose and every reading's pose corrected through its two
    surrounding anchors; the final grid by ``pipeline.render.render_grid`` (``graph.render``).
+
+With ``graph.heading.enabled: auto`` (the default) steps 1-5 run twice, without and with the right-angle
+wall frames (``heading``), and the run whose trajectory better predicts held-out readings
+(``pipeline.heldout``: each 20 s block of readings against the map of the other blocks) is returned: the
+wall frames help in a rectilinear building and bend the map of any other; no ground truth decides.
 """
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ import numpy as np
 from sonarslam.factors.calibration import correct_odometry, segments_from_odometry
 from sonarslam.factors.odometry import path_increments
 
+from ...heldout import heldout_log_likelihood
 from ...render import classify_readings, render_grid
 from ...recording import Recording
 from sonarslam.factors.se2 import interpolate_poses
@@ -37,7 +43,8 @@ from .correction import correct_poses
 from .odometry_prep import prepare_odometry
 from .submaps import Submap, build_submaps, spaced_readings
 
-__all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "corrected_poses", "render_mask", "run"]
+__all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "corrected_poses",
+           "render_mask", "run", "run_once", "with_heading"]
 
 
 def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = None,
@@ -56,8 +63,44 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
     return builder
 
 
+def with_heading(config, enabled: bool):
+    """``config`` with ``graph.heading.enabled`` set to ``enabled`` (a copy)."""
+    out = config.model_copy(deep=True)
+    out.graph.heading.enabled = bool(enabled)
+    return out
+
+
 def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:
-    """Graph back-end: odometry preparation, submaps, factors, optimisation, corrected trajectory, grid."""
+    """Graph back-end: odometry preparation, submaps, factors, optimisation, corrected trajectory, grid;
+    with ``heading.enabled: auto``, the better of the runs without and with wall frames by the held-out
+    readings' likelihood (online mode: without)."""
+    if config.graph.heading.enabled != "auto":
+        return run_once(recording, config, progress)
+    if config.graph.solver.online:
+        return run_once(recording, with_heading(config, False), progress)
+    runs, scores = [], []
+    for enabled in (False, True):
+        res = run_once(recording, with_heading(config, enabled), progress)
+        t1 = time.perf_counter()
+        scores.append(heldout_log_likelihood(recording, res.t, res.poses, config))
+        res.timings_s["heading_select"] = time.perf_counter() - t1
+        runs.append(res)
+    k = 1 if scores[1].mean_ll > scores[0].mean_ll else 0    # NaN (nothing scored): without
+    chosen = runs[k]
+    # the stages' times summed over both runs (both were needed to choose)
+    timings = {key: sum(r.timings_s.get(key, 0.0) for r in runs) for key in sorted(set().union(*(r.timings_s for r in runs)))}
+    chosen.timings_s.clear()
+    chosen.timings_s.update(timings)
+    chosen.extra["heading_selection"] = {
+        "chosen": "on" if k else "off",
+        **{name: {"heldout_mean_ll": sc.mean_ll, "scored": sc.scored, "unknown": sc.unknown,
+                  "loop_closures_accepted": r.extra.get("loop_closures_accepted")}
+           for name, sc, r in zip(("off", "on"), scores, runs)}}
+    return chosen
+
+
+def run_once(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:
+    """One graph run with the heading model as configured (``heading.enabled`` true or false)."""
     cfg = config.graph
     timings: dict[str, float] = {}
 

@@ -10,7 +10,7 @@ with a message naming the new key (``LEGACY_KEYS``).
 """
 from __future__ import annotations
 
-from typing import Any, Literal, Optional
+from typing import Any, Literal, Optional, Union
 
 from pydantic import Field, model_validator
 
@@ -144,8 +144,9 @@ class LinesConfig(_Section):
 
 class HeadingConfig(_Section):
     """``heading``: walls that meet at right angles fix each submap's heading (a rectilinear building).
-    Off by default: measured mixed on the real logs (docs/experiments.md, 2026-12-16)."""
-    enabled: bool = False                                      # measure the submaps' wall frames
+    ``auto`` (default): the run with them and the run without, the one whose trajectory better predicts
+    held-out readings kept (``graph.run``; docs/experiments.md, 2026-12-16); the online mode runs without."""
+    enabled: Union[bool, Literal["auto"]] = "auto"             # measure the submaps' wall frames
     factors: bool = True                                       # heading factors from them
     loop_check: bool = True                                    # loops whose yaw contradicts them refused
     transfer_submaps: int = Field(2, ge=0)                     # a neighbour's frame serves within this

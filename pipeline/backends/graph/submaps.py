@@ -152,7 +152,7 @@ def make_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, odo
                               inlier_m=cfg.lines.inlier_m, min_points=cfg.lines.min_points,
                               min_length_m=cfg.lines.min_length_m, max_sagitta_m=cfg.lines.max_sagitta_m)
     frame = None
-    if cfg.heading.enabled and len(idx):
+    if cfg.heading.enabled is True and len(idx):       # "auto" is resolved by graph.run
         frame = wall_frame(*_echo_points(proj, recording, anchor, odom_r, idx, cfg.heading.echo_max_range_m),
                            cfg.heading, side_looking(recording.ring.poses()[:, 2]))
     return Submap(index, s, e, float(recording.range_t[s]), anchor.copy(),
