@@ -44,19 +44,24 @@ except ImportError:                        # pragma: no cover - tune_suite then 
     _TuneCallback = object
 
 FAIL_RATIO = 100.0        # the score of a log whose run failed: far worse than any working configuration
+FAIL_HELDOUT = 100.0      # [nats per reading] the held-out score of a failed run (a working one: |x| < ~5)
 OBJECTIVE_TEXT = ("mean over logs of error / odometry error (relation error, translation mean, for logs with "
                   "relations; ATE RMSE after SE(2) alignment otherwise)")
 
 SELF_TEXT = ("no ground truth: mean over logs of the map's mean cell entropy / the odometry map's "
              "(evaluation.self_score); reported, not optimised")
+HELDOUT_TEXT = ("no ground truth: mean over logs of the odometry's held-out log-likelihood minus the run's "
+                "(nats per held-out reading; even time blocks predicted from the odd ones' map and back, "
+                "evaluation.self_score.heldout_log_likelihood); lower is better, 0 = as odometry")
 
 ProgressFn = Callable[[int, int, str], None]
 
 
-def self_rank_correlation(result: "TuneResult") -> float:
-    """Spearman's rho between the no-ground-truth score and the objective over the trials (NaN if < 3)."""
+def self_rank_correlation(result: "TuneResult", score: str = "self_objective") -> float:
+    """Spearman's rho between a no-ground-truth score (the Trial field ``score``: ``self_objective``, the
+    entropy ratio, or ``heldout_objective``) and the objective over the trials (NaN if < 3 or constant)."""
     from scipy.stats import spearmanr
-    a = np.array([t.self_objective for t in result.trials])
+    a = np.array([getattr(t, score) for t in result.trials])
     b = np.array([t.objective for t in result.trials])
     if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
         return float("nan")
@@ -76,6 +81,8 @@ class Trial:
     errors: dict[str, float]           # [m]
     self_objective: float = float("nan")       # the no-ground-truth score (evaluation.self_score), mean
     self_ratios: dict[str, float] = field(default_factory=dict)
+    heldout_objective: float = float("nan")    # mean over logs of the held-out likelihood loss (HELDOUT_TEXT)
+    heldout: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
 
@@ -115,7 +122,8 @@ def scorable(spec: LogSpec) -> bool:
     return spec.relations is not None and spec.relations.exists() and spec.source.path.exists()
 
 
-_CACHE: dict[tuple, tuple] = {}   # per worker process: (suite source, log) -> (rec, relations, odom error, odom MME)
+_CACHE: dict[tuple, tuple] = {}   # per worker process: (suite source, log) -> (rec, relations, odom error,
+#                                   odom MME, odom held-out log-likelihood, is a file log)
 
 
 def _error(sc) -> float:
@@ -127,46 +135,53 @@ def _error(sc) -> float:
 
 
 def _prepared(suite: Suite, spec: LogSpec):
-    """The log, its relations, the odometry's error and mean map entropy; simulated logs stay cached (a
-    trial walks every log), of file logs only the last one."""
+    """The log, its relations, the odometry's error, mean map entropy and held-out log-likelihood; simulated
+    logs stay cached (a trial walks every log), of file logs only the last one."""
     key = (suite.source, spec.name)
     if key not in _CACHE:
         from sonarslam.pipeline.run import map_recording
 
         from .relations import load_relations
         from .scoring import score_result
-        from .self_score import mean_map_entropy
+        from .self_score import heldout_log_likelihood, mean_map_entropy
         from .suite import _load
         if isinstance(spec.source, FileSource):
-            for k in [k for k, v in _CACHE.items() if v[4]]:
+            for k in [k for k, v in _CACHE.items() if v[5]]:
                 del _CACHE[k]
         rec = _load(spec)
         rel = load_relations(spec.relations) if spec.relations is not None else None
         odom = _error(score_result(rec, rec.odom_t, rec.odom_pose, relations=rel))
-        odom_map = map_recording(rec, suite.config_for(spec, "odometry")).grid
-        _CACHE[key] = (rec, rel, odom, mean_map_entropy(odom_map.logodds), isinstance(spec.source, FileSource))
-    return _CACHE[key][:4]
+        ocfg = suite.config_for(spec, "odometry")
+        odom_map = map_recording(rec, ocfg).grid
+        odom_ll = heldout_log_likelihood(rec, rec.odom_t, rec.odom_pose, ocfg).mean_ll
+        _CACHE[key] = (rec, rel, odom, mean_map_entropy(odom_map.logodds), odom_ll,
+                       isinstance(spec.source, FileSource))
+    return _CACHE[key][:5]
 
 
 def score_log(suite: Suite, spec: LogSpec, backend: str, over: dict[str, Any]) -> dict[str, Any]:
     """Map ``spec`` with ``backend`` and the suite's config plus ``over``: its error and the odometry's,
-    their ratio, and the no-ground-truth ratio (mean map entropy over the odometry map's)."""
+    their ratio, and the no-ground-truth scores: the mean map entropy over the odometry map's, and the
+    odometry's held-out log-likelihood minus the run's (``evaluation.self_score``)."""
     from sonarslam.pipeline.run import map_recording
 
     from .scoring import score_result
-    from .self_score import mean_map_entropy
-    rec, rel, odom, odom_mme = _prepared(suite, spec)
+    from .self_score import heldout_log_likelihood, mean_map_entropy
+    rec, rel, odom, odom_mme, odom_ll = _prepared(suite, spec)
     cfg = apply_overrides(suite.config_for(spec, backend), over, f"trial of {spec.name}")
     try:
         res = map_recording(rec, cfg)
         err = _error(score_result(rec, np.asarray(res.t), np.asarray(res.poses), relations=rel))
         mme = mean_map_entropy(res.grid.logodds)
+        ll = heldout_log_likelihood(rec, np.asarray(res.t), np.asarray(res.poses), cfg).mean_ll
     except Exception as e:  # noqa: BLE001 - a configuration that breaks a run scores badly, the search goes on
         return {"error": float("nan"), "odometry_error": odom, "ratio": FAIL_RATIO, "self": FAIL_RATIO,
-                "note": f"{spec.name}: {type(e).__name__}: {e}"}
+                "heldout": FAIL_HELDOUT, "note": f"{spec.name}: {type(e).__name__}: {e}"}
     ratio = err / odom if odom > 0 and math.isfinite(err) else FAIL_RATIO
     self_ratio = mme / odom_mme if odom_mme > 0 and math.isfinite(mme) else FAIL_RATIO
-    return {"error": err, "odometry_error": odom, "ratio": float(ratio), "self": float(self_ratio), "note": ""}
+    heldout = odom_ll - ll if math.isfinite(ll) and math.isfinite(odom_ll) else FAIL_HELDOUT
+    return {"error": err, "odometry_error": odom, "ratio": float(ratio), "self": float(self_ratio),
+            "heldout": float(heldout), "note": ""}
 
 
 def score_logs(suite: Suite, names: list[str], backend: str, over: dict[str, Any]) -> dict[str, dict]:
@@ -179,10 +194,11 @@ def _trainable(config: dict[str, Any], suite: Suite, names: list[str], backend: 
     pin_threads()
     scores = score_logs(suite, names, backend, overrides(config))
     out: dict[str, Any] = {"objective": float(np.mean([s["ratio"] for s in scores.values()])),
-                           "self_objective": float(np.mean([s["self"] for s in scores.values()]))}
+                           "self_objective": float(np.mean([s["self"] for s in scores.values()])),
+                           "heldout_objective": float(np.mean([s["heldout"] for s in scores.values()]))}
     for n, s in scores.items():
         out[f"ratio/{n}"], out[f"error/{n}"], out[f"odometry/{n}"] = s["ratio"], s["error"], s["odometry_error"]
-        out[f"self/{n}"] = s["self"]
+        out[f"self/{n}"], out[f"heldout/{n}"] = s["self"], s["heldout"]
     out["notes"] = "; ".join(s["note"] for s in scores.values() if s["note"])
     return out
 
@@ -264,6 +280,7 @@ def tune_suite(suite: Suite, space: list[Dimension], trials: int, backend: str =
                 0, {d.key: r.config[d.key] for d in space}, float(m["objective"]),
                 {n: float(m[f"ratio/{n}"]) for n in names}, {n: float(m[f"error/{n}"]) for n in names},
                 float(m["self_objective"]), {n: float(m[f"self/{n}"]) for n in names},
+                float(m["heldout_objective"]), {n: float(m[f"heldout/{n}"]) for n in names},
                 [m["notes"]] if m.get("notes") else [])))
             odometry = {n: float(m[f"odometry/{n}"]) for n in names}
     finally:
@@ -323,19 +340,24 @@ def write_tuned(out_dir, suite: Suite, space: list[Dimension], result: TuneResul
     keys = [d.key for d in space]
     with (out / "trials.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["trial", "objective", "self_objective", *keys, *(f"ratio/{n}" for n in result.logs),
-                    *(f"error_m/{n}" for n in result.logs), *(f"self/{n}" for n in result.logs)])
+        w.writerow(["trial", "objective", "self_objective", "heldout_objective", *keys,
+                    *(f"ratio/{n}" for n in result.logs), *(f"error_m/{n}" for n in result.logs),
+                    *(f"self/{n}" for n in result.logs), *(f"heldout/{n}" for n in result.logs)])
         for t in result.trials:
-            w.writerow([t.number, repr(t.objective), repr(t.self_objective), *(t.params[k] for k in keys),
-                        *(repr(t.ratios[n]) for n in result.logs), *(repr(t.errors[n]) for n in result.logs),
-                        *(repr(t.self_ratios[n]) for n in result.logs)])
+            w.writerow([t.number, repr(t.objective), repr(t.self_objective), repr(t.heldout_objective),
+                        *(t.params[k] for k in keys), *(repr(t.ratios[n]) for n in result.logs),
+                        *(repr(t.errors[n]) for n in result.logs), *(repr(t.self_ratios[n]) for n in result.logs),
+                        *(repr(t.heldout[n]) for n in result.logs)])
     doc = {"suite": suite.name, "suite_source": suite.source, "backend": result.backend, "seed": result.seed,
            "objective": OBJECTIVE_TEXT, "space": [{"key": d.key, d.kind: list(d.values)} for d in space],
            "logs": result.logs, "odometry_error_m": result.odometry_errors, "elapsed_s": elapsed_s,
            "best": {"trial": result.best.number, "objective": result.best.objective, "params": result.best.params},
            "self_objective": SELF_TEXT, "self_rank_correlation": self_rank_correlation(result),
+           "heldout_objective": HELDOUT_TEXT,
+           "heldout_rank_correlation": self_rank_correlation(result, "heldout_objective"),
            "trials": [{"trial": t.number, "objective": t.objective, "params": t.params, "ratios": t.ratios,
                        "errors_m": t.errors, "self_objective": t.self_objective, "self_ratios": t.self_ratios,
+                       "heldout_objective": t.heldout_objective, "heldout": t.heldout,
                        "notes": t.notes} for t in result.trials],
            "leave_one_out": [vars(fd) for fd in folds] if folds else None}
     (out / "trials.json").write_text(json.dumps(doc, indent=1, default=str) + "\n")

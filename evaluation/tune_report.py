@@ -17,7 +17,7 @@ import numpy as np
 
 from .report_figures import _figure, _png
 from .suite_schema import Suite
-from .tune import OBJECTIVE_TEXT, SELF_TEXT, Fold, TuneResult, self_rank_correlation
+from .tune import HELDOUT_TEXT, OBJECTIVE_TEXT, SELF_TEXT, Fold, TuneResult, self_rank_correlation
 from .tune_space import Dimension
 
 
@@ -107,9 +107,11 @@ def write_report(out: Path, suite: Suite, space: list[Dimension], result: TuneRe
         "<p>Spearman's rho over the trials (negative: larger values, lower error). Monotone effects only.</p>",
         _table(["parameter", "rho"], [[k, v] for k, v in rho.items()]),
     ]
-    parts += ["<h2>A score without ground truth</h2>",
-              f"<p>{html.escape(SELF_TEXT)}. Spearman's rho with the objective over these trials: "
-              f"{_fmt(self_rank_correlation(result))} (1: it ranks the trials as the true error does).</p>"]
+    parts += ["<h2>Scores without ground truth</h2>",
+              "<p>Spearman's rho of each with the objective over these trials (1: it ranks the trials as the "
+              "true error does).</p>",
+              _table(["score", "rho"], [[SELF_TEXT, self_rank_correlation(result)],
+                                        [HELDOUT_TEXT, self_rank_correlation(result, "heldout_objective")]])]
     if folds:
         parts += ["<h2>Leave one out</h2>",
                   "<p>Each group (a scenario with all its seeds, or a log file) held out: tuned on the others "

@@ -118,6 +118,8 @@ def test_tune_writes_trials_report_and_a_loadable_best_config(tuned):
         assert 0.4 <= t["params"]["graph.loops.min_inlier_fraction"] <= 0.8
         assert 1.5 <= t["params"]["graph.submaps.max_distance_m"] <= 4.0
         assert float(row["self_objective"]) == t["self_objective"] > 0
+        assert float(row["heldout_objective"]) == t["heldout_objective"] == t["heldout"]["loop-s0"]
+        assert math.isfinite(t["heldout_objective"]) and abs(t["heldout_objective"]) < 5
     best = min(js["trials"], key=lambda t: t["objective"])
     assert js["best"]["objective"] == best["objective"] and math.isfinite(best["objective"])
     cfg = load_config(out / "config.yaml")
