@@ -10,6 +10,12 @@
   a damaged container, or a map beyond ``grid.max_cells`` of the config given); the CLI then exits 2
   after printing what it could read;
 ``format_inspection(d) -> str`` renders it for a terminal.
+
+``log_features(rec, config=None) -> dict``: what kind of place a log was recorded in, measured without
+SLAM (the readings placed at the raw odometry): the echo fraction (readings with an echo / all), the
+mean echo range over the sensor's range, the free fraction of the odometry map's known cells (log-odds
+< 0 among != 0), and the odometry path per known map area [m / m^2], as log10. ``evaluation.profiles``
+suggests an environment profile from them.
 """
 from __future__ import annotations
 
@@ -80,10 +86,11 @@ def _contents(path: Path, fmt: str) -> dict[str, Any]:
 
 
 def inspect_log(path: str | Path, fmt: Optional[str] = None, ring: Optional[Ring] = None,
-                options: Optional[dict] = None, config: Any = None) -> dict[str, Any]:
+                options: Optional[dict] = None, config: Any = None, features: bool = False) -> dict[str, Any]:
     """Describe a log (see the module docstring). Never raises for a log that fails to load: the reader's
     error is returned in ``recording.error`` and ``refused``; an unknown format or a missing file still
-    raises. ``config`` (default: the defaults) sets the map-size limit checked."""
+    raises. ``config`` (default: the defaults) sets the map-size limit checked. ``features``: also
+    ``log_features`` of a log ``map`` would take, in ``features`` (or ``features_error``)."""
     from .formats import decoding
     path = Path(path)
     if not path.exists():
@@ -132,7 +139,40 @@ def inspect_log(path: str | Path, fmt: Optional[str] = None, ring: Optional[Ring
         "rejected": dict(rec.rejected),
         "metadata": {k: v for k, v in rec.metadata.items() if k != "world"},
     }
+    if features and not d["refused"]:
+        try:
+            d["features"] = log_features(rec, config)
+        except RecordingError as e:
+            d["features_error"] = str(e)
     return d
+
+
+FEATURES = ("echo_fraction", "range_fraction", "free_fraction", "log10_path_per_area")
+
+
+def log_features(rec: Any, config: Any = None) -> dict[str, float]:
+    """The environment features of a Recording (module docstring) under ``config`` (default: the
+    defaults; its sonar model decides which readings are used and how the odometry map is drawn)."""
+    from .config import Config
+    from .render import ReadingProjector, render_grid
+    cfg = config if config is not None else Config()
+    proj = ReadingProjector(rec, cfg)
+    used = proj.used
+    n = int(used.sum())
+    if n == 0:
+        raise RecordingError(f"{rec.metadata.get('source', 'the recording')}: no usable reading, so no "
+                             f"environment features")
+    echo = used & np.isfinite(rec.range_m)
+    frac = rec.range_m[echo] / np.maximum(proj.R[echo], 1e-9)
+    grid, _ = render_grid(rec, rec.reading_poses(), cfg)
+    l = grid.logodds
+    known = int((l != 0).sum())
+    area = known * grid.cell_size_m ** 2
+    path = float(path_length(rec.odom_pose)[-1])
+    return {"echo_fraction": float(np.isfinite(rec.range_m).mean()),
+            "range_fraction": float(np.mean(np.minimum(frac, 1.0))) if len(frac) else 1.0,
+            "free_fraction": float((l < 0).sum() / known) if known else 0.0,
+            "log10_path_per_area": float(np.log10(max(path, 1e-3) / max(area, 1e-6)))}
 
 
 def format_inspection(d: dict[str, Any]) -> str:
@@ -180,4 +220,17 @@ def format_inspection(d: dict[str, Any]) -> str:
         if k in ("units_converted_from", "source"):
             continue
         out.append(f"  {k}: {v}")
+    prof = d.get("profile")
+    if prof:
+        if "error" in prof:
+            out.append(f"  environment profile: none suggested ({prof['error']})")
+        else:
+            f = prof["features"]
+            out.append(f"  environment profile (a suggestion; `map` runs the defaults): {prof['name']}  "
+                       f"->  sonarslam map LOG -c {prof['path']}")
+            out.append(f"    from: echo fraction {f['echo_fraction']:.3f}, mean range / sensor range "
+                       f"{f['range_fraction']:.3f}, free fraction of the odometry map {f['free_fraction']:.3f}, "
+                       f"path per known area 10^{f['log10_path_per_area']:.2f} m/m^2")
+            out.append("    distance to each profile (standardised features): "
+                       + ", ".join(f"{k} {v:.2f}" for k, v in prof["distances"].items()))
     return "\n".join(out)

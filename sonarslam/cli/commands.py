@@ -120,8 +120,12 @@ def inspect(log: Path = typer.Argument(..., help="Any supported log."),
             ring: Optional[str] = typer.Option(None, help="Ring preset or YAML file: supplies or overrides the geometry."),
             reader_option: Optional[list[str]] = typer.Option(None, "--reader-option", help=READER_OPTION_HELP),
             config: Optional[Path] = typer.Option(None, "--config", "-c", help="Config YAML whose grid.max_cells is checked."),
+            profile: bool = typer.Option(True, "--profile/--no-profile",
+                                         help="Suggest an environment profile from the log's features (draws "
+                                              "the odometry map; a suggestion: `map` runs the defaults)."),
             as_json: bool = typer.Option(False, "--json", help="Print the description as JSON.")):
-    """Show what a log holds (topics or records, counts, duration, rate, ring, units) and what `map` would use.
+    """Show what a log holds (topics or records, counts, duration, rate, ring, units) and what `map` would use,
+    and suggest an environment profile (`sonarslam map LOG -c PROFILE.yaml`) from features measured without SLAM.
 
     Exits 2, after showing what it could read, when `map` would refuse the file."""
     with errors():
@@ -130,7 +134,12 @@ def inspect(log: Path = typer.Argument(..., help="Any supported log."),
         from sonarslam.pipeline.rings import load_ring
         cfg = _load_config(config, None) if config else None
         d = inspect_log(log, fmt=fmt, ring=load_ring(ring) if ring else None,
-                        options=_reader_options(reader_option), config=cfg)
+                        options=_reader_options(reader_option), config=cfg, features=profile)
+        if "features" in d:
+            from sonarslam.evaluation.profiles import suggest
+            d["profile"] = suggest(d["features"])
+        elif "features_error" in d:
+            d["profile"] = {"error": d["features_error"]}
     typer.echo(json_text(d) if as_json else format_inspection(d), nl=not as_json)
     if d.get("refused"):
         fail(CliError(d["refused"]))
