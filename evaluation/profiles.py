@@ -141,7 +141,7 @@ def _ate(rec, cfg) -> float:
 
 def fit(out_dir: Path, trials: int = 12, seed: int = 0, folder: Path = PROFILE_DIR,
         real_tuned: Optional[Path] = None, datasets: Optional[Path] = None,
-        say: Callable[[str], None] = print) -> dict[str, Any]:
+        say: Callable[[str], None] = print, commit: Optional[str] = None) -> dict[str, Any]:
     """Tune a profile per scenario kind, fit the rule, check it on other seeds (module docstring); writes
     the presets and the rule into ``folder`` and tune outputs and check.json into ``out_dir``."""
     import json
@@ -158,7 +158,7 @@ def fit(out_dir: Path, trials: int = 12, seed: int = 0, folder: Path = PROFILE_D
     out_dir.mkdir(parents=True, exist_ok=True)
     folder.mkdir(parents=True, exist_ok=True)
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
+        commit = commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
                                 capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit = "unknown"
@@ -265,11 +265,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     f.add_argument("--profiles", type=Path, default=PROFILE_DIR, help="where the presets and rule are written")
     f.add_argument("--real-tuned", type=Path, default=None, help="a `sonarslam tune real` output folder")
     f.add_argument("--datasets", type=Path, default=None)
+    f.add_argument("--commit", default=None, help="the commit named in the files (default: git rev-parse HEAD)")
     a = ap.parse_args(argv)
     try:
         if a.trials < 1:
             raise ProfileError(f"--trials must be >= 1, got {a.trials}")
-        fit(a.output, a.trials, a.seed, a.profiles, a.real_tuned, a.datasets)
+        fit(a.output, a.trials, a.seed, a.profiles, a.real_tuned, a.datasets, commit=a.commit)
     except SonarslamError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

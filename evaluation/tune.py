@@ -18,6 +18,12 @@ group with the best configuration found; next to it, the group's score under the
 every log. ``write_tuned`` writes TUNED/: config.yaml (the best, for ``sonarslam map -c``), trials.csv,
 trials.json and report.html (``evaluation.tune_report``).
 
+``objective="self"`` (``sonarslam tune --objective self``): the search minimises the held-out readings'
+score instead (``HELDOUT_TEXT``; ``evaluation.self_score``), which needs no ground truth, so every log that
+loads is scored, with or without truth; the true objective is still reported for the logs that have one
+(NaN for a trial mean over a log without). Over the 20 trials of a simulated tune its Spearman rho with
+the true objective was 0.83 (README, "Cluster runs and tuning").
+
 Seeding: with one trial at a time (``max_concurrent=1``) a seed gives the same trials; with several at once
 the sampler sees results in the order they finish, so the trials depend on timing as well.
 """
@@ -93,10 +99,11 @@ class TuneResult:
     logs: list[str]
     trials: list[Trial]
     odometry_errors: dict[str, float]
+    objective: str = "truth"             # what the search minimised: "truth" (Trial.objective) or "self"
 
     @property
     def best(self) -> Trial:
-        return min(self.trials, key=lambda t: (t.objective, t.number))
+        return min(self.trials, key=lambda t: (optimised(t, self.objective), t.number))
 
 
 @dataclass
@@ -115,6 +122,20 @@ def log_group(spec: LogSpec) -> str:
     return spec.source.scenario if isinstance(spec.source, SimSource) else spec.name
 
 
+OBJECTIVES = ("truth", "self")
+
+
+def optimised(t: Trial, objective: str) -> float:
+    """The value the search minimised for a trial: the true objective, or the held-out score."""
+    v = t.heldout_objective if objective == "self" else t.objective
+    return v if math.isfinite(v) else math.inf
+
+
+def loads(spec: LogSpec) -> bool:
+    """Whether the no-ground-truth objective can score the log: simulated, or its file exists."""
+    return isinstance(spec.source, SimSource) or spec.source.path.exists()
+
+
 def scorable(spec: LogSpec) -> bool:
     """Whether the objective can score the log: a relation file, or a simulated log (ground truth)."""
     if isinstance(spec.source, SimSource):
@@ -127,11 +148,13 @@ _CACHE: dict[tuple, tuple] = {}   # per worker process: (suite source, log) -> (
 
 
 def _error(sc) -> float:
+    """The true error of a scored run; NaN for a log with neither relations nor ground truth (scored by
+    ``--objective self`` only)."""
     if sc.relations is not None:
         return float(sc.relations.summary()["trans_mean_m"])
     if sc.ate is not None:
         return float(sc.ate.rmse_m)
-    raise TuneError("the log has neither relations nor ground truth")
+    return float("nan")
 
 
 def _prepared(suite: Suite, spec: LogSpec):
@@ -177,7 +200,10 @@ def score_log(suite: Suite, spec: LogSpec, backend: str, over: dict[str, Any]) -
     except Exception as e:  # noqa: BLE001 - a configuration that breaks a run scores badly, the search goes on
         return {"error": float("nan"), "odometry_error": odom, "ratio": FAIL_RATIO, "self": FAIL_RATIO,
                 "heldout": FAIL_HELDOUT, "note": f"{spec.name}: {type(e).__name__}: {e}"}
-    ratio = err / odom if odom > 0 and math.isfinite(err) else FAIL_RATIO
+    if not math.isfinite(odom):          # no ground truth: no true error (NaN), the run itself worked
+        ratio = float("nan")
+    else:
+        ratio = err / odom if odom > 0 and math.isfinite(err) else FAIL_RATIO
     self_ratio = mme / odom_mme if odom_mme > 0 and math.isfinite(mme) else FAIL_RATIO
     heldout = odom_ll - ll if math.isfinite(ll) and math.isfinite(odom_ll) else FAIL_HELDOUT
     return {"error": err, "odometry_error": odom, "ratio": float(ratio), "self": float(self_ratio),
@@ -204,8 +230,10 @@ def _trainable(config: dict[str, Any], suite: Suite, names: list[str], backend: 
 
 
 # --- the search ----------------------------------------------------------------------------------------
-def fit_logs(suite: Suite, logs: Optional[list[str]] = None, say: Callable[[str], None] = lambda s: None) -> list[str]:
-    """The logs the objective scores (a subset by name, else all), in suite order; others are reported."""
+def fit_logs(suite: Suite, logs: Optional[list[str]] = None, say: Callable[[str], None] = lambda s: None,
+             objective: str = "truth") -> list[str]:
+    """The logs the objective scores (a subset by name, else all), in suite order; others are reported.
+    ``objective="self"`` scores every log that loads."""
     names = {lg.name for lg in suite.logs}
     bad = [n for n in logs or [] if n not in names]
     if bad:
@@ -214,15 +242,15 @@ def fit_logs(suite: Suite, logs: Optional[list[str]] = None, say: Callable[[str]
     for lg in suite.logs:
         if logs and lg.name not in logs:
             continue
-        if scorable(lg):
+        if scorable(lg) or (objective == "self" and loads(lg)):
             out.append(lg.name)
         else:
             why = ("its file is absent" if isinstance(lg.source, FileSource) and not lg.source.path.exists()
-                   else "no relation file and no ground truth")
+                   else "no relation file and no ground truth; --objective self scores it")
             say(f"{lg.name}: not scored by the objective ({why})")
     if not out:
         raise TuneError(f"{suite.source}: no log the objective can score (a simulated log, or a log file "
-                        "with a relation file)")
+                        "with a relation file; with --objective self, any log file that exists)")
     return out
 
 
@@ -249,7 +277,7 @@ class _Progress(_TuneCallback):
 def tune_suite(suite: Suite, space: list[Dimension], trials: int, backend: str = "graph", seed: int = 0,
                logs: Optional[list[str]] = None, max_concurrent: Optional[int] = None,
                progress: Optional[ProgressFn] = None, say: Callable[[str], None] = lambda s: None,
-               label: str = "tune") -> TuneResult:
+               label: str = "tune", objective: str = "truth") -> TuneResult:
     """``trials`` trials of ``space`` on ``logs`` (default: every scorable log); Ray must be initialised
     (``evaluation.ray_runner.init_ray``)."""
     from ray import tune
@@ -258,10 +286,13 @@ def tune_suite(suite: Suite, space: list[Dimension], trials: int, backend: str =
         raise TuneError(f"--trials must be >= 1, got {trials}")
     if backend not in suite.backends:
         raise SuiteError(f"{suite.source}: back-end {backend!r} is not one of the suite's {list(suite.backends)}")
-    names = fit_logs(suite, logs, say)
+    if objective not in OBJECTIVES:
+        raise TuneError(f"--objective {objective!r}: one of {', '.join(OBJECTIVES)}")
+    names = fit_logs(suite, logs, say, objective)
     storage = tempfile.mkdtemp(prefix="sonarslam-tune-")
     try:
-        searcher = OptunaSearch(metric="objective", mode="min", seed=seed)
+        searcher = OptunaSearch(metric="heldout_objective" if objective == "self" else "objective",
+                                mode="min", seed=seed)
         cb = [_Progress(progress, trials, label)] if progress else []
         tuner = tune.Tuner(
             tune.with_resources(tune.with_parameters(_trainable, suite=suite, names=names, backend=backend),
@@ -289,7 +320,7 @@ def tune_suite(suite: Suite, space: list[Dimension], trials: int, backend: str =
         raise TuneError("every trial failed")
     for k, (_, t) in enumerate(out):       # the result grid lists the trials in the order they were created
         t.number = k
-    return TuneResult(backend, seed, names, [t for _, t in out], odometry)
+    return TuneResult(backend, seed, names, [t for _, t in out], odometry, objective)
 
 
 def leave_one_out(suite: Suite, space: list[Dimension], trials: int, full: TuneResult, backend: str = "graph",
@@ -309,10 +340,11 @@ def leave_one_out(suite: Suite, space: list[Dimension], trials: int, full: TuneR
     for g, held in groups.items():
         fit = [n for n in full.logs if n not in held]
         res = tune_suite(suite, space, trials, backend, seed, fit, max_concurrent, progress, say,
-                         label=f"leave out {g}")
+                         label=f"leave out {g}", objective=full.objective)
         b = res.best
         scores = ray.get(remote.remote(suite, held, backend, overrides(b.params)))
-        folds.append(Fold(g, held, b.params, b.objective, float(np.mean([s["ratio"] for s in scores.values()])),
+        folds.append(Fold(g, held, b.params, optimised(b, full.objective),
+                          float(np.mean([s["ratio"] for s in scores.values()])),
                           float(np.mean([best.ratios[n] for n in held]))))
     return folds
 
@@ -349,7 +381,7 @@ def write_tuned(out_dir, suite: Suite, space: list[Dimension], result: TuneResul
                         *(repr(t.errors[n]) for n in result.logs), *(repr(t.self_ratios[n]) for n in result.logs),
                         *(repr(t.heldout[n]) for n in result.logs)])
     doc = {"suite": suite.name, "suite_source": suite.source, "backend": result.backend, "seed": result.seed,
-           "objective": OBJECTIVE_TEXT, "space": [{"key": d.key, d.kind: list(d.values)} for d in space],
+           "objective": OBJECTIVE_TEXT, "optimised": result.objective, "space": [{"key": d.key, d.kind: list(d.values)} for d in space],
            "logs": result.logs, "odometry_error_m": result.odometry_errors, "elapsed_s": elapsed_s,
            "best": {"trial": result.best.number, "objective": result.best.objective, "params": result.best.params},
            "self_objective": SELF_TEXT, "self_rank_correlation": self_rank_correlation(result),
@@ -368,7 +400,7 @@ def run_tune(suite_name: str, output, space_path=None, trials: int = 20, backend
              cv: Optional[str] = None, address: Optional[str] = None, num_cpus: Optional[int] = None,
              datasets=None, max_concurrent: Optional[int] = None, progress: Optional[ProgressFn] = None,
              say: Callable[[str], None] = lambda s: None,
-             logs: Optional[list[str]] = None) -> tuple[TuneResult, Optional[list[Fold]]]:
+             logs: Optional[list[str]] = None, objective: str = "truth") -> tuple[TuneResult, Optional[list[Fold]]]:
     """The ``tune`` command as a library call: load, start or join Ray, tune (and cross-validate), write.
     ``logs``: a subset of the suite's logs by name."""
     import ray
@@ -379,13 +411,16 @@ def run_tune(suite_name: str, output, space_path=None, trials: int = 20, backend
     from .tune_space import load_space
     if cv not in (None, "leave-one-out"):
         raise TuneError(f"--cv {cv!r}: the only scheme is leave-one-out")
+    if objective not in OBJECTIVES:
+        raise TuneError(f"--objective {objective!r}: one of {', '.join(OBJECTIVES)}")
     space = load_space(space_path)
     suite = load_suite(suite_name, datasets_root=datasets)
     pin_threads()
     started = init_ray(address, num_cpus)
     t0 = time.perf_counter()
     try:
-        full = tune_suite(suite, space, trials, backend, seed, logs, max_concurrent, progress, say)
+        full = tune_suite(suite, space, trials, backend, seed, logs, max_concurrent, progress, say,
+                          objective=objective)
         folds = leave_one_out(suite, space, trials, full, backend, seed, max_concurrent, progress, say) if cv else None
     finally:
         if started:
@@ -394,5 +429,5 @@ def run_tune(suite_name: str, output, space_path=None, trials: int = 20, backend
     return full, folds
 
 
-__all__ = ["FAIL_RATIO", "Fold", "Trial", "TuneError", "TuneResult", "leave_one_out", "log_group", "run_tune",
+__all__ = ["FAIL_RATIO", "OBJECTIVES", "Fold", "Trial", "TuneError", "TuneResult", "leave_one_out", "log_group", "run_tune",
            "score_log", "tune_suite", "write_tuned"]

@@ -28,10 +28,21 @@ def _numeric(d: Dimension, values: list) -> np.ndarray:
     return np.asarray(values, dtype=float)
 
 
+def _optimised(result: TuneResult) -> np.ndarray:
+    """What the search minimised, per trial: the objective, or the held-out score (``--objective self``)."""
+    return np.array([t.heldout_objective if result.objective == "self" else t.objective for t in result.trials])
+
+
+def _label(result: TuneResult) -> str:
+    return ("held-out score (odometry's log-lik. - run's)" if result.objective == "self"
+            else "objective (error / odometry error)")
+
+
 def rank_correlations(space: list[Dimension], result: TuneResult) -> dict[str, float]:
-    """Spearman's rho of each parameter with the objective over the trials (NaN where a side is constant)."""
+    """Spearman's rho of each parameter with what the search minimised over the trials (NaN where a side
+    is constant)."""
     from scipy.stats import spearmanr
-    obj = np.array([t.objective for t in result.trials])
+    obj = _optimised(result)
     out = {}
     for d in space:
         x = _numeric(d, [t.params[d.key] for t in result.trials])
@@ -44,12 +55,12 @@ def _objective_png(result: TuneResult) -> bytes:
     fig = _figure(7.0, 3.2)
     ax = fig.add_subplot()
     n = [t.number for t in result.trials]
-    obj = np.array([t.objective for t in result.trials])
+    obj = _optimised(result)
     ax.plot(n, obj, "o", ms=4, color="#4e79a7", label="trial")
-    ax.step(n, np.minimum.accumulate(obj), where="post", color="#e15759", label="best so far")
-    ax.axhline(1.0, color="0.5", lw=0.8, ls="--", label="odometry (ratio 1)")
+    ax.step(n, np.fmin.accumulate(obj), where="post", color="#e15759", label="best so far")
+    ax.axhline(0.0 if result.objective == "self" else 1.0, color="0.5", lw=0.8, ls="--", label="odometry")
     ax.set_xlabel("trial (order started)")
-    ax.set_ylabel("objective (error / odometry error)")
+    ax.set_ylabel(_label(result))
     ax.legend(loc="upper right", fontsize=8)
     return _png(fig)
 
@@ -58,7 +69,7 @@ def _params_png(space: list[Dimension], result: TuneResult) -> bytes:
     cols = min(3, len(space))
     rows = math.ceil(len(space) / cols)
     fig = _figure(3.0 * cols, 2.4 * rows)
-    obj = np.array([t.objective for t in result.trials])
+    obj = _optimised(result)
     for k, d in enumerate(space):
         ax = fig.add_subplot(rows, cols, k + 1)
         x = _numeric(d, [t.params[d.key] for t in result.trials])
@@ -68,7 +79,7 @@ def _params_png(space: list[Dimension], result: TuneResult) -> bytes:
         if d.kind == "choice":
             ax.set_xticks(range(len(d.values)), [str(v) for v in d.values])
         ax.set_title(d.key, fontsize=8)
-        ax.set_ylabel("objective", fontsize=8)
+        ax.set_ylabel(_label(result), fontsize=7)
     return _png(fig)
 
 
@@ -93,9 +104,12 @@ def write_report(out: Path, suite: Suite, space: list[Dimension], result: TuneRe
         f"<h1>sonarslam tune: {html.escape(suite.name)}</h1>",
         f"<p>Back-end {html.escape(result.backend)}, {len(result.trials)} trials (Optuna TPE through ray.tune, "
         f"seed {result.seed}). Objective: {html.escape(OBJECTIVE_TEXT)}; lower is better.</p>",
+        (f"<p>Searched with <code>--objective self</code>: the trials were ranked by the score without ground "
+         f"truth, {html.escape(HELDOUT_TEXT)}; the figures and the best trial follow it.</p>"
+         if result.objective == "self" else ""),
         "<h2>Best trial</h2>",
-        _table(["trial", "objective"] + [d.key for d in space],
-               [[best.number, best.objective] + [best.params[d.key] for d in space]]),
+        _table(["trial", "objective", "held-out score"] + [d.key for d in space],
+               [[best.number, best.objective, best.heldout_objective] + [best.params[d.key] for d in space]]),
         "<p>Its configuration: <a href=\"config.yaml\">config.yaml</a> (<code>sonarslam map LOG -c "
         "config.yaml</code>); every trial: <a href=\"trials.csv\">trials.csv</a>, "
         "<a href=\"trials.json\">trials.json</a>.</p>",

@@ -167,3 +167,63 @@ def test_mean_map_entropy_by_hand():
     l = np.array([[math.log(3.0), -math.log(3.0), 0.0], [0.0, 40.0, 0.0]])
     assert mean_map_entropy(l) == pytest.approx((2 * 0.5623351446188083 + 0.0) / 3, abs=1e-12)
     assert math.isnan(mean_map_entropy(np.zeros((2, 2))))
+
+
+def test_objective_self_scores_a_log_without_ground_truth(ray_runtime, tmp_path):
+    import numpy as np
+
+    from sonarslam.evaluation.sim import simulate
+    from sonarslam.evaluation.suite_schema import suite_from_dict
+    from sonarslam.evaluation.tune import TuneError, fit_logs, tune_suite
+    from sonarslam.pipeline.mcap_io import write_recording
+    rec = simulate("thesis-room", seed=0, duration_scale=0.04)
+    rec.truth_t = rec.truth_pose = None                   # a user's own log: no ground truth
+    write_recording(rec, tmp_path / "mine.mcap")
+    suite = suite_from_dict({"backends": ["graph"], "logs": [
+        {"name": "mine", "path": str(tmp_path / "mine.mcap")},
+        {"name": "loop", "sim": {"scenario": "loop", "seed": 0, "duration_scale": 0.04}}]}, "own", tmp_path)
+    said = []
+    assert fit_logs(suite, say=said.append) == ["loop"] and "--objective self scores it" in said[0]
+    assert fit_logs(suite, objective="self") == ["mine", "loop"]
+    with pytest.raises(TuneError, match="--objective 'nope': one of truth, self"):
+        tune_suite(suite, parse_space(SPACE), 1, objective="nope")
+    res = tune_suite(suite, parse_space(SPACE), 3, seed=2, max_concurrent=1, objective="self")
+    assert res.objective == "self" and res.logs == ["mine", "loop"]
+    for t in res.trials:
+        assert math.isnan(t.ratios["mine"]) and math.isfinite(t.ratios["loop"]) and math.isnan(t.objective)
+        assert t.heldout_objective == pytest.approx(np.mean([t.heldout["mine"], t.heldout["loop"]]))
+    assert res.best.heldout_objective == min(t.heldout_objective for t in res.trials)
+    from sonarslam.evaluation.tune import write_tuned
+    write_tuned(tmp_path / "T", suite, parse_space(SPACE), res)
+    js = json.loads((tmp_path / "T" / "trials.json").read_text())
+    assert js["optimised"] == "self" and js["best"]["trial"] == res.best.number
+    assert "--objective self" in (tmp_path / "T" / "report.html").read_text()
+
+
+def test_heldout_likelihood_ranks_trajectories_as_their_error_does():
+    """Truth, then truth with a growing heading drift (0.03 rad, 0.1 rad over the path): the held-out
+    readings' likelihood falls as the ATE grows (no SLAM run: the trajectories are given). It saturates
+    beyond (0.3 rad scored as 0.1 rad on this log: docs/experiments.md), so larger drifts are not asked."""
+    import numpy as np
+
+    from sonarslam.evaluation.metrics import ate
+    from sonarslam.evaluation.self_score import heldout_log_likelihood
+    from sonarslam.evaluation.sim import simulate
+    from sonarslam.factors.se2 import between, compose
+    from sonarslam.pipeline.config import Config
+    rec = simulate("loop", seed=1, duration_scale=0.6)
+    t, p = rec.truth_t, rec.truth_pose
+    inc = between(p[:-1], p[1:])
+
+    def drifted(rad_total: float) -> np.ndarray:      # every step turned a little more: a heading drift
+        d = inc.copy()
+        d[:, 2] += rad_total / len(d)
+        q = [p[0]]
+        for x in d:
+            q.append(compose(q[-1], x))
+        return np.array(q)
+    trajs = [p, drifted(0.03), drifted(0.1)]
+    lls = [heldout_log_likelihood(rec, t, q, Config()).mean_ll for q in trajs]
+    errs = [ate(t, q, t, p).rmse_m for q in trajs]
+    assert errs[0] < 1e-9 < 0.03 < errs[1] < errs[2]
+    assert lls[0] > lls[1] + 0.1 > lls[2] + 0.2, lls

@@ -30,6 +30,11 @@ def tune_command(
                                                  help="Trials at once (default: one per CPU; 1: a seed "
                                                       "repeats the same trials)."),
         log: Optional[List[str]] = typer.Option(None, "--log", help="Only this log of the suite (repeatable)."),
+        objective: str = typer.Option("truth", "--objective",
+                                      help="truth: error / odometry error (logs with ground truth or relations); "
+                                           "self: the held-out readings' likelihood, no ground truth needed, "
+                                           "every log that loads (Spearman rho 0.83 with the true objective "
+                                           "over 20 simulated trials)."),
         datasets: Optional[Path] = typer.Option(None, "--datasets", help="Datasets root.")):
     """Tune configuration keys on a suite's logs (ray.tune + Optuna TPE) and write the best config."""
     from .common import console, errors as _errors, progress_bar as _progress
@@ -41,9 +46,10 @@ def tune_command(
             console.print(msg, style="yellow", markup=False, highlight=False, soft_wrap=True)
         with _progress("tune") as progress:
             full, folds = run_tune(suite, output, space, trials, backend, seed, cv, ray_address, None, datasets,
-                                   concurrent, progress, say, log or None)
+                                   concurrent, progress, say, log or None, objective)
     b = full.best
-    console.print(f"best of {len(full.trials)} trials: objective {b.objective:.4f} (trial {b.number})")
+    console.print(f"best of {len(full.trials)} trials: objective {b.objective:.4f}, held-out score "
+                  f"{b.heldout_objective:.4f} (trial {b.number}; ranked by {objective})")
     for k, v in b.params.items():
         console.print(f"  {k}: {v}", markup=False)
     for f in folds or []:
