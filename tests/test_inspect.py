@@ -40,3 +40,24 @@ def test_inspect_freiburg_bag_lists_defaults():
     assert d["recording"]["readings"] == 7374 * 8
     assert d["recording"]["rejected"] == {"odom_repeated_record": 1}
     assert np.isclose(d["recording"]["duration_s"], 1365.7, atol=0.1)
+
+
+def test_inspect_measures_the_environment_features_when_asked(tmp_path, small_recording):
+    from sonarslam.pipeline.inspect_log import FEATURES, log_features
+    p = tmp_path / "run.mcap"
+    write_recording(small_recording, p)
+    assert "features" not in inspect_log(p)
+    d = inspect_log(p, features=True)
+    assert set(d["features"]) == set(FEATURES)
+    # 1000 readings, every 11th without an echo; path 0.995 m
+    assert d["features"]["echo_fraction"] == 1 - 91 / 1000
+    direct = log_features(small_recording)             # the file stores ranges as float32
+    assert all(abs(d["features"][k] - direct[k]) < 1e-6 for k in FEATURES)
+    assert 0 < d["features"]["free_fraction"] < 1 and 0 < d["features"]["range_fraction"] < 1
+    import pytest
+
+    from sonarslam.pipeline.recording import Recording, RecordingError
+    none = Recording(small_recording.odom_t, small_recording.odom_pose, np.zeros(0), np.zeros(0, dtype=np.int64),
+                     np.zeros(0), small_recording.ring)
+    with pytest.raises(RecordingError, match="no usable reading"):
+        log_features(none)
