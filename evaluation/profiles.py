@@ -15,12 +15,12 @@ Both are written by ``python -m sonarslam.evaluation.profiles fit`` (nothing in 
   profile, its centroid the features of those three logs (``--datasets``);
 - the rule's centroids: the features of the fitting seeds (and of the Freiburg logs);
 - the check: on other seeds (``CHECK_SEEDS``) of every scenario, the profile suggested, and the graph
-  back-end's ATE with the defaults, with the suggested profile and with the scenario's own profile
-  (``check.json`` in the output folder; docs/experiments.md quotes it).
+  back-end's ATE with the defaults, with the suggested profile and with the scenario's own profile (on
+  the first check seed with every profile); with ``--real-tuned``, which profile each Freiburg log gets
+  from a rule fitted without it (``check.json`` in the output folder; docs/experiments.md quotes it).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
@@ -231,6 +231,10 @@ def fit(out_dir: Path, trials: int = 12, seed: int = 0, folder: Path = PROFILE_D
                        "ate_suggested_m": _ate(rec, load_config(folder / f"{sug['name']}.yaml"))}
                 row["ate_own_m"] = (row["ate_suggested_m"] if own == sug["name"]
                                     else _ate(rec, load_config(folder / f"{own}.yaml")))
+                if s == CHECK_SEEDS[0]:          # every profile on the first check seed: what a wrong pick costs
+                    row["ate_by_profile_m"] = {
+                        n: (row["ate_suggested_m"] if n == sug["name"] else _ate(rec, load_config(folder / f"{n}.yaml")))
+                        for n in rule.centroids}
                 check.append(row)
                 say(f"{sc} seed {s}: suggested {sug['name']} (own {own}); ATE defaults {row['ate_defaults_m']:.3f} m, "
                     f"suggested {row['ate_suggested_m']:.3f} m")

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from sonarslam.cli.commands import app
 from sonarslam.evaluation.profiles import (CHECK_SEEDS, FIT_SEEDS, PROFILE_DIR, SCENARIO_PROFILES, ProfileError,
                                            fit_rule, load_profile, load_rule, profile_names, profile_path,
-                                           suggest, suggest_for_recording)
+                                           suggest_for_recording)
 from sonarslam.evaluation.sim import simulate
 from sonarslam.pipeline.config import Config
 from sonarslam.pipeline.inspect_log import FEATURES, log_features
