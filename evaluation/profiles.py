@@ -62,12 +62,16 @@ def load_profile(name: str, folder: Path = PROFILE_DIR):
     return load_config(profile_path(name, folder))
 
 
+FAR = 2.0   # a log farther than FAR x the farthest fitting log from its centroid is unlike every profile
+
+
 @dataclass(frozen=True)
 class Rule:
     features: tuple[str, ...]
     mean: np.ndarray
     std: np.ndarray
     centroids: dict[str, np.ndarray]
+    radius: float = float("inf")        # the largest distance of a fitting log to its own centroid
 
     def distances(self, features: dict[str, float]) -> dict[str, float]:
         missing = [k for k in self.features if k not in features]
@@ -85,13 +89,16 @@ def fit_rule(samples: dict[str, Sequence[dict[str, float]]]) -> Rule:
     std = allx.std(axis=0)
     std = np.where(std > 0, std, 1.0)
     cents = {n: np.array([[s[k] for k in FEATURES] for s in v]).mean(axis=0) for n, v in samples.items()}
-    return Rule(FEATURES, allx.mean(axis=0), std, cents)
+    rule = Rule(FEATURES, allx.mean(axis=0), std, cents)
+    radius = max(rule.distances(s)[n] for n, v in samples.items() for s in v)
+    return Rule(FEATURES, rule.mean, std, cents, float(radius))
 
 
 def rule_to_dict(rule: Rule) -> dict[str, Any]:
     return {"features": list(rule.features), "mean": [float(x) for x in rule.mean],
             "std": [float(x) for x in rule.std],
-            "centroids": {n: [float(x) for x in c] for n, c in rule.centroids.items()}}
+            "centroids": {n: [float(x) for x in c] for n, c in rule.centroids.items()},
+            "radius": float(rule.radius)}
 
 
 def load_rule(folder: Path = PROFILE_DIR) -> Rule:
@@ -101,21 +108,25 @@ def load_rule(folder: Path = PROFILE_DIR) -> Rule:
     try:
         feats = tuple(d["features"])
         rule = Rule(feats, np.array(d["mean"], dtype=float), np.array(d["std"], dtype=float),
-                    {str(n): np.array(c, dtype=float) for n, c in d["centroids"].items()})
+                    {str(n): np.array(c, dtype=float) for n, c in d["centroids"].items()}, float(d["radius"]))
     except (KeyError, TypeError, ValueError) as e:
-        raise ProfileError(f"{p}: needs features, mean, std, centroids (lists of {len(FEATURES)}): {e}") from None
+        raise ProfileError(f"{p}: needs features, mean, std, centroids (lists of {len(FEATURES)}), radius: "
+                           f"{e}") from None
     if feats != FEATURES or any(len(v) != len(feats) for v in (rule.mean, rule.std, *rule.centroids.values())):
         raise ProfileError(f"{p}: the rule must use the features {list(FEATURES)}, one value each")
     return rule
 
 
 def suggest(features: dict[str, float], rule: Optional[Rule] = None, folder: Path = PROFILE_DIR) -> dict[str, Any]:
-    """The nearest profile: {name, path, distances (by profile, nearest first), features}."""
+    """The nearest profile: {name, path, distances (by profile, nearest first), features, radius, far}; ``far``:
+    the log is more than FAR x ``radius`` (the farthest fitting log from its own centroid) from every
+    profile, so it is unlike all of them and the suggestion says little."""
     rule = rule or load_rule(folder)
     dist = dict(sorted(rule.distances(features).items(), key=lambda kv: kv[1]))
     name = next(iter(dist))
     return {"name": name, "path": str(profile_path(name, folder)), "distances": dist,
-            "features": {k: float(features[k]) for k in rule.features}}
+            "features": {k: float(features[k]) for k in rule.features}, "radius": rule.radius,
+            "far": bool(dist[name] > FAR * rule.radius)}
 
 
 def suggest_for_recording(rec, folder: Path = PROFILE_DIR) -> dict[str, Any]:

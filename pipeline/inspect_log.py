@@ -232,5 +232,8 @@ def format_inspection(d: dict[str, Any]) -> str:
                        f"{f['range_fraction']:.3f}, free fraction of the odometry map {f['free_fraction']:.3f}, "
                        f"path per known area 10^{f['log10_path_per_area']:.2f} m/m^2")
             out.append("    distance to each profile (standardised features): "
-                       + ", ".join(f"{k} {v:.2f}" for k, v in prof["distances"].items()))
+                       + ", ".join(f"{k} {v:.2f}" for k, v in prof["distances"].items())
+                       + f"; the fitting logs lie within {prof['radius']:.2f} of theirs")
+            if prof.get("far"):
+                out.append("    this log is unlike every profile (farther than twice that): the suggestion says little")
     return "\n".join(out)

@@ -41,7 +41,8 @@ def test_unknown_profile_and_bad_rule_are_named(tmp_path):
         profile_path("nope")
     with pytest.raises(ProfileError, match="unknown environment profile 'rule'"):
         profile_path("rule")
-    (tmp_path / "rule.yaml").write_text("features: [echo_fraction]\nmean: [0]\nstd: [1]\ncentroids: {a: [0]}\n")
+    (tmp_path / "rule.yaml").write_text("features: [echo_fraction]\nmean: [0]\nstd: [1]\ncentroids: {a: [0]}\n"
+                                        "radius: 1.0\n")
     with pytest.raises(ProfileError, match="rule.yaml: the rule must use the features"):
         load_rule(tmp_path)
 
@@ -57,6 +58,8 @@ def test_nearest_centroid_by_hand():
     assert d["b"] < d["a"]
     z = 0.1 / rule.std[0]
     assert d["b"] == pytest.approx(np.sqrt(3) * z)
+    # the farthest fitting sample: a's two, each 1 / std[3] from their centroid
+    assert rule.radius == pytest.approx(1 / rule.std[3])
 
 
 @pytest.mark.parametrize("scenario", list(SCENARIO_PROFILES))
@@ -64,7 +67,14 @@ def test_the_rule_suggests_the_scenarios_own_profile_on_an_unseen_seed(scenario)
     assert UNSEEN not in FIT_SEEDS + CHECK_SEEDS
     s = suggest_for_recording(simulate(scenario, seed=UNSEEN))
     assert s["name"] == SCENARIO_PROFILES[scenario], s["distances"]
-    assert list(s["distances"])[0] == s["name"] and set(s["features"]) == set(FEATURES)
+    assert list(s["distances"])[0] == s["name"] and set(s["features"]) == set(FEATURES) and not s["far"]
+
+
+def test_a_log_unlike_every_profile_is_flagged():
+    rule = load_rule()
+    far = {k: float(v) for k, v in zip(FEATURES, rule.mean + 10 * rule.std)}
+    from sonarslam.evaluation.profiles import suggest
+    assert suggest(far, rule)["far"] and not suggest(dict(zip(FEATURES, rule.centroids["room"])), rule)["far"]
 
 
 def test_features_are_measured_from_the_log():
@@ -84,6 +94,7 @@ def test_inspect_prints_the_suggestion_and_map_keeps_the_defaults(tmp_path):
     assert res.exit_code == 0, res.output
     assert "environment profile (a suggestion; `map` runs the defaults): corridor" in res.output
     assert f"-c {PROFILE_DIR / 'corridor.yaml'}" in res.output and "echo fraction" in res.output
+    assert "the fitting logs lie within" in res.output and "unlike every profile" not in res.output
     res = CliRunner().invoke(app, ["inspect", str(p), "--json"])
     assert json.loads(res.output)["profile"]["name"] == "corridor"
     res = CliRunner().invoke(app, ["inspect", str(p), "--no-profile"])
