@@ -21,8 +21,8 @@ trials.json and report.html (``evaluation.tune_report``).
 ``objective="self"`` (``sonarslam tune --objective self``): the search minimises the held-out readings'
 score instead (``HELDOUT_TEXT``; ``evaluation.self_score``), which needs no ground truth, so every log that
 loads is scored, with or without truth; the true objective is still reported for the logs that have one
-(NaN for a trial mean over a log without). Over the 20 trials of a simulated tune its Spearman rho with
-the true objective was 0.83 (README, "Cluster runs and tuning").
+(NaN for a trial mean over a log without). Its Spearman rho with the true objective over 20 trials: 0.83
+on four simulated logs, 0.45 on the three Freiburg logs (README, "Cluster runs and tuning").
 
 Seeding: with one trial at a time (``max_concurrent=1``) a seed gives the same trials; with several at once
 the sampler sees results in the order they finish, so the trials depend on timing as well.

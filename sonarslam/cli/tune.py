@@ -33,8 +33,8 @@ def tune_command(
         objective: str = typer.Option("truth", "--objective",
                                       help="truth: error / odometry error (logs with ground truth or relations); "
                                            "self: the held-out readings' likelihood, no ground truth needed, "
-                                           "every log that loads (Spearman rho 0.83 with the true objective "
-                                           "over 20 simulated trials)."),
+                                           "every log that loads (Spearman rho with the true objective: 0.83 "
+                                           "over 20 simulated trials, 0.45 over 20 on the Freiburg logs)."),
         datasets: Optional[Path] = typer.Option(None, "--datasets", help="Datasets root.")):
     """Tune configuration keys on a suite's logs (ray.tune + Optuna TPE) and write the best config."""
     from .common import console, errors as _errors, progress_bar as _progress
