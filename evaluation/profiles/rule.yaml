@@ -1,6 +1,8 @@
 # The suggestion rule of `sonarslam inspect`: nearest centroid in standardised features
 # (pipeline.inspect_log.log_features); centroids = the mean features of each profile's fitting logs.
 # Written by `python -m sonarslam.evaluation.profiles fit` at commit b313ff7.
+# The 'office' profile (tuned on intel, aces, fr079) was taken out on 2026-12-16: with the defaults of that day it
+# mapped intel at 6.1 m against the defaults' 0.095 m (README, "Environment profiles").
 features:
 - echo_fraction
 - range_fraction
@@ -37,9 +39,4 @@ centroids:
   - 0.32935771775734773
   - 0.9143566671126329
   - 0.4080045344202214
-  office:
-  - 0.9782686360552869
-  - 0.22478374109839164
-  - 0.8966804367401925
-  - -0.19424830693940312
 radius: 0.7484257436767887
