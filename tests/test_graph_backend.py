@@ -395,3 +395,35 @@ def test_the_loop_window_grows_with_the_path_no_kept_loop_spans():
     # two loops in a row: 0 -> 3 -> 6 -> (9), and k = 9 behind the second
     assert untied_path_m(path, [(0, 3), (3, 6)], 0, 9) == 30.0
     assert untied_path_m(path, [(2, 7)], 4, 5) == 10.0    # the chain is shorter than the way round
+
+
+def test_the_concurrent_auto_run_equals_the_serial_one():
+    # heading.enabled auto runs without and with the wall frames; auto_concurrent runs the first in a forked
+    # child. Same trajectories bit for bit, same choice, same held-out scores.
+    rec = simulate("thesis-room", seed=0)               # auto chooses "on" here: the child's run is not it
+    serial_cfg = small_config(heading__auto_concurrent=False)
+    serial = graph.run(rec, serial_cfg)
+    assert graph._concurrent(small_config())             # this test is meaningless where fork is missing
+    conc = graph.run(rec, small_config())
+    assert conc.extra["heading_selection"]["concurrent"] and not serial.extra["heading_selection"]["concurrent"]
+    assert np.array_equal(conc.poses, serial.poses)
+    assert np.array_equal(conc.grid.logodds, serial.grid.logodds) and conc.grid.offset == serial.grid.offset
+    for name in ("off", "on"):
+        assert conc.extra["heading_selection"][name] == serial.extra["heading_selection"][name]
+    assert conc.extra["heading_selection"]["chosen"] == serial.extra["heading_selection"]["chosen"]
+    # the run without the frames, the one made in the child, equals its serial self too
+    off = graph.run_once(rec, graph.with_heading(serial_cfg, False))
+    assert conc.extra["heading_selection"]["off"]["loop_closures_accepted"] == off.extra["loop_closures_accepted"]
+
+
+def test_a_failure_in_the_forked_auto_run_reaches_the_caller(monkeypatch):
+    from sonarslam.pipeline.backends.graph import run_once as real_run_once
+    from sonarslam.errors import SonarslamError
+
+    def failing(recording, config, progress=None):
+        if config.graph.heading.enabled is False:
+            raise SonarslamError("the run without frames failed")
+        return real_run_once(recording, config, progress)
+    monkeypatch.setattr(graph, "run_once", failing)       # the forked child inherits the patch
+    with pytest.raises(SonarslamError, match="the run without frames failed"):
+        graph.run(simulate("thesis-hallway", seed=3, duration_s=20.0), small_config())

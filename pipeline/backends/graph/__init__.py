@@ -24,6 +24,8 @@ wall frames help in a rectilinear building and bend the map of any other; no gro
 from __future__ import annotations
 
 import dataclasses
+import os
+import pickle
 import time
 from typing import Optional
 
@@ -78,13 +80,13 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
         return run_once(recording, config, progress)
     if config.graph.solver.online:
         return run_once(recording, with_heading(config, False), progress)
-    runs, scores = [], []
-    for enabled in (False, True):
-        res = run_once(recording, with_heading(config, enabled), progress)
-        t1 = time.perf_counter()
-        scores.append(heldout_log_likelihood(recording, res.t, res.poses, config))
-        res.timings_s["heading_select"] = time.perf_counter() - t1
-        runs.append(res)
+    concurrent = _concurrent(config)
+    if concurrent:
+        (res_off, sc_off), (res_on, sc_on) = _run_pair_forked(recording, config, progress)
+    else:
+        res_off, sc_off = _run_scored(recording, config, False, progress)
+        res_on, sc_on = _run_scored(recording, config, True, progress)
+    runs, scores = [res_off, res_on], [sc_off, sc_on]
     k = 1 if scores[1].mean_ll > scores[0].mean_ll else 0    # NaN (nothing scored): without
     chosen = runs[k]
     # the stages' times summed over both runs (both were needed to choose)
@@ -92,11 +94,80 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     chosen.timings_s.clear()
     chosen.timings_s.update(timings)
     chosen.extra["heading_selection"] = {
-        "chosen": "on" if k else "off",
+        "chosen": "on" if k else "off", "concurrent": concurrent,
         **{name: {"heldout_mean_ll": sc.mean_ll, "scored": sc.scored, "unknown": sc.unknown,
                   "loop_closures_accepted": r.extra.get("loop_closures_accepted")}
            for name, sc, r in zip(("off", "on"), scores, runs)}}
     return chosen
+
+
+def _run_scored(recording: Recording, config, enabled: bool, progress: Optional[ProgressFn] = None):
+    """One run of ``auto`` (wall frames ``enabled`` or not) and its held-out readings' score."""
+    res = run_once(recording, with_heading(config, enabled), progress)
+    t1 = time.perf_counter()
+    score = heldout_log_likelihood(recording, res.t, res.poses, config)
+    res.timings_s["heading_select"] = time.perf_counter() - t1
+    return res, score
+
+
+def _concurrent(config) -> bool:
+    """Whether ``auto`` runs its two runs at once: ``heading.auto_concurrent``, ``fork`` available, more
+    than one core for this process, and not inside a daemonic worker (the suite runners' forked workers run
+    one job per core already, and a daemonic process may not have children)."""
+    if not config.graph.heading.auto_concurrent:
+        return False
+    import multiprocessing as mp
+    if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+        return False
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:                     # not Linux
+        cores = os.cpu_count() or 1
+    return cores > 1
+
+
+def _pair_child(conn, recording: Recording, config) -> None:   # runs in the forked child
+    try:
+        out = ("result", _run_scored(recording, config, False))
+    except BaseException as e:  # noqa: BLE001 - everything goes back to the parent
+        import traceback
+        try:
+            pickle.dumps(e)
+            out = ("error", e, traceback.format_exc())
+        except Exception:  # noqa: BLE001 - an exception that does not pickle
+            out = ("error", RuntimeError(f"{type(e).__name__}: {e}"), traceback.format_exc())
+    conn.send(out)
+    conn.close()
+
+
+def _run_pair_forked(recording: Recording, config, progress: Optional[ProgressFn]):
+    """The runs without and with wall frames at once: without in a forked child (the recording shared,
+    not copied; its result pickled back), with in this process (which reports the progress). Each run is
+    the same computation as in a serial ``run``, so the results do not depend on the scheduling."""
+    import multiprocessing as mp
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_pair_child, args=(child, recording, config), daemon=True)
+    p.start()
+    child.close()
+    try:
+        on = _run_scored(recording, config, True, progress)
+        try:
+            msg = parent.recv()
+        except EOFError:
+            msg = None
+    except BaseException:
+        p.kill()                 # this run failed (or was interrupted): the other one is not needed
+        raise
+    finally:
+        parent.close()
+        p.join()
+    if msg is None:
+        raise RuntimeError(f"graph: the run without wall frames (forked) exited with code {p.exitcode} "
+                           "without a result")
+    if msg[0] == "error":
+        raise msg[1] from RuntimeError(f"in the forked run without wall frames:\n{msg[2]}")
+    return msg[1], on
 
 
 def run_once(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:

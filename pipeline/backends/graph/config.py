@@ -147,6 +147,8 @@ class HeadingConfig(_Section):
     ``auto`` (default): the run with them and the run without, the one whose trajectory better predicts
     held-out readings kept (``graph.run``; docs/experiments.md, 2026-12-16); the online mode runs without."""
     enabled: Union[bool, Literal["auto"]] = "auto"             # measure the submaps' wall frames
+    # auto: its two runs at once, the one without the frames in a forked process (the same results)
+    auto_concurrent: bool = True
     factors: bool = True                                       # heading factors from them
     loop_check: bool = True                                    # loops whose yaw contradicts them refused
     transfer_submaps: int = Field(2, ge=0)                     # a neighbour's frame serves within this
