@@ -15,6 +15,7 @@ nothing along it rather than "within the window".
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 from scipy import ndimage
@@ -36,6 +37,7 @@ class LikelihoodField:
     sigma_m: float
     floor: float
     support_logl: float        # logl at 4 sigma: a point scoring above it has a target point near it
+    buckets: Optional["PointBuckets"] = None   # the target points by square bucket (compiled ``exact``)
 
     def indices(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(ix, iy) int64 cell indices of (N, 2) points (may be outside the array)."""
@@ -54,7 +56,10 @@ class LikelihoodField:
     def exact(self, xy: np.ndarray) -> np.ndarray:
         """(N,) log-likelihood from the exact distance to the nearest target point (no lattice)."""
         cutoff = 4.0 * self.sigma_m
-        d, _ = self.tree.query(xy, k=1, distance_upper_bound=cutoff)
+        if self.buckets is not None:
+            d = self.buckets.nearest_distance(xy, cutoff)
+        else:
+            d, _ = self.tree.query(xy, k=1, distance_upper_bound=cutoff)
         d = np.minimum(d, cutoff)
         return np.log(self.floor + (1.0 - self.floor) * np.exp(-0.5 * (d / self.sigma_m) ** 2))
 
@@ -115,13 +120,70 @@ def _distance_grid(pts: np.ndarray, cx: np.ndarray, cy: np.ndarray, x0: float, y
                     d[j, i] = r
 
 
+def _nearest_distance(q: np.ndarray, pts: np.ndarray, start: np.ndarray, nbx: int, nby: int, x0: float,
+                      y0: float, b: float, ub2: float, out: np.ndarray) -> None:
+    """out[n] = distance from q[n] to the nearest of ``pts`` (sorted by bucket: bucket (i, j) holds
+    pts[start[j * nbx + i]:start[j * nbx + i + 1]], buckets ``b`` wide from (x0, y0)) if its square is
+    below ``ub2``, else inf: what ``cKDTree.query(q, k=1, distance_upper_bound=sqrt(ub2))`` returns, bit
+    for bit (the same differences, squares, sum, comparison with the bound squared, and root). ``b`` must
+    be at least the bound, so the 3 x 3 buckets about q's hold every point within it."""
+    for n in range(q.shape[0]):
+        x = q[n, 0]
+        y = q[n, 1]
+        fx = (x - x0) / b
+        fy = (y - y0) / b
+        best = np.inf
+        if fx >= -1.0 and fx < nbx + 1.0 and fy >= -1.0 and fy < nby + 1.0:
+            ix = int(np.floor(fx))
+            iy = int(np.floor(fy))
+            for j in range(max(iy - 1, 0), min(iy + 2, nby)):
+                for i in range(max(ix - 1, 0), min(ix + 2, nbx)):
+                    cell = j * nbx + i
+                    for p in range(start[cell], start[cell + 1]):
+                        dx = x - pts[p, 0]
+                        dy = y - pts[p, 1]
+                        d2 = dx * dx + dy * dy
+                        if d2 < best:
+                            best = d2
+        out[n] = np.sqrt(best) if best < ub2 else np.inf
+
+
 try:                                   # the compiled kernels when numba is installed
     import numba as _numba
     _bilinear_compiled = _numba.njit(cache=True, nogil=True)(_bilinear)
     _distance_grid_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid)
+    _nearest_distance_compiled = _numba.njit(cache=True, nogil=True)(_nearest_distance)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _bilinear_compiled = None
     _distance_grid_compiled = None
+    _nearest_distance_compiled = None
+
+
+class PointBuckets:
+    """Points sorted into square buckets of ``bucket_m``, for the distance to the nearest one within a
+    bound of at most ``bucket_m`` (``_nearest_distance``; the KD-tree's answer for a fraction of its cost
+    on the few hundred points of one refinement step)."""
+
+    def __init__(self, pts: np.ndarray, bucket_m: float) -> None:
+        pts = np.ascontiguousarray(pts, dtype=float)
+        self.b = float(bucket_m)
+        self.x0, self.y0 = (float(v) for v in pts.min(axis=0))
+        u = np.floor((pts - [self.x0, self.y0]) / self.b).astype(np.int64)
+        self.nbx, self.nby = int(u[:, 0].max()) + 1, int(u[:, 1].max()) + 1
+        cell = u[:, 1] * self.nbx + u[:, 0]
+        order = np.argsort(cell, kind="stable")
+        self.pts = np.ascontiguousarray(pts[order])
+        self.start = np.searchsorted(cell[order], np.arange(self.nbx * self.nby + 1)).astype(np.int64)
+
+    def nearest_distance(self, q: np.ndarray, bound: float) -> np.ndarray:
+        """(N,) distance from each of ``q`` (N, 2) to the nearest point, inf where none is nearer than
+        ``bound`` (<= ``bucket_m``)."""
+        if not bound <= self.b:
+            raise ValueError(f"bound {bound} exceeds the bucket size {self.b}")
+        out = np.empty(len(q))
+        _nearest_distance_compiled(np.ascontiguousarray(q, dtype=float), self.pts, self.start, self.nbx, self.nby,
+                                   self.x0, self.y0, self.b, float(bound) ** 2, out)
+        return out
 
 
 def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: float) -> LikelihoodField:
@@ -152,8 +214,10 @@ def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: fl
     dl = params.inlier_distance_m
     inlier = float(np.log(floor + (1.0 - floor) * np.exp(-0.5 * (dl / params.field_sigma_m) ** 2)))
     support = float(np.log(floor + (1.0 - floor) * np.exp(-8.0)))
+    # Buckets a little wider than the cutoff, so rounding in a bucket index cannot hide a point within it.
+    buckets = PointBuckets(target, 1.25 * cutoff) if _nearest_distance_compiled is not None else None
     return LikelihoodField(lo, c, logl, float(np.log(floor)), inlier, tree, params.field_sigma_m, floor,
-                           support + 1e-9)
+                           support + 1e-9, buckets)
 
 
 def mean_score(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_support_fraction: float,
