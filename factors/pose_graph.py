@@ -83,6 +83,7 @@ class PoseGraph:
         self.loop_kernel_scale = float(loop_kernel_scale)
         self.graph = gtsam.NonlinearFactorGraph()
         self.initial = gtsam.Values()
+        self._noise_models: dict[int, tuple] = {}   # id(record) -> (record, its noise model)
         self.records: list[FactorRecord] = []
         self.n_nodes = 0
         self.calibration_prior: Optional[CalibrationPrior] = None
@@ -165,16 +166,23 @@ class PoseGraph:
                 gtsam.noiseModel.mEstimator.Cauchy.Create(self.loop_kernel_scale), base)
         return base
 
+    def _record_noise(self, rec: FactorRecord):
+        """``_noise`` of a record, made once per record: a fixed-calibration graph is rebuilt at every
+        re-optimisation round, and the noise models (immutable in GTSAM) do not change with it."""
+        hit = self._noise_models.get(id(rec))
+        if hit is None or hit[0] is not rec:
+            hit = self._noise_models[id(rec)] = (rec, self._noise(rec.covariance, rec.robust))
+        return hit[1]
+
     def make_factor(self, rec: FactorRecord):
         if rec.segment is not None:
             return calibrated_odometry_factor(self.key(rec.i), self.key(rec.j), self.calibration_key(),
                                               rec.segment, rec.covariance,
-                                              noise_model=self._noise(rec.covariance, rec.robust))
+                                              noise_model=self._record_noise(rec))
         if rec.kind in ("prior", "heading"):
-            return gtsam.PriorFactorPose2(self.key(rec.i), _pose2(rec.measured),
-                                          self._noise(rec.covariance, rec.robust))
+            return gtsam.PriorFactorPose2(self.key(rec.i), _pose2(rec.measured), self._record_noise(rec))
         return gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j), _pose2(rec.measured),
-                                        self._noise(rec.covariance, rec.robust))
+                                        self._record_noise(rec))
 
     def add(self, kind: str, i: int, j: int, measured: np.ndarray, covariance: np.ndarray) -> FactorRecord:
         """Add a factor; ``kind`` in KINDS. Factors of ``robust_kinds`` get the robust kernel."""
@@ -357,7 +365,7 @@ class PoseGraph:
         for rec in self.records:
             if rec.segment is not None:
                 fixed.add(gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j), _pose2(self.measured_at(rec, c)),
-                                                   self._noise(rec.covariance, rec.robust)))
+                                                   self._record_noise(rec)))
             else:
                 fixed.add(self.make_factor(rec))
         return fixed
