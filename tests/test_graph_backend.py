@@ -427,3 +427,27 @@ def test_a_failure_in_the_forked_auto_run_reaches_the_caller(monkeypatch):
     monkeypatch.setattr(graph, "run_once", failing)       # the forked child inherits the patch
     with pytest.raises(SonarslamError, match="the run without frames failed"):
         graph.run(simulate("thesis-hallway", seed=3, duration_s=20.0), small_config())
+
+
+def test_local_map_cells_cached_per_submap_give_the_same_map(hallway, monkeypatch):
+    from sonarslam.pipeline.backends.graph import local_map as LM
+    cfg = small_config()
+    sms = graph.build_submaps(hallway, cfg)[:6]
+    c = cfg.grid.cell_size_m
+    poses = np.array([[0.3 * q, 0.1 * q, 0.05 * q] for q in range(len(sms))])
+    first = local_map(sms, poses, c)                   # fills the cache
+    again = local_map(sms, poses, c)                   # reads it
+
+    def uncached(sm, cell):                            # what local_map computed per call before the cache
+        jj, ii = np.nonzero(sm.logodds)
+        return np.c_[(ii + sm.offset[0] + 0.5) * cell, (jj + sm.offset[1] + 0.5) * cell], sm.logodds[jj, ii].astype(float)
+    with monkeypatch.context() as m:
+        m.setattr(LM, "nonzero_cells", uncached)
+        fresh = local_map(sms, poses, c)
+    for lm in (first, again):
+        assert np.array_equal(lm.logodds, fresh.logodds) and np.array_equal(lm.known, fresh.known)
+        assert lm.offset == fresh.offset
+    ctr, val = LM.nonzero_cells(sms[0], c)
+    assert LM.nonzero_cells(sms[0], c)[0] is ctr              # computed once
+    assert not ctr.flags.writeable and not val.flags.writeable
+    assert LM.nonzero_cells(sms[0], 2 * c)[0] is not ctr      # another cell size: recomputed

@@ -54,6 +54,23 @@ class LocalMap:
         return out
 
 
+def nonzero_cells(sm: Submap, cell_size_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The centres (P, 2, anchor frame) and float64 log-odds (P,) of the submap's nonzero cells, in
+    ``np.nonzero`` order; computed once per submap and cell size (a submap's grid does not change once
+    built, and the loop matches of a run put the same submaps into hundreds of local maps). Read-only."""
+    hit = getattr(sm, "_nonzero_cells", None)
+    if hit is not None and hit[0] is sm.logodds and hit[1] == cell_size_m:
+        return hit[2], hit[3]
+    c = cell_size_m
+    jj, ii = np.nonzero(sm.logodds)
+    ctr = np.c_[(ii + sm.offset[0] + 0.5) * c, (jj + sm.offset[1] + 0.5) * c]
+    val = sm.logodds[jj, ii].astype(float)
+    ctr.flags.writeable = False
+    val.flags.writeable = False
+    sm._nonzero_cells = (sm.logodds, cell_size_m, ctr, val)
+    return ctr, val
+
+
 def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> LocalMap:
     """The summed log-odds of ``submaps`` with anchors at ``poses`` (S, 3) in the reference frame.
 
@@ -64,12 +81,11 @@ def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> L
     c = cell_size_m
     xs, ls = [], []
     for sm, pose in zip(submaps, poses):
-        jj, ii = np.nonzero(sm.logodds)
-        if len(ii) == 0:
+        ctr, val = nonzero_cells(sm, c)
+        if len(ctr) == 0:
             continue
-        ctr = np.c_[(ii + sm.offset[0] + 0.5) * c, (jj + sm.offset[1] + 0.5) * c]
         xs.append(transform_points(pose, ctr))
-        ls.append(sm.logodds[jj, ii].astype(float))
+        ls.append(val)
     if not xs:
         return LocalMap(np.zeros((1, 1)), (0, 0), c, np.zeros((1, 1), dtype=bool))
     u = np.floor(np.concatenate(xs) / c).astype(np.int64)
