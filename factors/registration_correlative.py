@@ -63,21 +63,28 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
     yaws = guess[2] + np.arange(-nyaw, nyaw + 1) * ystep
     shifts = np.arange(-nw, nw + 1, shift_cells)
     idx = [field.indices(transform_points(np.array([guess[0], guess[1], yaw]), src)) for yaw in yaws]
-    ix_all = np.concatenate([i[0] for i in idx])
-    iy_all = np.concatenate([i[1] for i in idx])
     ny, nx = table.shape
-    # Pad with the floor so that every base index plus every shift stays inside.
-    reach = nw + 1
-    plx = max(0, reach - int(ix_all.min()))
-    phx = max(0, int(ix_all.max()) + reach - nx + 1)
-    ply = max(0, reach - int(iy_all.min()))
-    phy = max(0, int(iy_all.max()) + reach - ny + 1)
-    f = np.pad(table, ((ply, phy), (plx, phx)), mode="constant", constant_values=field.floor_logl)
+    if _shifted_values_compiled is not None:
+        f, plx, ply = np.ascontiguousarray(table, dtype=float), 0, 0
+        v = np.empty((len(shifts), len(shifts), len(src)))
+    else:
+        ix_all = np.concatenate([i[0] for i in idx])
+        iy_all = np.concatenate([i[1] for i in idx])
+        # Pad with the floor so that every base index plus every shift stays inside.
+        reach = nw + 1
+        plx = max(0, reach - int(ix_all.min()))
+        phx = max(0, int(ix_all.max()) + reach - nx + 1)
+        ply = max(0, reach - int(iy_all.min()))
+        phy = max(0, int(iy_all.max()) + reach - ny + 1)
+        f = np.pad(table, ((ply, phy), (plx, phx)), mode="constant", constant_values=field.floor_logl)
     best = (-np.inf, 0, 0, 0)
     for k in range(len(yaws)):
         ix = idx[k][0] + plx
         iy = idx[k][1] + ply
-        v = f[iy[None, None, :] + shifts[:, None, None], ix[None, None, :] + shifts[None, :, None]]
+        if _shifted_values_compiled is not None:
+            _shifted_values_compiled(f, float(field.floor_logl), ix, iy, shifts, v)
+        else:
+            v = f[iy[None, None, :] + shifts[:, None, None], ix[None, None, :] + shifts[None, :, None]]
         s, _ = mean_score(v, w, field, params.min_support_fraction, params.score_all_points)   # (sy, sx)
         if prior is not None:
             s = s - prior_penalty(params, w, prior, guess[0] + shifts[None, :] * c - prior[0],
@@ -94,6 +101,30 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
     # A shift of whole cells moves every point by exactly (sx c, sy c): the same index offsets.
     pose = np.array([guess[0] + sx * c, guess[1] + sy * c, yaws[k]])
     return pose, best[0], evals
+
+
+def _shifted_values(table: np.ndarray, floor: float, ix: np.ndarray, iy: np.ndarray, shifts: np.ndarray,
+                    out: np.ndarray) -> None:
+    """out[a, b, n] = table[iy[n] + shifts[a], ix[n] + shifts[b]], ``floor`` outside the table: the
+    floor-padded gather of ``_lattice_search``, value for value, without the padded copy and the
+    (shifts, shifts, points) index arrays."""
+    ny, nx = table.shape
+    for a in range(shifts.shape[0]):
+        for b in range(shifts.shape[0]):
+            for n in range(ix.shape[0]):
+                x = ix[n] + shifts[b]
+                y = iy[n] + shifts[a]
+                if x >= 0 and x < nx and y >= 0 and y < ny:
+                    out[a, b, n] = table[y, x]
+                else:
+                    out[a, b, n] = floor
+
+
+try:                                   # compiled where numba is installed
+    import numba as _numba
+    _shifted_values_compiled = _numba.njit(cache=True, nogil=True)(_shifted_values)
+except ImportError:                    # pragma: no cover - exercised where numba is absent
+    _shifted_values_compiled = None
 
 
 def _coarse_to_fine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, guess: np.ndarray,

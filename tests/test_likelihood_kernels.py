@@ -59,3 +59,35 @@ def test_exact_log_likelihood_is_the_kd_tree_one(monkeypatch):
     q = target[rng.integers(0, 600, 300)] + rng.normal(0.0, 0.1, (300, 2))
     import dataclasses
     assert np.array_equal(field.exact(q), dataclasses.replace(field, buckets=None).exact(q))
+
+
+def test_compiled_lattice_gather_gives_the_padded_gather_bit_for_bit(monkeypatch):
+    from sonarslam.factors import registration_correlative as RC
+    if RC._shifted_values_compiled is None:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(4)
+    for trial in range(6):
+        target = np.cumsum(rng.normal(0.0, 0.03, (700, 2)), axis=0)
+        src = target[rng.integers(0, 700, 250)] + rng.normal(0.0, 0.02, (250, 2))
+        params = MatchParams(window_xy_m=0.3 + 0.2 * trial, window_yaw_rad=0.2)
+        field = C.build_likelihood_field(target, params, params.window_xy_m)
+        w = rng.uniform(0.5, 1.0, 250)
+        guess = np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), rng.normal(0, 0.05)])
+        pooled = ndimage.maximum_filter(field.logl, size=3, mode="constant", cval=field.floor_logl)
+        for kw in ({}, {"shift_cells": 3, "logl": pooled, "prior": guess}):
+            got = RC._lattice_search(field, src, w, guess, params, **kw)
+            with monkeypatch.context() as m:
+                m.setattr(RC, "_shifted_values_compiled", None)
+                ref = RC._lattice_search(field, src, w, guess, params, **kw)
+            assert np.array_equal(got[0], ref[0]) and got[1] == ref[1] and got[2] == ref[2]
+    # the gather itself, with indices far outside the table on every side
+    table = rng.normal(size=(20, 30))
+    ix = rng.integers(-15, 45, 100)
+    iy = rng.integers(-15, 35, 100)
+    shifts = np.arange(-4, 5)
+    out = np.empty((9, 9, 100))
+    RC._shifted_values_compiled(table, -9.0, ix, iy, shifts, out)
+    pad = 30
+    f = np.pad(table, pad, constant_values=-9.0)
+    ref = f[iy[None, None, :] + pad + shifts[:, None, None], ix[None, None, :] + pad + shifts[None, :, None]]
+    assert np.array_equal(out, ref)
