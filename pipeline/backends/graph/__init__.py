@@ -96,7 +96,8 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     chosen.extra["heading_selection"] = {
         "chosen": "on" if k else "off", "concurrent": concurrent,
         **{name: {"heldout_mean_ll": sc.mean_ll, "scored": sc.scored, "unknown": sc.unknown,
-                  "loop_closures_accepted": r.extra.get("loop_closures_accepted")}
+                  "loop_closures_accepted": r.extra.get("loop_closures_accepted"),
+                  "loop_closures_tried": r.extra.get("loop_closures_tried")}
            for name, sc, r in zip(("off", "on"), scores, runs)}}
     return chosen
 
