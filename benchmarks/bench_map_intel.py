@@ -65,12 +65,15 @@ def main() -> None:
             for key, v in summary["timings_s"].items():
                 stages.setdefault(key, []).append(float(v))
             det = summary.get("backend_details", {})
-            tried = int(det.get("loop_closures_tried", 0))
+            sel = det.get("heading_selection", {})
+            # graph_loop is summed over both runs of auto: so are the queries (each run's count, where listed)
+            runs_tried = [sel[n].get("loop_closures_tried") for n in ("off", "on") if n in sel]
+            tried = (sum(runs_tried) if runs_tried and None not in runs_tried
+                     else int(det.get("loop_closures_tried", 0)))
             loop_s = float(summary["timings_s"].get("graph_loop", 0.0))
             per_query.append(loop_s / tried if tried else float("nan"))
-            sel = det.get("heading_selection", {})
             print(f"run {k + 1}: wall {wall:6.2f} s, CPU {cpu:6.2f} s, load {before:.2f} -> {after:.2f}, "
-                  f"{det.get('submaps')} submaps, {tried} loop queries (chosen run), "
+                  f"{det.get('submaps')} submaps, {tried} loop queries, graph_loop {loop_s:.2f} s, "
                   f"heading {sel.get('chosen')}, concurrent {sel.get('concurrent')}", flush=True)
     print(f"input: {args.log} ({args.log.stat().st_size / 1e6:.1f} MB), ring pioneer-front8, graph defaults"
           f"{' (serial)' if args.serial else ''}; {args.runs} runs; machine: {os.cpu_count()} cores, "
@@ -80,8 +83,8 @@ def main() -> None:
     print("stages (median s; graph_* summed over both runs of auto):")
     for key in sorted(stages, key=lambda q: -statistics.median(stages[q])):
         print(f"  {key:22s} {statistics.median(stages[key]):8.2f}")
-    print(f"loop search: {statistics.median(per_query) * 1e3:.1f} ms per query (graph_loop of both runs / "
-          "loop_closures_tried of the chosen run; median)")
+    print(f"loop search: {statistics.median(per_query) * 1e3:.1f} ms per query (graph_loop / loop_closures_tried, "
+          "both over the runs made; median)")
 
 
 if __name__ == "__main__":

@@ -89,10 +89,12 @@ def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> L
     if not xs:
         return LocalMap(np.zeros((1, 1)), (0, 0), c, np.zeros((1, 1), dtype=bool))
     u = np.floor(np.concatenate(xs) / c).astype(np.int64)
-    lo = u.min(axis=0) - KNOWN_DILATION_CELLS
-    hi = u.max(axis=0) + KNOWN_DILATION_CELLS
+    # per column (contiguous copies): a reduction along axis 0 of an (N, 2) array is strided and slow
+    ux, uy = u[:, 0].copy(), u[:, 1].copy()
+    lo = np.array([ux.min(), uy.min()]) - KNOWN_DILATION_CELLS
+    hi = np.array([ux.max(), uy.max()]) + KNOWN_DILATION_CELLS
     nx, ny = (hi - lo + 1)
-    flat = (u[:, 1] - lo[1]) * nx + (u[:, 0] - lo[0])
+    flat = (uy - lo[1]) * nx + (ux - lo[0])
     acc = np.bincount(flat, weights=np.concatenate(ls), minlength=nx * ny).reshape(ny, nx)
     seen = np.bincount(flat, minlength=nx * ny).reshape(ny, nx) > 0
     known = ndimage.binary_dilation(seen, iterations=KNOWN_DILATION_CELLS)
