@@ -451,3 +451,20 @@ def test_local_map_cells_cached_per_submap_give_the_same_map(hallway, monkeypatc
     assert LM.nonzero_cells(sms[0], c)[0] is ctr              # computed once
     assert not ctr.flags.writeable and not val.flags.writeable
     assert LM.nonzero_cells(sms[0], 2 * c)[0] is not ctr      # another cell size: recomputed
+
+
+def _report_concurrent(conn):
+    conn.send(graph._concurrent(small_config()))
+    conn.close()
+
+
+def test_auto_runs_serially_inside_a_suite_worker_and_when_told():
+    # the suite runners map in daemonic forked workers, one per core: no second process there
+    import multiprocessing as mp
+    assert not graph._concurrent(small_config(heading__auto_concurrent=False))
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_report_concurrent, args=(child,), daemon=True)
+    p.start()
+    assert parent.recv() is False
+    p.join()
