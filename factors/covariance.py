@@ -148,13 +148,31 @@ def _nearest_distance(q: np.ndarray, pts: np.ndarray, start: np.ndarray, nbx: in
         out[n] = np.sqrt(best) if best < ub2 else np.inf
 
 
+def _bilinear_shifted(grid: np.ndarray, q: np.ndarray, dx: float, dys: np.ndarray, ox: float, oy: float,
+                      c: float, cval: float, out: np.ndarray) -> None:
+    """out[a, n] = ``LikelihoodField.lookup_bilinear`` of point q[n] + (dx, dys[a]) (``grid`` the field's
+    log-likelihood, (ox, oy) its origin, ``c`` its cell): the same sums, quotients and interpolation,
+    without the (len(dys), N, 2) array of shifted points."""
+    n_pts = q.shape[0]
+    u = np.empty(dys.shape[0] * n_pts)
+    v = np.empty(dys.shape[0] * n_pts)
+    for a in range(dys.shape[0]):
+        for n in range(n_pts):
+            u[a * n_pts + n] = ((q[n, 0] + dx) - ox) / c - 0.5
+            v[a * n_pts + n] = ((q[n, 1] + dys[a]) - oy) / c - 0.5
+    _bilinear_inner(grid, u, v, cval, out.reshape(dys.shape[0] * n_pts))
+
+
 try:                                   # the compiled kernels when numba is installed
     import numba as _numba
     _bilinear_compiled = _numba.njit(cache=True, nogil=True)(_bilinear)
+    _bilinear_inner = _bilinear_compiled
+    _bilinear_shifted_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_shifted)
     _distance_grid_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid)
     _nearest_distance_compiled = _numba.njit(cache=True, nogil=True)(_nearest_distance)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _bilinear_compiled = None
+    _bilinear_shifted_compiled = None
     _distance_grid_compiled = None
     _nearest_distance_compiled = None
 
@@ -273,10 +291,16 @@ def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, p
         for a, dx in enumerate(dxy):
             # (len(dxy), N) lookups for one dx and all dy: bilinear so that the surface is smooth
             # below one cell (the pose itself is sub-cell after refinement).
-            pts = np.repeat(q[None, :, :], len(dxy), axis=0)
-            pts[:, :, 0] += dx
-            pts[:, :, 1] += dxy[:, None]
-            v = field.lookup_bilinear(pts.reshape(-1, 2)).reshape(len(dxy), -1)
+            if _bilinear_shifted_compiled is not None:
+                v = np.empty((len(dxy), len(q)))
+                _bilinear_shifted_compiled(field.logl, np.ascontiguousarray(q), float(dx), dxy,
+                                           float(field.origin_xy[0]), float(field.origin_xy[1]),
+                                           float(field.cell_size_m), float(field.floor_logl), v)
+            else:
+                pts = np.repeat(q[None, :, :], len(dxy), axis=0)
+                pts[:, :, 0] += dx
+                pts[:, :, 1] += dxy[:, None]
+                v = field.lookup_bilinear(pts.reshape(-1, 2)).reshape(len(dxy), -1)
             scores[k, a, :] = mean_score(v, w, field, params.min_support_fraction, params.score_all_points)[0]
     # The mean times the total weight is on the scale of a summed log-likelihood: the temperature keeps
     # its meaning (1 = independent points).

@@ -91,3 +91,19 @@ def test_compiled_lattice_gather_gives_the_padded_gather_bit_for_bit(monkeypatch
     f = np.pad(table, pad, constant_values=-9.0)
     ref = f[iy[None, None, :] + pad + shifts[:, None, None], ix[None, None, :] + pad + shifts[None, :, None]]
     assert np.array_equal(out, ref)
+
+
+def test_score_surface_from_shifted_bilinear_lookups_is_the_numpy_one_bit_for_bit(monkeypatch):
+    rng = np.random.default_rng(6)
+    for trial in range(8):
+        target = np.cumsum(rng.normal(0.0, 0.03, (int(rng.integers(50, 1500)), 2)), axis=0)
+        n = int(rng.integers(20, 400))
+        src = target[rng.integers(0, len(target), n)] + rng.normal(0.0, 0.03, (n, 2))
+        field = C.build_likelihood_field(target, MatchParams(), 0.5)
+        w = np.ones(n) if trial % 2 else rng.uniform(0.2, 1.0, n)
+        pose = rng.normal(0.0, 0.05, 3)
+        got = C.surface_covariance(field, src, w, pose, MatchParams())
+        with monkeypatch.context() as m:
+            m.setattr(C, "_bilinear_shifted_compiled", None)
+            ref = C.surface_covariance(field, src, w, pose, MatchParams())
+        assert np.array_equal(got[0], ref[0]) and got[1] == ref[1]
