@@ -77,7 +77,7 @@ def main() -> None:
                   f"heading {sel.get('chosen')}, concurrent {sel.get('concurrent')}", flush=True)
     print(f"input: {args.log} ({args.log.stat().st_size / 1e6:.1f} MB), ring pioneer-front8, graph defaults"
           f"{' (serial)' if args.serial else ''}; {args.runs} runs; machine: {os.cpu_count()} cores, "
-          f"load {min(l[0] for l in loads):.2f}-{max(l[1] for l in loads):.2f}")
+          f"load {min(min(l) for l in loads):.2f}-{max(max(l) for l in loads):.2f}")
     print(f"whole process: median wall {statistics.median(walls):.2f} s (min {min(walls):.2f}), "
           f"median CPU {statistics.median(cpus):.2f} s")
     print("stages (median s; graph_* summed over both runs of auto):")
