@@ -84,6 +84,7 @@ class PoseGraph:
         self.graph = gtsam.NonlinearFactorGraph()
         self.initial = gtsam.Values()
         self._noise_models: dict[int, tuple] = {}   # id(record) -> (record, its noise model)
+        self._factors: dict[int, tuple] = {}        # id(record) -> (record, its factor), uncalibrated ones
         self.records: list[FactorRecord] = []
         self.n_nodes = 0
         self.calibration_prior: Optional[CalibrationPrior] = None
@@ -367,8 +368,16 @@ class PoseGraph:
                 fixed.add(gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j), _pose2(self.measured_at(rec, c)),
                                                    self._record_noise(rec)))
             else:
-                fixed.add(self.make_factor(rec))
+                fixed.add(self._record_factor(rec))
         return fixed
+
+    def _record_factor(self, rec: FactorRecord):
+        """``make_factor`` of a record without a calibrated segment, made once per record (GTSAM factors
+        are immutable; the fixed-calibration graph shares them)."""
+        hit = self._factors.get(id(rec))
+        if hit is None or hit[0] is not rec:
+            hit = self._factors[id(rec)] = (rec, self.make_factor(rec))
+        return hit[1]
 
     def _poses_only(self, values: gtsam.Values) -> gtsam.Values:
         out = gtsam.Values()
