@@ -20,6 +20,7 @@ THREAD_ENV: dict[str, str] = {
     "MKL_NUM_THREADS": "1",
     "NUMEXPR_NUM_THREADS": "1",
     "SONARSLAM_FUSION_THREADS": "1",     # gridmap.fusion's compiled kernel
+    "SONARSLAM_GRAPH_PROCESSES": "1",    # graph heading auto: its two runs one after the other, not forked
 }
 
 # set-threads entry points of the OpenBLAS builds numpy / scipy ship (scipy-openblas, 64-bit ints) or link

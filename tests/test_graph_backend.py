@@ -395,3 +395,83 @@ def test_the_loop_window_grows_with_the_path_no_kept_loop_spans():
     # two loops in a row: 0 -> 3 -> 6 -> (9), and k = 9 behind the second
     assert untied_path_m(path, [(0, 3), (3, 6)], 0, 9) == 30.0
     assert untied_path_m(path, [(2, 7)], 4, 5) == 10.0    # the chain is shorter than the way round
+
+
+def test_the_concurrent_auto_run_equals_the_serial_one(monkeypatch):
+    # heading.enabled auto runs without and with the wall frames; auto_concurrent runs the first in a forked
+    # child. Same trajectories bit for bit, same choice, same held-out scores.
+    monkeypatch.delenv("SONARSLAM_GRAPH_PROCESSES", raising=False)     # a suite runner's pin, if one ran
+    rec = simulate("thesis-room", seed=0)               # auto chooses "on" here: the child's run is not it
+    serial_cfg = small_config(heading__auto_concurrent=False)
+    serial = graph.run(rec, serial_cfg)
+    assert graph._concurrent(small_config())             # this test is meaningless where fork is missing
+    conc = graph.run(rec, small_config())
+    assert conc.extra["heading_selection"]["concurrent"] and not serial.extra["heading_selection"]["concurrent"]
+    assert np.array_equal(conc.poses, serial.poses)
+    assert np.array_equal(conc.grid.logodds, serial.grid.logodds) and conc.grid.offset == serial.grid.offset
+    for name in ("off", "on"):
+        assert conc.extra["heading_selection"][name] == serial.extra["heading_selection"][name]
+    assert conc.extra["heading_selection"]["chosen"] == serial.extra["heading_selection"]["chosen"]
+    # the run without the frames, the one made in the child, equals its serial self too
+    off = graph.run_once(rec, graph.with_heading(serial_cfg, False))
+    assert conc.extra["heading_selection"]["off"]["loop_closures_accepted"] == off.extra["loop_closures_accepted"]
+
+
+def test_a_failure_in_the_forked_auto_run_reaches_the_caller(monkeypatch):
+    from sonarslam.pipeline.backends.graph import run_once as real_run_once
+    from sonarslam.errors import SonarslamError
+
+    def failing(recording, config, progress=None):
+        if config.graph.heading.enabled is False:
+            raise SonarslamError("the run without frames failed")
+        return real_run_once(recording, config, progress)
+    monkeypatch.setattr(graph, "run_once", failing)       # the forked child inherits the patch
+    with pytest.raises(SonarslamError, match="the run without frames failed"):
+        graph.run(simulate("thesis-hallway", seed=3, duration_s=20.0), small_config())
+
+
+def test_local_map_cells_cached_per_submap_give_the_same_map(hallway, monkeypatch):
+    from sonarslam.pipeline.backends.graph import local_map as LM
+    cfg = small_config()
+    sms = graph.build_submaps(hallway, cfg)[:6]
+    c = cfg.grid.cell_size_m
+    poses = np.array([[0.3 * q, 0.1 * q, 0.05 * q] for q in range(len(sms))])
+    first = local_map(sms, poses, c)                   # fills the cache
+    again = local_map(sms, poses, c)                   # reads it
+
+    def uncached(sm, cell):                            # what local_map computed per call before the cache
+        jj, ii = np.nonzero(sm.logodds)
+        return np.c_[(ii + sm.offset[0] + 0.5) * cell, (jj + sm.offset[1] + 0.5) * cell], sm.logodds[jj, ii].astype(float)
+    with monkeypatch.context() as m:
+        m.setattr(LM, "nonzero_cells", uncached)
+        fresh = local_map(sms, poses, c)
+    for lm in (first, again):
+        assert np.array_equal(lm.logodds, fresh.logodds) and np.array_equal(lm.known, fresh.known)
+        assert lm.offset == fresh.offset
+    ctr, val = LM.nonzero_cells(sms[0], c)
+    assert LM.nonzero_cells(sms[0], c)[0] is ctr              # computed once
+    assert not ctr.flags.writeable and not val.flags.writeable
+    assert LM.nonzero_cells(sms[0], 2 * c)[0] is not ctr      # another cell size: recomputed
+
+
+def _report_concurrent(conn):
+    conn.send(graph._concurrent(small_config()))
+    conn.close()
+
+
+def test_auto_runs_serially_inside_a_suite_worker_and_when_told(monkeypatch):
+    # the suite runners map in daemonic forked workers, one per core: no second process there
+    import multiprocessing as mp
+    from sonarslam.evaluation.threads import THREAD_ENV
+    monkeypatch.delenv("SONARSLAM_GRAPH_PROCESSES", raising=False)
+    assert not graph._concurrent(small_config(heading__auto_concurrent=False))
+    # Ray workers are not daemonic: the runners' thread pins (evaluation.threads) say one process per job
+    monkeypatch.setenv("SONARSLAM_GRAPH_PROCESSES", THREAD_ENV["SONARSLAM_GRAPH_PROCESSES"])
+    assert not graph._concurrent(small_config())
+    monkeypatch.delenv("SONARSLAM_GRAPH_PROCESSES")
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_report_concurrent, args=(child,), daemon=True)
+    p.start()
+    assert parent.recv() is False
+    p.join()

@@ -31,3 +31,79 @@ def test_bilinear_lookup_equals_map_coordinates_inside_and_the_floor_outside():
     ref = ndimage.map_coordinates(grid, [v, u], order=1, mode="constant", cval=-7.0, prefilter=False)
     assert np.max(np.abs(out - ref)) < 1e-12
     assert np.array_equal(out == -7.0, ref == -7.0)
+
+
+def test_bucketed_nearest_distance_gives_the_kd_tree_answer_bit_for_bit():
+    rng = np.random.default_rng(2)
+    cutoff = 4.0 * MatchParams().field_sigma_m
+    for n in (1, 7, 800, 3000):
+        pts = np.round(rng.uniform(-3.0, 3.0, (n, 2)) / 0.035) * 0.035 + 0.0175    # cell centres
+        k = rng.integers(0, n, 400)
+        ang = rng.uniform(0.0, 2.0 * np.pi, 400)
+        r = cutoff * (1.0 + rng.uniform(-1e-15, 1e-15, 400))         # at the bound, to the last bits
+        q = np.r_[rng.uniform(-4.0, 4.0, (2000, 2)), pts[k] + np.c_[r * np.cos(ang), r * np.sin(ang)],
+                  pts[k[:20]], [[1e9, -1e9]]]
+        ref, _ = C.cKDTree(pts).query(q, k=1, distance_upper_bound=cutoff)
+        got = C.PointBuckets(pts, 1.25 * cutoff).nearest_distance(q, cutoff)
+        assert np.array_equal(got, ref)                 # inf where nothing is within the bound, in both
+        assert np.isinf(got).any() and np.isfinite(got).any()
+    with pytest.raises(ValueError, match="exceeds the bucket size"):
+        C.PointBuckets(pts, cutoff).nearest_distance(q, 2.0 * cutoff)
+
+
+def test_exact_log_likelihood_is_the_kd_tree_one(monkeypatch):
+    rng = np.random.default_rng(3)
+    target = np.cumsum(rng.normal(0.0, 0.03, (600, 2)), axis=0)
+    field = C.build_likelihood_field(target, MatchParams(), 0.5)
+    assert field.buckets is not None
+    q = target[rng.integers(0, 600, 300)] + rng.normal(0.0, 0.1, (300, 2))
+    import dataclasses
+    assert np.array_equal(field.exact(q), dataclasses.replace(field, buckets=None).exact(q))
+
+
+def test_compiled_lattice_gather_gives_the_padded_gather_bit_for_bit(monkeypatch):
+    from sonarslam.factors import registration_correlative as RC
+    if RC._shifted_values_compiled is None:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(4)
+    for trial in range(6):
+        target = np.cumsum(rng.normal(0.0, 0.03, (700, 2)), axis=0)
+        src = target[rng.integers(0, 700, 250)] + rng.normal(0.0, 0.02, (250, 2))
+        params = MatchParams(window_xy_m=0.3 + 0.2 * trial, window_yaw_rad=0.2)
+        field = C.build_likelihood_field(target, params, params.window_xy_m)
+        w = rng.uniform(0.5, 1.0, 250)
+        guess = np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), rng.normal(0, 0.05)])
+        pooled = ndimage.maximum_filter(field.logl, size=3, mode="constant", cval=field.floor_logl)
+        for kw in ({}, {"shift_cells": 3, "logl": pooled, "prior": guess}):
+            got = RC._lattice_search(field, src, w, guess, params, **kw)
+            with monkeypatch.context() as m:
+                m.setattr(RC, "_shifted_values_compiled", None)
+                ref = RC._lattice_search(field, src, w, guess, params, **kw)
+            assert np.array_equal(got[0], ref[0]) and got[1] == ref[1] and got[2] == ref[2]
+    # the gather itself, with indices far outside the table on every side
+    table = rng.normal(size=(20, 30))
+    ix = rng.integers(-15, 45, 100)
+    iy = rng.integers(-15, 35, 100)
+    shifts = np.arange(-4, 5)
+    out = np.empty((9, 9, 100))
+    RC._shifted_values_compiled(table, -9.0, ix, iy, shifts, out)
+    pad = 30
+    f = np.pad(table, pad, constant_values=-9.0)
+    ref = f[iy[None, None, :] + pad + shifts[:, None, None], ix[None, None, :] + pad + shifts[None, :, None]]
+    assert np.array_equal(out, ref)
+
+
+def test_score_surface_from_shifted_bilinear_lookups_is_the_numpy_one_bit_for_bit(monkeypatch):
+    rng = np.random.default_rng(6)
+    for trial in range(8):
+        target = np.cumsum(rng.normal(0.0, 0.03, (int(rng.integers(50, 1500)), 2)), axis=0)
+        n = int(rng.integers(20, 400))
+        src = target[rng.integers(0, len(target), n)] + rng.normal(0.0, 0.03, (n, 2))
+        field = C.build_likelihood_field(target, MatchParams(), 0.5)
+        w = np.ones(n) if trial % 2 else rng.uniform(0.2, 1.0, n)
+        pose = rng.normal(0.0, 0.05, 3)
+        got = C.surface_covariance(field, src, w, pose, MatchParams())
+        with monkeypatch.context() as m:
+            m.setattr(C, "_bilinear_shifted_compiled", None)
+            ref = C.surface_covariance(field, src, w, pose, MatchParams())
+        assert np.array_equal(got[0], ref[0]) and got[1] == ref[1]

@@ -54,6 +54,23 @@ class LocalMap:
         return out
 
 
+def nonzero_cells(sm: Submap, cell_size_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The centres (P, 2, anchor frame) and float64 log-odds (P,) of the submap's nonzero cells, in
+    ``np.nonzero`` order; computed once per submap and cell size (a submap's grid does not change once
+    built, and the loop matches of a run put the same submaps into hundreds of local maps). Read-only."""
+    hit = getattr(sm, "_nonzero_cells", None)
+    if hit is not None and hit[0] is sm.logodds and hit[1] == cell_size_m:
+        return hit[2], hit[3]
+    c = cell_size_m
+    jj, ii = np.nonzero(sm.logodds)
+    ctr = np.c_[(ii + sm.offset[0] + 0.5) * c, (jj + sm.offset[1] + 0.5) * c]
+    val = sm.logodds[jj, ii].astype(float)
+    ctr.flags.writeable = False
+    val.flags.writeable = False
+    sm._nonzero_cells = (sm.logodds, cell_size_m, ctr, val)
+    return ctr, val
+
+
 def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> LocalMap:
     """The summed log-odds of ``submaps`` with anchors at ``poses`` (S, 3) in the reference frame.
 
@@ -64,19 +81,20 @@ def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> L
     c = cell_size_m
     xs, ls = [], []
     for sm, pose in zip(submaps, poses):
-        jj, ii = np.nonzero(sm.logodds)
-        if len(ii) == 0:
+        ctr, val = nonzero_cells(sm, c)
+        if len(ctr) == 0:
             continue
-        ctr = np.c_[(ii + sm.offset[0] + 0.5) * c, (jj + sm.offset[1] + 0.5) * c]
         xs.append(transform_points(pose, ctr))
-        ls.append(sm.logodds[jj, ii].astype(float))
+        ls.append(val)
     if not xs:
         return LocalMap(np.zeros((1, 1)), (0, 0), c, np.zeros((1, 1), dtype=bool))
     u = np.floor(np.concatenate(xs) / c).astype(np.int64)
-    lo = u.min(axis=0) - KNOWN_DILATION_CELLS
-    hi = u.max(axis=0) + KNOWN_DILATION_CELLS
+    # per column (contiguous copies): a reduction along axis 0 of an (N, 2) array is strided and slow
+    ux, uy = u[:, 0].copy(), u[:, 1].copy()
+    lo = np.array([ux.min(), uy.min()]) - KNOWN_DILATION_CELLS
+    hi = np.array([ux.max(), uy.max()]) + KNOWN_DILATION_CELLS
     nx, ny = (hi - lo + 1)
-    flat = (u[:, 1] - lo[1]) * nx + (u[:, 0] - lo[0])
+    flat = (uy - lo[1]) * nx + (ux - lo[0])
     acc = np.bincount(flat, weights=np.concatenate(ls), minlength=nx * ny).reshape(ny, nx)
     seen = np.bincount(flat, minlength=nx * ny).reshape(ny, nx) > 0
     known = ndimage.binary_dilation(seen, iterations=KNOWN_DILATION_CELLS)
