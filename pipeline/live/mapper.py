@@ -11,7 +11,6 @@ trajectory is that of the offline ``online: true`` run on the same readings.
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Optional
@@ -19,14 +18,13 @@ from typing import Optional
 import numpy as np
 
 from sonarslam.errors import SonarslamError
-from sonarslam.factors.calibration import correct_odometry, segments_from_odometry
+from sonarslam.factors.calibration import segments_from_odometry
 
 from ..backends.base import BackendResult
 from ..backends.graph import GraphBuilder
-from ..backends.graph import corrected_poses, render_mask  # the batch run's, so that both agree
+from ..backends.graph import calibration_pass, finish, odometry_only  # the batch run's, so that both agree
 from ..config import apply_overrides
 from ..recording import Recording, Ring
-from ..render import render_grid
 from .cutter import LiveInputError, SubmapCutter
 from ..backends.graph.submaps import Submap
 
@@ -145,7 +143,7 @@ class LiveMapper:
         return rec, self._result(rec), events
 
     def _result(self, rec: Recording) -> BackendResult:
-        # This mirrors the tail of backends.graph.run for one pass with prepare_odometry a no-op (what
+        # The batch run's own last steps (graph.finish) after one pass with prepare_odometry a no-op (what
         # live_config allows); tests/test_live.py checks the two agree.
         config, builder, cfg = self.config, self.builder, self.config.graph
         timings = {"prepare_odometry": 0.0, **self.timings}
@@ -153,43 +151,14 @@ class LiveMapper:
             timings[f"graph_{k}"] = v
         extra: dict = {"registration": cfg.matching.front_end, "online": True,
                        "odometry_yaw_bias_rad_per_m": 0.0, "submaps": len(self.submaps)}
-        submaps = self.submaps
-        if not submaps:
-            grid, counts = render_grid(rec, np.zeros((0, 3)), config)
-            extra.update({"nodes": 0, "factors": {}, "loop_closures_accepted": 0, "loop_closures_rejected": 0,
-                          "optimizer_iterations": 0, "final_error": 0.0, "registration_rejected": {}, "loops": []})
-            return BackendResult("graph", rec.odom_t.copy(), rec.odom_pose.copy(), grid, counts, timings, extra)
+        if not self.submaps:
+            return odometry_only(rec, rec, config, timings, extra)
         t0 = time.perf_counter()
         solution = builder.solve()
         timings["optimize"] = time.perf_counter() - t0
-        recording = rec
         if solution.calibration is not None:
-            cov = builder.calibration_covariance(solution)
-            chi2 = (float(solution.calibration @ np.linalg.solve(cov, solution.calibration)) if cov is not None
-                    else 0.0)
-            extra["calibration_passes"] = [{"calibration": [float(v) for v in solution.calibration], "chi2": chi2,
-                                            "sigmas": None if cov is None else np.sqrt(np.diag(cov)).tolist()}]
-        if cfg.odometry.calibration:
-            last = np.zeros(3) if solution.calibration is None else solution.calibration
-            extra["calibration"] = {"drift_rad_per_m": float(last[0]), "distance_scale": float(last[1]),
-                                    "rotation_scale": float(last[2]), "held_at_zero": solution.calibration is None}
-            if np.any(last != 0):
-                recording = dataclasses.replace(rec, odom_pose=correct_odometry(rec.odom_pose, last))
-        t0 = time.perf_counter()
-        anchors = solution.poses
-        t_anchor = np.array([s.t_anchor for s in submaps])
-        poses, poses_r = corrected_poses(rec, recording, t_anchor, anchors)
-        timings["correct"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        grid, counts = render_grid(recording, poses_r, config, mask=render_mask(recording, config))
-        timings["render_map"] = time.perf_counter() - t0
-        extra.update(builder.details(solution))
-        extra.update({"submap_points_mean": float(np.mean([len(s.points) for s in submaps])),
-                      "anchor_t": t_anchor.tolist(),
-                      "anchor_end_t": [float(recording.range_t[s.stop - 1]) for s in submaps],
-                      "anchor_odom": [s.anchor_odom.tolist() for s in submaps], "anchor_poses": anchors.tolist()})
-        return BackendResult("graph", rec.odom_t.copy(), poses, grid, counts, timings, extra,
-                             pose_graph=(anchors.copy(), builder.edges()))
+            extra["calibration_passes"] = [calibration_pass(builder, solution)]
+        return finish(rec, rec, self.submaps, builder, solution, config, timings, extra)
 
 
 __all__ = ["LiveConfigError", "LiveInputError", "LiveMapper", "SubmapEvent", "live_config"]

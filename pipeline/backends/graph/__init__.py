@@ -46,7 +46,7 @@ from .odometry_prep import prepare_odometry
 from .submaps import Submap, build_submaps, spaced_readings
 
 __all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "corrected_poses",
-           "render_mask", "run", "run_once", "with_heading"]
+           "render_mask", "run", "run_once", "with_heading", "calibration_pass", "finish", "odometry_only"]
 
 
 def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = None,
@@ -196,7 +196,7 @@ def run_once(recording: Recording, config, progress: Optional[ProgressFn] = None
         add_time("submaps", t0)
         extra["submaps"] = len(submaps)
         if not submaps:
-            return _odometry_only(original, recording, config, timings, extra)
+            return odometry_only(original, recording, config, timings, extra)
         t0 = time.perf_counter()
         builder = build_graph(submaps, config, progress, recording)
         add_time("graph", t0)
@@ -207,11 +207,7 @@ def run_once(recording: Recording, config, progress: Optional[ProgressFn] = None
         add_time("optimize", t0)
         if solution.calibration is None:      # off, or held at zero for want of support
             break
-        cov = builder.calibration_covariance(solution)
-        chi2 = (float(solution.calibration @ np.linalg.solve(cov, solution.calibration)) if cov is not None
-                else 0.0)
-        passes.append({"calibration": [float(v) for v in solution.calibration], "chi2": chi2,
-                       "sigmas": None if cov is None else np.sqrt(np.diag(cov)).tolist()})
+        passes.append(calibration_pass(builder, solution))
         if n_pass == cfg.odometry.calibration_passes or len(submaps) < 2:
             break
         # The submaps were fused under the raw odometry: cut and fuse them again from the odometry corrected
@@ -222,9 +218,31 @@ def run_once(recording: Recording, config, progress: Optional[ProgressFn] = None
         add_time("prepare_odometry", t0)
     if passes:
         extra["calibration_passes"] = passes
-    if cfg.odometry.calibration:
+    return finish(original, recording, submaps, builder, solution, config, timings, extra, calibration, progress)
+
+
+def calibration_pass(builder: GraphBuilder, solution) -> dict:
+    """What a solve estimated of the odometry calibration: the estimate, its chi-square against zero and its
+    sigmas (the graph's marginal covariance; None where it has none)."""
+    cov = builder.calibration_covariance(solution)
+    chi2 = float(solution.calibration @ np.linalg.solve(cov, solution.calibration)) if cov is not None else 0.0
+    return {"calibration": [float(v) for v in solution.calibration], "chi2": chi2,
+            "sigmas": None if cov is None else np.sqrt(np.diag(cov)).tolist()}
+
+
+def finish(original: Recording, recording: Recording, submaps: list[Submap], builder: GraphBuilder, solution,
+           config, timings: dict, extra: dict, calibration: Optional[np.ndarray] = None,
+           progress: Optional[ProgressFn] = None) -> BackendResult:
+    """From a solved graph to the result (the batch run's last steps; the live mapper ends with them too):
+    the calibration summary, ``recording``'s odometry corrected by the last solve's calibration, the
+    trajectory and the readings corrected through the anchors, the final grid, the extras. ``calibration``:
+    what earlier passes already applied to ``recording`` (default none)."""
+    def add_time(key: str, t_start: float) -> None:
+        timings[key] = timings.get(key, 0.0) + time.perf_counter() - t_start
+
+    if config.graph.odometry.calibration:
         last = np.zeros(3) if solution.calibration is None else solution.calibration
-        total = calibration + last
+        total = last if calibration is None else calibration + last
         extra["calibration"] = {"drift_rad_per_m": float(total[0]), "distance_scale": float(total[1]),
                                 "rotation_scale": float(total[2]), "held_at_zero": solution.calibration is None}
         if np.any(last != 0):
@@ -273,7 +291,7 @@ def render_mask(recording: Recording, config) -> Optional[np.ndarray]:
                            rc.reading_spacing_m, rc.reading_spacing_rad)
 
 
-def _odometry_only(original: Recording, recording: Recording, config, timings: dict, extra: dict) -> BackendResult:
+def odometry_only(original: Recording, recording: Recording, config, timings: dict, extra: dict) -> BackendResult:
     """No readings: the odometry is all there is (one node, nothing to optimise)."""
     grid, counts = render_grid(recording, np.zeros((0, 3)), config)
     extra.update({"nodes": 0, "factors": {}, "loop_closures_accepted": 0, "loop_closures_rejected": 0,
