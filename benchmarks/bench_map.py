@@ -18,14 +18,16 @@ import time
 from pathlib import Path
 
 
-def run_once(cmd: list[str]) -> tuple[float, float]:
+def timed_run(cmd: list[str]) -> tuple[float, float, float]:
+    """(wall s, peak RSS MiB, CPU s) of one process; the rusage of wait4 covers the process and the children
+    it waited for (the forked run of the graph's heading auto)."""
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, ru = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t0
     if status != 0:
         raise SystemExit(f"{' '.join(cmd)} failed: {p.stderr.read().decode()[-2000:]}")
-    return wall, ru.ru_maxrss / 1024.0   # KiB -> MiB
+    return wall, ru.ru_maxrss / 1024.0, ru.ru_utime + ru.ru_stime   # KiB -> MiB
 
 
 def main() -> None:
@@ -53,7 +55,7 @@ def main() -> None:
         for b in backends:
             walls, mems = [], []
             for k in range(args.runs):
-                w, m = run_once([exe, "map", str(log), "--backend", b, "-o", str(Path(d) / f"out-{b}-{k}")])
+                w, m, _ = timed_run([exe, "map", str(log), "--backend", b, "-o", str(Path(d) / f"out-{b}-{k}")])
                 walls.append(w)
                 mems.append(m)
             med = statistics.median(walls)

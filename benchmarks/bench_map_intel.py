@@ -17,13 +17,15 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-DEFAULT_LOG = Path("/work/shared/datasets/freiburg/intel/intel.orig.bag")
+from bench_map import timed_run          # this folder's whole-process timer (run as a script from here)
+
+from sonarslam.evaluation.datasets import default_datasets_root
+
+DEFAULT_LOG = default_datasets_root() / "freiburg" / "intel" / "intel.orig.bag"
 
 
 def run_map(exe: str, log: Path, out: Path, config: Path | None) -> tuple[float, float, dict]:
@@ -31,14 +33,7 @@ def run_map(exe: str, log: Path, out: Path, config: Path | None) -> tuple[float,
     cmd = [exe, "map", str(log), "--ring", "pioneer-front8", "--backend", "graph", "-o", str(out)]
     if config is not None:
         cmd += ["-c", str(config)]
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t0
-    if status != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed: {p.stderr.read().decode()[-2000:]}")
-    # wait4's rusage covers the process and the children it waited for (the forked run of `auto`)
-    cpu = ru.ru_utime + ru.ru_stime
+    wall, _, cpu = timed_run(cmd)
     return wall, cpu, json.loads((out / "summary.json").read_text())
 
 
