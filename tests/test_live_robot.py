@@ -10,14 +10,13 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import subprocess
 import sys
 
 import pytest
 
 from sonarslam.pipeline.live.robot import frame_chunk
-from test_robot_e2e import HALLWAY, MONITOR, ROOT, WORLD, Server, _board_sim
+from test_robot_e2e import HALLWAY, MONITOR, ROOT, WORLD, Server, board_in_loop
 
 
 @contextlib.contextmanager
@@ -30,25 +29,13 @@ def _robot(tmp_path, board: bool):
         finally:
             srv.close()
         return
-    fifo = tmp_path / "board.feed"
-    os.mkfifo(fifo)
-    sim = subprocess.Popen([str(_board_sim()), "--feed", str(fifo)], stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)
-    try:
-        pty = sim.stdout.readline().strip()
-        assert pty.startswith("/dev/"), pty
+    with board_in_loop(tmp_path) as (fifo, pty, _):
         srv = Server(tmp_path, "--world", str(WORLD), "--board-feed", str(fifo), "--sonar-serial", pty,
                      "--seed", "3", time_scale=50.0)
         try:
             yield srv
         finally:
             srv.close()
-    finally:
-        try:
-            sim.wait(15)          # the server closed the feed: EOF ends the board's run
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait()
 
 
 def test_telemetry_frame_to_chunk():

@@ -13,6 +13,7 @@ The binary is robot-server/build/robot-server; if absent it is built with ``bash
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -53,6 +54,27 @@ def _board_sim() -> Path:
         subprocess.run(["cmake", "--build", str(b), "-j2", "--target", "board_sim"], check=True, capture_output=True)
         return b / "board_sim"
     return BOARD_SIM
+
+
+@contextlib.contextmanager
+def board_in_loop(tmp_path: Path):
+    """``board_sim --feed`` on a FIFO in ``tmp_path``: yields (the FIFO, the board's pty, its process); on
+    exit waits for the board's run to end (the server closing the feed ends it), killing it after 15 s."""
+    fifo = tmp_path / "board.feed"
+    os.mkfifo(fifo)
+    board = subprocess.Popen([str(_board_sim()), "--feed", str(fifo)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        pty = board.stdout.readline().strip()
+        assert pty.startswith("/dev/"), pty
+        yield fifo, pty, board
+    finally:
+        if board.poll() is None:
+            try:
+                board.wait(15)
+            except subprocess.TimeoutExpired:
+                board.kill()
+                board.wait()
 
 
 class Server:
@@ -98,23 +120,10 @@ def test_hallway_fault_map_end_to_end(tmp_path):
     # world model to a FIFO; board_sim --feed runs the firmware's conductor (EZ0 sequencing, 1-inch
     # quantisation, ADC, spike filter, packet encoder) on that feed's clock and answers on a pty,
     # and the recorded readings are the packets decoded by the server's serial reader.
-    fifo = tmp_path / "board.feed"
-    os.mkfifo(fifo)
-    board = subprocess.Popen([str(_board_sim()), "--feed", str(fifo)], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
-    try:
-        pty = board.stdout.readline().strip()
-        assert pty.startswith("/dev/"), pty
+    with board_in_loop(tmp_path) as (fifo, pty, board):
         srv = Server(tmp_path, "--world", str(WORLD), "--board-feed", str(fifo), "--sonar-serial", pty,
                      "--seed", "3", time_scale=50.0)
         son = _hallway_run(srv, tmp_path)
-    finally:
-        if board.poll() is None:
-            try:
-                board.wait(15)   # the server closed the feed: EOF ends the board's run
-            except subprocess.TimeoutExpired:
-                board.kill()
-                board.wait()
     board_err = board.stderr.read()
     print(f"board: {board_err.strip()}; server sonar status {son}")
     assert board.returncode == 0, board_err
