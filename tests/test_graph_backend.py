@@ -475,3 +475,31 @@ def test_auto_runs_serially_inside_a_suite_worker_and_when_told(monkeypatch):
     p.start()
     assert parent.recv() is False
     p.join()
+
+
+def test_axis_points_are_the_cells_of_the_echoes_on_their_sensor_axes(hallway):
+    """``submaps.points: axis`` (the cone ignored; measured against the arcs in docs/experiments.md): each
+    submap's points are lattice cell centres, each cell once, each holding the axis point of one of the
+    submap's echoes below occupied_max_range_m; the fused grid is the same as with the arcs."""
+    from scipy.spatial import cKDTree
+    from sonarslam.factors.se2 import between
+    cfg = Config()
+    c, r_max = cfg.grid.cell_size_m, cfg.graph.submaps.occupied_max_range_m
+    arcs = graph.build_submaps(hallway, small_config())
+    axis = graph.build_submaps(hallway, small_config(submaps__points="axis"))
+    mount = hallway.ring.poses()[hallway.range_sensor]
+    odom_r = hallway.reading_poses()
+    for a, s in zip(arcs, axis):
+        assert (a.start, a.stop) == (s.start, s.stop) and np.array_equal(a.logodds, s.logodds)
+        idx = np.arange(s.start, s.stop)
+        idx = idx[np.isfinite(hallway.range_m[idx]) & (hallway.range_m[idx] < r_max)]
+        if not len(s.points):
+            continue
+        sensor = compose(between(s.anchor_odom, odom_r[idx]), mount[idx])
+        r = hallway.range_m[idx]
+        echo = np.c_[sensor[:, 0] + r * np.cos(sensor[:, 2]), sensor[:, 1] + r * np.sin(sensor[:, 2])]
+        k = s.points / c - 0.5
+        assert np.allclose(k, np.round(k)) and len(np.unique(np.round(k), axis=0)) == len(k)
+        d, _ = cKDTree(echo).query(s.points)
+        assert np.all(d <= c * np.sqrt(0.5) + 1e-9)
+    assert sum(len(s.points) for s in axis) != sum(len(a.points) for a in arcs)

@@ -69,6 +69,9 @@ class GraphBuilder:
         if self.calibration_prior is not None:
             self.graph.enable_calibration(self.calibration_prior)
         self.isam = Isam2Session(self.graph) if cfg.solver.online else None
+        # The wall frames, on or off: ``auto`` is resolved by graph.run into two runs; a builder given it
+        # (the live mapper, online mode) runs without them.
+        self.walls = cfg.heading.enabled is True
         self.submaps: list[Submap] = []
         self._est: list[np.ndarray] = []
         self.inject = injected_loops(cfg.loops, n_expected) if n_expected else {}
@@ -102,7 +105,7 @@ class GraphBuilder:
         self.submaps.append(sm)
         if k == 0:
             self._add_first(sm)
-            if self.cfg.heading.enabled is True and self.cfg.heading.factors:
+            if self.walls and self.cfg.heading.factors:
                 self.heading.first(self._est[0], sm)
             return
         z_odo, cov_odo = self._add_odometry(k, sm, segment)
@@ -116,7 +119,7 @@ class GraphBuilder:
         if self.cfg.lines.enabled:
             z_step = self._add_lines(k, sm, z_step, cov_odo)
         self._est[k] = compose(self._est[k - 1], z_step)
-        if self.cfg.heading.enabled is True and self.cfg.heading.factors:
+        if self.walls and self.cfg.heading.factors:
             self._add_heading(k, sm, cov_odo)
         self.timings["sequential"] += time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -310,7 +313,7 @@ class GraphBuilder:
             self.reasons[f"loop_{r.reason}"] += 1
             return False, None
         cov = to_between_covariance(r.pose, inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad))
-        if (self.cfg.heading.enabled is True and self.cfg.heading.loop_check
+        if (self.walls and self.cfg.heading.loop_check
                 and not self.heading.walls_agree(self.submaps, self._est, j, k, r.pose[2])):
             self.reasons["loop_walls_disagree"] += 1
             return False, None

@@ -35,6 +35,11 @@ class SubmapConfig(_Section):
     max_distance_m: float = Field(2.5, gt=0.0)                 # ... or this much path
     max_rotation_rad: float = Field(1.6, gt=0.0)               # ... or this much summed turning
     occupied_logodds: float = Field(3.0, gt=0.0)               # cells at or above: the submap's points
+    # The points a submap is matched with: "arcs", the occupied cells of its fused grid (each reading's
+    # arc painted with the sonar model, where the arcs of several readings agree); "axis", each echo's
+    # point on its sensor's axis (one cell per echo below occupied_max_range_m), the cone ignored.
+    # Measured 2026-12-21 (docs/experiments.md, "cone geometry").
+    points: Literal["arcs", "axis"] = "arcs"
 
 
 class OdometryConfig(_Section):

@@ -111,6 +111,17 @@ def _echo_points(proj: ReadingProjector, recording: Recording, anchor: np.ndarra
     return pts, recording.range_sensor[idx[ok]], robot[:, 2]
 
 
+def _axis_cells(proj: ReadingProjector, recording: Recording, anchor: np.ndarray, odom_r: np.ndarray,
+                idx: np.ndarray, c: float, max_range_m: float) -> np.ndarray:
+    """The cell centres (P, 2) hit by the axis points of readings ``idx`` with an echo below
+    ``max_range_m`` (``submaps.points: axis``), each cell once, in lattice order."""
+    pts = _echo_points(proj, recording, anchor, odom_r, idx, max_range_m)[0]
+    if not len(pts):
+        return np.zeros((0, 2))
+    cells = np.unique(np.floor(pts / c).astype(np.int64), axis=0)
+    return (cells + 0.5) * c
+
+
 def submap_end(sub_cfg, cum_used: np.ndarray, dist_r: np.ndarray, rot_r: np.ndarray, s: int, m: int) -> int:
     """The end (exclusive) of the submap that starts at reading ``s`` of ``m``: the first index at which
     each rule (``maturity_readings`` kept readings, ``max_distance_m``, ``max_rotation_rad``) is met.
@@ -140,6 +151,9 @@ def make_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, odo
             lo2, off2, pts2 = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, None)
             if len(pts2) > len(pts):
                 lo, off, pts, sparse = lo2, off2, pts2, True
+        if cfg.submaps.points == "axis":
+            pts = _axis_cells(proj, recording, anchor, odom_r, idx, c, cfg.submaps.occupied_max_range_m
+                              or np.inf)
     else:
         lo, off, pts = np.zeros((1, 1), dtype=np.float32), (0, 0), np.zeros((0, 2))
     grid_empty = not np.any(lo)
