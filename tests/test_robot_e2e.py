@@ -122,7 +122,7 @@ def test_hallway_fault_map_end_to_end(tmp_path):
     # and the recorded readings are the packets decoded by the server's serial reader.
     with board_in_loop(tmp_path) as (fifo, pty, board):
         srv = Server(tmp_path, "--world", str(WORLD), "--board-feed", str(fifo), "--sonar-serial", pty,
-                     "--seed", "3", time_scale=50.0)
+                     "--seed", "3", time_scale=25.0)
         son = _hallway_run(srv, tmp_path)
     board_err = board.stderr.read()
     print(f"board: {board_err.strip()}; server sonar status {son}")
@@ -136,7 +136,9 @@ def test_hallway_fault_map_end_to_end(tmp_path):
 
 # Map F1 floor with the board in the loop (EZ0 1-inch steps, one packet per 248 ms, median/mean filter
 # lag). The run is not bit-identical: which control cycle a packet arrives in depends on wall-clock
-# scheduling. Measured on this machine, seed 3, four runs: ATE 0.040 / 0.050 / 0.047 / 0.047 m, F1 0.275 /
+# scheduling. The run goes at 25x real time (21 s of wall clock for 520 s): at 50x, with three other
+# processes on the 2 cores (2026-12-21, load 2.8), the map's F1 fell to 0.147 (ATE 0.050 m); at 25x under
+# the same load it was 0.238 (ATE 0.028 m). Measured on this machine, seed 3, four runs: ATE 0.040 / 0.050 / 0.047 / 0.047 m, F1 0.275 /
 # 0.258 / 0.255 / 0.261; the beam-cone world model read directly (no board) gave F1 0.382 and 0.290 in two
 # runs. The floor sits below every board-in-the-loop measurement.
 F1_MIN_BOARD = 0.20
