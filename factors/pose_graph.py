@@ -359,13 +359,31 @@ class PoseGraph:
                     sub.add(rec.kind, rec.i, rec.j, rec.measured, rec.covariance)
         return sub
 
-    def _fixed_calibration_graph(self, c: np.ndarray) -> gtsam.NonlinearFactorGraph:
+    def _fixed_calibration_graph(self, c: np.ndarray, segments: Optional[OdometrySegments] = None
+                                 ) -> gtsam.NonlinearFactorGraph:
         """The factors of ``records`` (same order) with every calibrated odometry factor replaced by a
-        BetweenFactorPose2 of its segment under calibration ``c``."""
+        BetweenFactorPose2 of its segment under calibration ``c``. ``segments``: the calibrated records'
+        segments concatenated in record order, if the caller has them (``_alternating`` does).
+
+        The measurements of all calibrated records come from one ``calibrated_increments`` call over the
+        concatenated segments: row for row the same numbers as ``measured_at`` of each record (the same
+        elementwise products and one row sum each; tests/test_pose_graph.py checks it bit for bit), for
+        one call instead of one per record (a K = 1 call cost about 30 us of numpy overhead, times ~300
+        records, times every round of every re-optimisation)."""
+        cal = [rec for rec in self.records if rec.segment is not None]
+        z = None
+        if cal and c is not None:
+            segs = segments if segments is not None else concatenate_segments([r.segment for r in cal])
+            z = calibrated_increments(segs, c)
+            z[:, 2] = (z[:, 2] + np.pi) % (2 * np.pi) - np.pi
         fixed = gtsam.NonlinearFactorGraph()
+        n = 0
         for rec in self.records:
             if rec.segment is not None:
-                fixed.add(gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j), _pose2(self.measured_at(rec, c)),
+                m = rec.measured if z is None else z[n]
+                n += 1
+                fixed.add(gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j),
+                                                   gtsam.Pose2(float(m[0]), float(m[1]), float(m[2])),
                                                    self._record_noise(rec)))
             else:
                 fixed.add(self._record_factor(rec))
@@ -399,7 +417,7 @@ class PoseGraph:
         iterations, rounds, moved, backtracks = 0, 0, np.inf, 0
         c_acc, f_acc, poses_acc = None, np.inf, None
         while rounds < max(1, max_rounds):
-            opt = gtsam.LevenbergMarquardtOptimizer(self._fixed_calibration_graph(c), poses, lm)
+            opt = gtsam.LevenbergMarquardtOptimizer(self._fixed_calibration_graph(c, segs), poses, lm)
             poses = opt.optimize()
             iterations += int(opt.iterations())
             rounds += 1

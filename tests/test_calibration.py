@@ -476,3 +476,23 @@ def test_growing_solve_escapes_the_local_minimum_of_a_cold_start():
     assert plain.optimize_growing().calibration is None
     with pytest.raises(ValueError, match="sets initial"):
         pg.optimize_growing(initial=np.zeros((pg.n_nodes, 3)))
+
+
+def test_fixed_calibration_graph_measures_what_measured_at_does_bit_for_bit():
+    """``_fixed_calibration_graph`` takes the calibrated measurements of all records from one batched
+    ``calibrated_increments`` call: each must be ``measured_at`` of its record to the last bit (the graph
+    back-end's results are compared byte for byte), over calibrations of every sign and a zero one, with
+    the segments given or concatenated by the graph itself."""
+    pg, *_ = build(np.array([3 * DEG, 0.02, -0.03]), laps=1)
+    cal_recs = [r for r in pg.records if r.segment is not None]
+    segs = cal.concatenate_segments([r.segment for r in cal_recs])
+    rng = np.random.default_rng(5)
+    for c in [np.zeros(3), np.array([3 * DEG, 0.02, -0.03])] + [rng.normal(0.0, [0.1, 0.05, 0.05]) for _ in range(5)]:
+        for given in (segs, None):
+            fixed = pg._fixed_calibration_graph(c, given)
+            assert fixed.size() == len(pg.records)
+            for rec in cal_recs:
+                got = fixed.at(rec.index - 1)     # the fixed graph has no calibration prior in front
+                want = gtsam.Pose2(*(float(v) for v in pg.measured_at(rec, c)))   # as the graph held it
+                m = got.measured()
+                assert (m.x(), m.y(), m.theta()) == (want.x(), want.y(), want.theta()), (c, rec.i)
