@@ -265,6 +265,18 @@ def mean_score(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_su
     return mean, frac
 
 
+def mean_only(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_support_fraction: float,
+              all_points: bool = False, total: Optional[float] = None) -> np.ndarray:
+    """``mean_score(...)[0]``, the same numbers, for the searches that discard the support fraction:
+    with ``all_points`` the plain mean needs neither the support mask nor its second product with ``w``
+    (half the work of a lattice's scoring). ``total``: ``max(sum(w), 1e-12)`` if the caller has it."""
+    if all_points:
+        if total is None:
+            total = max(float(np.sum(w)), 1e-12)
+        return (values @ w) / total
+    return mean_score(values, w, field, min_support_fraction, all_points)[0]
+
+
 def inlier_fraction(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.ndarray) -> float:
     v = field.lookup(transform_points(pose, src))
     return float(np.sum(w * (v >= field.inlier_logl)) / max(np.sum(w), 1e-12))
@@ -285,6 +297,7 @@ def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, p
     dyaw = np.arange(-ky, ky + 1) * params.yaw_step_rad
     # Score every lattice pose; translations are applied after rotation, so rotate once per yaw.
     scores = np.empty((len(dyaw), len(dxy), len(dxy)))
+    total = max(float(np.sum(w)), 1e-12)
     gx, gy = np.meshgrid(dxy, dxy, indexing="ij")     # [a, b] -> (dx = dxy[a], dy = dxy[b])
     for k, dth in enumerate(dyaw):
         q = transform_points(np.array([pose[0], pose[1], pose[2] + dth]), src)
@@ -301,7 +314,7 @@ def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, p
                 pts[:, :, 0] += dx
                 pts[:, :, 1] += dxy[:, None]
                 v = field.lookup_bilinear(pts.reshape(-1, 2)).reshape(len(dxy), -1)
-            scores[k, a, :] = mean_score(v, w, field, params.min_support_fraction, params.score_all_points)[0]
+            scores[k, a, :] = mean_only(v, w, field, params.min_support_fraction, params.score_all_points, total)
     # The mean times the total weight is on the scale of a summed log-likelihood: the temperature keeps
     # its meaning (1 = independent points).
     s = params.score_temperature * float(np.sum(w)) * (scores - scores.max())

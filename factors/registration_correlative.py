@@ -19,7 +19,8 @@ from typing import Callable, Optional
 import numpy as np
 from scipy import ndimage, optimize
 
-from .covariance import LikelihoodField, build_likelihood_field, inlier_fraction, mean_score, surface_covariance
+from .covariance import (LikelihoodField, build_likelihood_field, inlier_fraction, mean_only, mean_score,
+                         surface_covariance)
 from .registration import (REASON_LOW_INLIER_FRACTION, REASON_TOO_FEW_SOURCE_POINTS,
                            REASON_TOO_FEW_TARGET_POINTS, REASON_UNCONSTRAINED, MatchParams,
                            RegistrationError, RegistrationResult, check_points, check_pose,
@@ -78,6 +79,7 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
         phy = max(0, int(iy_all.max()) + reach - ny + 1)
         f = np.pad(table, ((ply, phy), (plx, phx)), mode="constant", constant_values=field.floor_logl)
     best = (-np.inf, 0, 0, 0)
+    total = max(float(np.sum(w)), 1e-12)
     for k in range(len(yaws)):
         ix = idx[k][0] + plx
         iy = idx[k][1] + ply
@@ -85,7 +87,7 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
             _shifted_values_compiled(f, float(field.floor_logl), ix, iy, shifts, v)
         else:
             v = f[iy[None, None, :] + shifts[:, None, None], ix[None, None, :] + shifts[None, :, None]]
-        s, _ = mean_score(v, w, field, params.min_support_fraction, params.score_all_points)   # (sy, sx)
+        s = mean_only(v, w, field, params.min_support_fraction, params.score_all_points, total)   # (sy, sx)
         if prior is not None:
             s = s - prior_penalty(params, w, prior, guess[0] + shifts[None, :] * c - prior[0],
                                   guess[1] + shifts[:, None] * c - prior[1], yaws[k] - prior[2])
@@ -148,11 +150,12 @@ def _refine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.nda
     kept within one lattice step of the lattice optimum."""
     c = params.cell_size_m
     scale = np.array([c, c, params.yaw_step_rad])
+    total = max(float(np.sum(w)), 1e-12)
 
     def neg(z: np.ndarray) -> float:
         p = pose + z * scale
-        m = mean_score(field.exact(transform_points(p, src)), w, field, params.min_support_fraction,
-                       params.score_all_points)[0]
+        m = mean_only(field.exact(transform_points(p, src)), w, field, params.min_support_fraction,
+                      params.score_all_points, total)
         if not np.isfinite(m):
             return 1e6
         return -float(m) + float(prior_penalty(params, w, prior, p[0] - prior[0], p[1] - prior[1], p[2] - prior[2])

@@ -107,3 +107,21 @@ def test_score_surface_from_shifted_bilinear_lookups_is_the_numpy_one_bit_for_bi
             m.setattr(C, "_bilinear_shifted_compiled", None)
             ref = C.surface_covariance(field, src, w, pose, MatchParams())
         assert np.array_equal(got[0], ref[0]) and got[1] == ref[1]
+
+
+def test_mean_only_is_mean_scores_mean_bit_for_bit():
+    """The searches score with ``mean_only`` (no support fraction): the same numbers as ``mean_score``'s
+    mean, for the plain mean and the supported-points one, on values shaped as each search passes them."""
+    rng = np.random.default_rng(7)
+    field = C.build_likelihood_field(np.cumsum(rng.normal(0.0, 0.03, (400, 2)), axis=0), MatchParams(), 0.5)
+    for shape in ((250,), (13, 250), (9, 9, 250), (21, 21, 37)):
+        n = shape[-1]
+        v = rng.uniform(field.floor_logl, 0.0, shape)
+        for w in (np.ones(n), rng.uniform(0.0, 1.0, n)):
+            for all_points in (True, False):
+                for frac in (0.0, 0.5):
+                    ref = C.mean_score(v, w, field, frac, all_points)[0]
+                    got = C.mean_only(v, w, field, frac, all_points)
+                    given = C.mean_only(v, w, field, frac, all_points, max(float(np.sum(w)), 1e-12))
+                    assert np.array_equal(got, ref) and np.array_equal(given, ref)
+                    assert got.shape == ref.shape == shape[:-1]
