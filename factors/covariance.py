@@ -163,16 +163,50 @@ def _bilinear_shifted(grid: np.ndarray, q: np.ndarray, dx: float, dys: np.ndarra
     _bilinear_inner(grid, u, v, cval, out.reshape(dys.shape[0] * n_pts))
 
 
+def _bilinear_surface(grid_t: np.ndarray, q: np.ndarray, dxs: np.ndarray, dys: np.ndarray, ox: float, oy: float,
+                      c: float, cval: float, out: np.ndarray) -> None:
+    """out[a, b, n] = ``_bilinear_shifted`` of point q[n] shifted by (dxs[a], dys[b]), for every a at once:
+    the same sums, quotients and interpolation, bit for bit, with ``grid_t`` the field's log-likelihood
+    *transposed* (nx, ny) and the loops point by point (a point's shifts read one small block of the
+    table, column by column; the shift-by-shift order swept the whole table per shift: 1.7x slower)."""
+    nx, ny = grid_t.shape
+    for n in range(q.shape[0]):
+        qx = q[n, 0]
+        qy = q[n, 1]
+        for a in range(dxs.shape[0]):
+            x = ((qx + dxs[a]) - ox) / c - 0.5
+            if not (x >= 0.0 and x <= nx - 1):
+                for b in range(dys.shape[0]):
+                    out[a, b, n] = cval
+                continue
+            i0 = min(int(x), nx - 1)
+            i1 = min(i0 + 1, nx - 1)
+            tx = x - i0
+            for b in range(dys.shape[0]):
+                y = ((qy + dys[b]) - oy) / c - 0.5
+                if not (y >= 0.0 and y <= ny - 1):
+                    out[a, b, n] = cval
+                    continue
+                j0 = min(int(y), ny - 1)
+                j1 = min(j0 + 1, ny - 1)
+                ty = y - j0
+                top = (1.0 - tx) * grid_t[i0, j0] + tx * grid_t[i1, j0]
+                bottom = (1.0 - tx) * grid_t[i0, j1] + tx * grid_t[i1, j1]
+                out[a, b, n] = (1.0 - ty) * top + ty * bottom
+
+
 try:                                   # the compiled kernels when numba is installed
     import numba as _numba
     _bilinear_compiled = _numba.njit(cache=True, nogil=True)(_bilinear)
     _bilinear_inner = _bilinear_compiled
     _bilinear_shifted_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_shifted)
+    _bilinear_surface_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_surface)
     _distance_grid_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid)
     _nearest_distance_compiled = _numba.njit(cache=True, nogil=True)(_nearest_distance)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _bilinear_compiled = None
     _bilinear_shifted_compiled = None
+    _bilinear_surface_compiled = None
     _distance_grid_compiled = None
     _nearest_distance_compiled = None
 
@@ -299,8 +333,21 @@ def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, p
     scores = np.empty((len(dyaw), len(dxy), len(dxy)))
     total = max(float(np.sum(w)), 1e-12)
     gx, gy = np.meshgrid(dxy, dxy, indexing="ij")     # [a, b] -> (dx = dxy[a], dy = dxy[b])
+    if _bilinear_surface_compiled is not None:
+        grid_t = np.ascontiguousarray(field.logl.T)
+        ox, oy = float(field.origin_xy[0]), float(field.origin_xy[1])
+        surf = np.empty((len(dxy), len(dxy), len(src)))
     for k, dth in enumerate(dyaw):
         q = transform_points(np.array([pose[0], pose[1], pose[2] + dth]), src)
+        if _bilinear_surface_compiled is not None:
+            # every (dx, dy) of this yaw in one call; each dx's (len(dxy), N) block scored as before, from
+            # a fresh copy (the product with w sees the same array as the per-dx lookups gave it)
+            _bilinear_surface_compiled(grid_t, np.ascontiguousarray(q), dxy, dxy, ox, oy,
+                                       float(field.cell_size_m), float(field.floor_logl), surf)
+            for a in range(len(dxy)):
+                scores[k, a, :] = mean_only(surf[a].copy(), w, field, params.min_support_fraction,
+                                            params.score_all_points, total)
+            continue
         for a, dx in enumerate(dxy):
             # (len(dxy), N) lookups for one dx and all dy: bilinear so that the surface is smooth
             # below one cell (the pose itself is sub-cell after refinement).

@@ -103,10 +103,35 @@ def test_score_surface_from_shifted_bilinear_lookups_is_the_numpy_one_bit_for_bi
         w = np.ones(n) if trial % 2 else rng.uniform(0.2, 1.0, n)
         pose = rng.normal(0.0, 0.05, 3)
         got = C.surface_covariance(field, src, w, pose, MatchParams())
-        with monkeypatch.context() as m:
-            m.setattr(C, "_bilinear_shifted_compiled", None)
+        with monkeypatch.context() as m:       # one compiled call per dx instead of one per yaw
+            m.setattr(C, "_bilinear_surface_compiled", None)
+            per_dx = C.surface_covariance(field, src, w, pose, MatchParams())
+            m.setattr(C, "_bilinear_shifted_compiled", None)    # and the numpy lookups
             ref = C.surface_covariance(field, src, w, pose, MatchParams())
         assert np.array_equal(got[0], ref[0]) and got[1] == ref[1]
+        assert np.array_equal(per_dx[0], ref[0]) and per_dx[1] == ref[1]
+
+
+def test_surface_kernel_gives_the_shifted_lookups_bit_for_bit():
+    """``_bilinear_surface`` (all shifts of one yaw, transposed table) against ``_bilinear_shifted`` (one
+    dx per call), points inside, on the edges and outside the table."""
+    rng = np.random.default_rng(8)
+    for trial in range(5):
+        ny, nx = (int(v) for v in rng.integers(5, 60, 2))
+        grid = rng.normal(size=(ny, nx))
+        c = 0.05
+        n = int(rng.integers(1, 500))
+        q = rng.uniform(-0.5, [nx * c + 0.5, ny * c + 0.5], (n, 2))
+        q[: n // 10] = np.round(q[: n // 10] / c) * c + 0.5 * c        # on cell centres
+        dxs = np.arange(-6, 7) * c
+        dys = np.arange(-int(rng.integers(0, 7)), 7) * c
+        got = np.empty((len(dxs), len(dys), n))
+        C._bilinear_surface_compiled(np.ascontiguousarray(grid.T), q, dxs, dys, 0.0, 0.0, c, -9.0, got)
+        for a, dx in enumerate(dxs):
+            ref = np.empty((len(dys), n))
+            C._bilinear_shifted_compiled(grid, q, float(dx), dys, 0.0, 0.0, c, -9.0, ref)
+            assert np.array_equal(got[a], ref)
+        assert (got == -9.0).any() and (got != -9.0).any()
 
 
 def test_mean_only_is_mean_scores_mean_bit_for_bit():
