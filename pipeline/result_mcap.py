@@ -18,6 +18,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
+from mcap.writer import CompressionType, Writer
 
 from .mcap_io import _msg_builders, _RosMcapWriter, _stamp_ns, typestore, yaw_to_quaternion
 from .outputs import atomic_open
@@ -100,6 +103,202 @@ def _write_bytes(w, topic: str, data: bytes, t_ns: int) -> None:
     w.sequence[cid] += 1
 
 
+class _FastIndex(MessageIndex):
+    """A MessageIndex record written with one pack of all its entries (the same bytes)."""
+
+    def write(self, stream) -> None:
+        flat = [v for rec in self.records for v in rec]
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write(struct.pack(f"<HI{len(flat)}Q", self.channel_id, 16 * len(self.records), *flat))
+        stream.finish_record()
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")     # opcode, record length, channel, sequence, log and publish time
+
+
+def _fast_add(writer):
+    """``add(channel_id, t_ns, data, sequence)``: what ``mcap.writer.Writer.add_message(channel_id,
+    log_time=t_ns, data=data, publish_time=t_ns, sequence=sequence)`` does to a chunked writer (statistics,
+    chunk times, message index, the record, the chunk finished past its size), with the record packed in
+    one call instead of a Message object and six writes: a third of its cost, for the 140 k messages of a
+    run. It reaches into the writer's private state, so it is used only if it writes the same file as
+    ``add_message`` byte for byte on a probe (``_fast_add_checked``); else None."""
+    try:
+        st = writer._Writer__statistics
+        cb = writer._Writer__chunk_builder
+        size = writer._Writer__chunk_size
+        finalize = writer._Writer__finalize_chunk
+    except AttributeError:
+        return None
+    if cb is None:
+        return None
+    opcode = int(Opcode.MESSAGE)
+    pack = _MESSAGE_HEAD.pack
+    counts = st.channel_message_counts
+    indices = cb.message_indices
+
+    def add(cid: int, t_ns: int, data: bytes, sequence: int) -> None:
+        if st.message_count == 0:
+            st.message_start_time = t_ns
+        elif t_ns < st.message_start_time:
+            st.message_start_time = t_ns
+        if t_ns > st.message_end_time:
+            st.message_end_time = t_ns
+        counts[cid] += 1
+        st.message_count += 1
+        if cb.num_messages == 0:
+            cb.message_start_time = t_ns
+        elif t_ns < cb.message_start_time:
+            cb.message_start_time = t_ns
+        if t_ns > cb.message_end_time:
+            cb.message_end_time = t_ns
+        idx = indices.get(cid)
+        if idx is None:
+            idx = indices[cid] = _FastIndex(channel_id=cid, records=[])
+        buf = cb.record_writer._buffer
+        idx.records.append((t_ns, buf.tell()))
+        cb.num_messages += 1
+        buf.write(pack(opcode, 22 + len(data), cid, sequence, t_ns, t_ns))
+        buf.write(data)
+        if buf.tell() > size:
+            finalize()
+    return add
+
+
+def _fast_add_checked(writer):
+    """``_fast_add(writer)`` if it writes what ``add_message`` writes (a probe of messages on two channels
+    over several small chunks, both ways, compared byte for byte), else None."""
+    import io
+
+    def probe(fast: bool) -> bytes:
+        out = io.BytesIO()
+        w = Writer(out, compression=CompressionType.ZSTD, chunk_size=300)
+        w.start(profile="ros2", library="probe")
+        sid = w.register_schema("s", "ros2msg", b"int32 a")
+        cids = [w.register_channel(f"/c{k}", "cdr", sid) for k in range(2)]
+        add = _fast_add(w) if fast else None
+        if fast and add is None:
+            return b""
+        for n in range(40):
+            t, data, cid = 1_000 + 7 * n - (n % 3) * 5, bytes(range(n % 17 + 1)), cids[n % 2]
+            if fast:
+                add(cid, t, data, n // 2)
+            else:
+                w.add_message(cid, log_time=t, data=data, publish_time=t, sequence=n // 2)
+        w.finish()
+        return out.getvalue()
+
+    try:
+        same = probe(True) == probe(False)
+    except Exception:           # noqa: BLE001 - any surprise in the private state: the public path
+        same = False
+    return _fast_add(writer) if same else None
+
+
+class _Patched:
+    """CDR bytes of one kind of message whose layout does not change from one message to the next (fixed
+    frame ids, fixed-width fields): one message serialised by rosbags, then only the fields that change
+    packed in at their offsets. ``make(*args)`` builds the message, ``fields(*args)`` lists the changing
+    fields as (struct format, values); each field's offsets are found by serialising ``sentinel`` args
+    (distinctive values) and searching for them. Used only if it gives what ``serialize_cdr`` gives on
+    every one of ``checks`` (args); else ``encode`` serialises every message."""
+
+    def __init__(self, ts, msgtype: str, make, fields, sentinel: tuple, checks: list[tuple]) -> None:
+        self.ts, self.msgtype, self.make, self.fields = ts, msgtype, make, fields
+        tpl = bytes(ts.serialize_cdr(make(*sentinel), msgtype))
+        self.template = tpl
+        self.slots = _slots(tpl, fields(*sentinel))
+        self.ok = False
+        if tpl[:2] == b"\x00\x01" and all(offs for _, offs in self.slots):       # little-endian CDR
+            self.ok = True
+            self.ok = all(self.encode(*a) == bytes(ts.serialize_cdr(make(*a), msgtype)) for a in checks)
+
+    def encode(self, *args) -> bytes:
+        if not self.ok:
+            return bytes(self.ts.serialize_cdr(self.make(*args), self.msgtype))
+        buf = bytearray(self.template)
+        for (st, offs), (_, vals) in zip(self.slots, self.fields(*args)):
+            for off in offs:
+                st.pack_into(buf, off, *vals)
+        return bytes(buf)
+
+
+class _PathBytes:
+    """CDR bytes of a nav_msgs/msg/Path of PoseStamped in one frame: the path's head (header) and its
+    elements serialised once by rosbags (the first element and a later one: the first may carry
+    alignment padding that the later ones, a multiple of 8 bytes long, do not), then per pose a copy of
+    the element with its stamp and pose packed in (``_Patched``'s slots), all joined. Used only if paths of
+    one to four seeded poses come out as ``serialize_cdr`` gives them; else ``encode`` serialises."""
+
+    def __init__(self, ts, header, t0_ns: int, frame: str) -> None:
+        T = ts.types
+        self.ts = ts
+        self.head_msg = lambda poses: T["nav_msgs/msg/Path"](header=header(t0_ns, frame), poses=poses)
+        self.pose = lambda t_ns, x, y, yaw: T["geometry_msgs/msg/PoseStamped"](header=header(t_ns, frame),
+                                                                               pose=_pose_msg(T, x, y, yaw))
+        sent = (1_234_567_891_987_654_321, 101.125, -202.0625, 0.3125)
+        one, two = self._rosbags([sent]), self._rosbags([sent, sent])
+        diff = [k for k in range(len(one)) if one[k] != two[k]]
+        p = diff[0] if diff else -1
+        self.ok = (p >= 4 and p % 4 == 0 and one[p:p + 4] == struct.pack("<I", 1)
+                   and two[:len(one)] == one[:p] + struct.pack("<I", 2) + one[p + 4:]
+                   and (len(two) - len(one)) % 8 == 0)
+        if self.ok:
+            self.head, self.first, self.rest = one[:p], one[p + 4:], two[len(one):]
+            fields = [_stamp(sent[0])] + _xyq(*sent[1:])
+            self.slots_first, self.slots_rest = _slots(self.first, fields), _slots(self.rest, fields)
+            self.ok = all(offs for _, offs in self.slots_first + self.slots_rest)
+        if self.ok:
+            probe = _probes(3, 4)
+            self.ok = all(self._encode(probe[:n]) == self._rosbags(probe[:n]) for n in range(1, 5))
+
+    def _rosbags(self, items) -> bytes:
+        return bytes(self.ts.serialize_cdr(self.head_msg([self.pose(*a) for a in items]), "nav_msgs/msg/Path"))
+
+    def _encode(self, items) -> bytes:
+        parts = [self.head, struct.pack("<I", len(items))]
+        for n, (t_ns, x, y, yaw) in enumerate(items):
+            buf = bytearray(self.rest if n else self.first)
+            for (st, offs), (_, vals) in zip(self.slots_rest if n else self.slots_first,
+                                             [_stamp(t_ns)] + _xyq(x, y, yaw)):
+                for off in offs:
+                    st.pack_into(buf, off, *vals)
+            parts.append(buf)
+        return b"".join(parts)
+
+    def encode(self, items) -> bytes:
+        """``items``: (t_ns, x, y, yaw) of each pose."""
+        return self._encode(items) if (self.ok and len(items)) else self._rosbags(items)
+
+
+def _slots(template: bytes, fields) -> list:
+    """[(struct, offsets in ``template`` where the field's packed value occurs)] for (format, values) fields."""
+    out = []
+    for fmt, vals in fields:
+        pat = struct.pack(fmt, *vals)
+        out.append((struct.Struct(fmt), [k for k in range(len(template) - len(pat) + 1)
+                                         if template[k:k + len(pat)] == pat]))
+    return out
+
+
+def _probes(n_values: int, n: int = 3) -> list[tuple]:
+    """``n`` seeded (t_ns, n_values floats) argument tuples to check a ``_Patched`` layout on."""
+    rng = np.random.default_rng(1)
+    return [(int(rng.integers(0, 2 * 10 ** 18)), *(float(v) for v in rng.normal(0.0, 50.0, n_values)))
+            for _ in range(n)]
+
+
+def _stamp(t_ns: int) -> tuple[str, tuple[int, int]]:
+    return "<iI", (t_ns // 1_000_000_000, t_ns % 1_000_000_000)
+
+
+def _xyq(x: float, y: float, yaw: float) -> list[tuple[str, tuple]]:
+    """The changing fields of a planar pose or transform: x, y and the quaternion's z, w (as
+    ``yaw_to_quaternion``)."""
+    _, _, qz, qw = yaw_to_quaternion(yaw)
+    return [("<d", (float(x),)), ("<d", (float(y),)), ("<d", (qz,)), ("<d", (qw,))]
+
+
 def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: np.ndarray, grid: Any,
                        occupied_prob: float, free_prob: float, pose_rate_hz: float = 20.0) -> None:
     """Write the map, trajectories and readings of a result (see the module docstring). Atomic."""
@@ -120,9 +319,28 @@ def write_results_mcap(path: str | Path, rec: Recording, t: np.ndarray, poses: n
             w.channel(topic, typ, latched=latched)
         for i in range(len(rec.ring)):
             w.channel(f"/sonar/{i}", "sensor_msgs/msg/Range")
-        _write_latched(w, rec, t, poses, grid, occupied_prob, free_prob, t0_ns)
-        _write_timeline(w, rec, t, poses, pose_rate_hz)
+        put = _putter(w)
+        _write_latched(w, put, rec, t, poses, grid, occupied_prob, free_prob, t0_ns)
+        _write_timeline(w, put, rec, t, poses, pose_rate_hz)
         w.finish()
+
+
+def _putter(w: "_RosMcapWriter"):
+    """``put(topic, data, t_ns)``: ``_write_bytes`` through ``_fast_add`` where that writes the same file."""
+    add = _fast_add_checked(w.w)
+    if add is None:
+        return lambda topic, data, t_ns: _write_bytes(w, topic, data, t_ns)
+    channels, sequence = w.channels, w.sequence
+
+    def put(topic: str, data: bytes, t_ns: int) -> None:
+        cid = channels[topic]
+        add(cid, t_ns, data, sequence[cid])
+        sequence[cid] += 1
+    return put
+
+
+def _serialized(w: "_RosMcapWriter", msg) -> bytes:
+    return bytes(w.ts.serialize_cdr(msg, msg.__msgtype__))
 
 
 def occupancy_grid_msg(trinary: np.ndarray, origin_xy, cell_size_m: float, t_ns: int):
@@ -138,35 +356,36 @@ def occupancy_grid_msg(trinary: np.ndarray, origin_xy, cell_size_m: float, t_ns:
     return T[OCCUPANCY_GRID](header=header(t_ns, "map"), info=info, data=trinary.astype(np.int8).ravel())
 
 
-def _write_latched(w: "_RosMcapWriter", rec: Recording, t: np.ndarray, poses: np.ndarray, grid: Any,
+def _write_latched(w: "_RosMcapWriter", put, rec: Recording, t: np.ndarray, poses: np.ndarray, grid: Any,
                    occupied_prob: float, free_prob: float, t0_ns: int) -> None:
-    """The messages written once, at the first pose stamp: map, grid, paths, sensor transforms."""
+    """The messages written once, at the first pose stamp: map, grid, paths, sensor transforms. ``put``:
+    as ``_putter``."""
     T = typestore().types
     header, _, transform, _ = _msg_builders()
     occ = grid.thresholded(occupied_prob, free_prob)
     ny, nx = occ.shape
     ox, oy = (float(v) for v in grid.origin_xy)
     c = float(grid.cell_size_m)
-    w.write("/map", occupancy_grid_msg(occ, grid.origin_xy, c, t0_ns), t0_ns)
+    put("/map", _serialized(w, occupancy_grid_msg(occ, grid.origin_xy, c, t0_ns)), t0_ns)
     prob = grid.probability().astype("<f4")
     field = T["foxglove_msgs/msg/PackedElementField"](name="occupancy_probability", offset=0, type=7)
-    w.write("/map_grid", T["foxglove_msgs/msg/Grid"](
+    put("/map_grid", _serialized(w, T["foxglove_msgs/msg/Grid"](
         timestamp=header(t0_ns, "").stamp, frame_id="map", pose=_pose_msg(T, ox, oy, 0.0),
         column_count=nx, cell_size=T["foxglove_msgs/msg/Vector2"](x=c, y=c), row_stride=4 * nx,
-        cell_stride=4, fields=[field], data=np.frombuffer(prob.tobytes(), dtype=np.uint8)), t0_ns)
+        cell_stride=4, fields=[field], data=np.frombuffer(prob.tobytes(), dtype=np.uint8))), t0_ns)
+    stamps = [_stamp_ns(ti) for ti in t]
     for topic, frame, traj in (("/trajectory", "map", poses), ("/odometry_path", "odom", rec.odom_pose)):
-        stamped = [T["geometry_msgs/msg/PoseStamped"](header=header(_stamp_ns(ti), frame),
-                                                      pose=_pose_msg(T, *p)) for ti, p in zip(t, traj)]
-        w.write(topic, T["nav_msgs/msg/Path"](header=header(t0_ns, frame), poses=stamped), t0_ns)
-    w.write("/tf_static", T["tf2_msgs/msg/TFMessage"](transforms=[
+        path = _PathBytes(w.ts, header, t0_ns, frame)
+        put(topic, path.encode([(tn, *p) for tn, p in zip(stamps, traj.tolist())]), t0_ns)
+    put("/tf_static", _serialized(w, T["tf2_msgs/msg/TFMessage"](transforms=[
         transform(t0_ns, "base_link", f"sonar_{i}", s.x_m, s.y_m, s.yaw_rad)
-        for i, s in enumerate(rec.ring.sensors)]), t0_ns)
+        for i, s in enumerate(rec.ring.sensors)])), t0_ns)
 
 
-def _write_timeline(w: "_RosMcapWriter", rec: Recording, t: np.ndarray, poses: np.ndarray,
+def _write_timeline(w: "_RosMcapWriter", put, rec: Recording, t: np.ndarray, poses: np.ndarray,
                     pose_rate_hz: float) -> None:
     """The messages over time, in time order: TF and pose (decimated to ``pose_rate_hz``), the echo
-    points since the previous pose (raw and corrected), each reading."""
+    points since the previous pose (raw and corrected), each reading. ``put``: as ``_putter``."""
     T = typestore().types
     header, _, transform, range_msg = _msg_builders()
     odom_at_t = np.array([np.interp(t, rec.odom_t, rec.odom_pose[:, 0]),
@@ -191,25 +410,34 @@ def _write_timeline(w: "_RosMcapWriter", rec: Recording, t: np.ndarray, poses: n
     topics = [f"/sonar/{i}" for i in range(len(rec.ring))]
     sensor_of = rec.range_sensor.tolist()
     range_of = np.where(np.isnan(rec.range_m), np.inf, rec.range_m).tolist()
+    tf_bytes = _Patched(
+        w.ts, "tf2_msgs/msg/TFMessage",
+        lambda t_ns, *v: T["tf2_msgs/msg/TFMessage"](transforms=[transform(t_ns, "map", "odom", *v[:3]),
+                                                                 transform(t_ns, "odom", "base_link", *v[3:])]),
+        lambda t_ns, *v: [_stamp(t_ns)] + _xyq(*v[:3]) + _xyq(*v[3:]),
+        (1_234_567_891_987_654_321, 101.125, -202.0625, 0.3125, 303.1875, -404.25, -1.3125), _probes(6))
+    pose_bytes = _Patched(
+        w.ts, "geometry_msgs/msg/PoseStamped",
+        lambda t_ns, *v: T["geometry_msgs/msg/PoseStamped"](header=header(t_ns, "map"), pose=_pose_msg(T, *v)),
+        lambda t_ns, *v: [_stamp(t_ns)] + _xyq(*v),
+        (1_234_567_891_987_654_321, 101.125, -202.0625, 0.3125), _probes(3))
+    correction_l, odom_l, poses_l = correction.tolist(), odom_at_t.tolist(), poses.tolist()
     for t_ns, kind, k in events:
         if kind == 0:
-            w.write("/tf", T["tf2_msgs/msg/TFMessage"](transforms=[
-                transform(t_ns, "map", "odom", *correction[k]),
-                transform(t_ns, "odom", "base_link", *odom_at_t[k])]), t_ns)
-            w.write("/pose", T["geometry_msgs/msg/PoseStamped"](header=header(t_ns, "map"),
-                                                                pose=_pose_msg(T, *poses[k])), t_ns)
+            put("/tf", tf_bytes.encode(t_ns, *correction_l[k], *odom_l[k]), t_ns)
+            put("/pose", pose_bytes.encode(t_ns, *poses_l[k]), t_ns)
             # echo points since the previous pose message, one cloud each
             # the last cloud also takes the readings after the last pose stamp
             hi = (len(range_ns) if k == keep[-1] else
                   int(np.searchsorted(range_ns, t_ns, side="right")))
             idx = np.flatnonzero(ok[last_cloud_k:hi]) + last_cloud_k
             if len(idx):
-                w.write("/sonar/points_raw", _cloud(T, header(t_ns, "odom"), end_raw[idx]), t_ns)
-                w.write("/sonar/points_corrected", _cloud(T, header(t_ns, "map"), end_cor[idx]), t_ns)
+                put("/sonar/points_raw", _serialized(w, _cloud(T, header(t_ns, "odom"), end_raw[idx])), t_ns)
+                put("/sonar/points_corrected", _serialized(w, _cloud(T, header(t_ns, "map"), end_cor[idx])), t_ns)
             last_cloud_k = max(last_cloud_k, hi)
         else:
             i = sensor_of[k]
-            _write_bytes(w, topics[i], range_bytes[i].encode(t_ns, range_of[k]), t_ns)
+            put(topics[i], range_bytes[i].encode(t_ns, range_of[k]), t_ns)
 
 
 def _decimate(t: np.ndarray, rate_hz: float) -> np.ndarray:
