@@ -33,7 +33,7 @@ class LikelihoodField:
     logl: np.ndarray           # (ny, nx) log-likelihood, row = y index, column = x index
     floor_logl: float
     inlier_logl: float         # logl at inlier_distance_m: a point scoring above it is an inlier
-    tree: cKDTree              # the target points, for the exact (continuous) log-likelihood
+    tree: "cKDTree | _LazyTree"   # the target points, for the exact (continuous) log-likelihood
     sigma_m: float
     floor: float
     support_logl: float        # logl at 4 sigma: a point scoring above it has a target point near it
@@ -77,6 +77,20 @@ class LikelihoodField:
                                        cval=self.floor_logl, prefilter=False)
 
 
+class _LazyTree:
+    """A cKDTree of ``points`` built on the first ``query``: with the compiled kernels the field's exact
+    distances come from ``PointBuckets`` and the tree is never asked (its build was ~4 % of a loop match)."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = points
+        self._tree: Optional[cKDTree] = None
+
+    def query(self, *args, **kwargs):
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        return self._tree.query(*args, **kwargs)
+
+
 def _bilinear(grid: np.ndarray, u: np.ndarray, v: np.ndarray, cval: float, out: np.ndarray) -> None:
     """out[n] = ``grid`` (ny, nx) interpolated at column u[n], row v[n] (cell-centre coordinates); cval
     outside [0, nx - 1] x [0, ny - 1]. map_coordinates' result to rounding (~1e-16 relative), 6-10x
@@ -99,13 +113,14 @@ def _bilinear(grid: np.ndarray, u: np.ndarray, v: np.ndarray, cval: float, out: 
         out[n] = (1.0 - ty) * top + ty * bottom
 
 
-def _distance_grid(pts: np.ndarray, cx: np.ndarray, cy: np.ndarray, x0: float, y0: float, c: float,
-                   cutoff: float, reach: int, d: np.ndarray) -> None:
-    """d[j, i] = min(d[j, i], distance from cell centre (cx[i], cy[j]) to the nearest of ``pts``) over the
-    cells within ``reach`` cells of each point; ``d`` starts at ``cutoff``. The nearest-neighbour distance
-    the KD-tree gives, bit for bit (same differences, squares and root), at the cost of the cells near
-    the points instead of every cell."""
-    ny, nx = d.shape
+def _distance_grid_sq(pts: np.ndarray, cx: np.ndarray, cy: np.ndarray, x0: float, y0: float, c: float,
+                      reach: int, d2: np.ndarray) -> None:
+    """d2[j, i] = min(d2[j, i], squared distance from cell centre (cx[i], cy[j]) to the nearest of ``pts``)
+    over the cells within ``reach`` cells of each point. ``build_likelihood_field`` takes the root once per
+    cell: the KD-tree's nearest distance bit for bit (the same differences, squares and sum; the root of the
+    least square is the least root, the root being correctly rounded and monotonic), at the cost of the
+    cells near the points instead of every cell, and without a root per cell and point."""
+    ny, nx = d2.shape
     for n in range(pts.shape[0]):
         px = pts[n, 0]
         py = pts[n, 1]
@@ -115,9 +130,9 @@ def _distance_grid(pts: np.ndarray, cx: np.ndarray, cy: np.ndarray, x0: float, y
             dy = cy[j] - py
             for i in range(max(i0 - reach, 0), min(i0 + reach + 1, nx)):
                 dx = cx[i] - px
-                r = np.sqrt(dx * dx + dy * dy)
-                if r < d[j, i]:
-                    d[j, i] = r
+                r2 = dx * dx + dy * dy
+                if r2 < d2[j, i]:
+                    d2[j, i] = r2
 
 
 def _nearest_distance(q: np.ndarray, pts: np.ndarray, start: np.ndarray, nbx: int, nby: int, x0: float,
@@ -201,13 +216,13 @@ try:                                   # the compiled kernels when numba is inst
     _bilinear_inner = _bilinear_compiled
     _bilinear_shifted_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_shifted)
     _bilinear_surface_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_surface)
-    _distance_grid_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid)
+    _distance_grid_sq_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid_sq)
     _nearest_distance_compiled = _numba.njit(cache=True, nogil=True)(_nearest_distance)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _bilinear_compiled = None
     _bilinear_shifted_compiled = None
     _bilinear_surface_compiled = None
-    _distance_grid_compiled = None
+    _distance_grid_sq_compiled = None
     _nearest_distance_compiled = None
 
 
@@ -251,18 +266,30 @@ def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: fl
     cx = lo[0] + (np.arange(nx) + 0.5) * c
     cy = lo[1] + (np.arange(ny) + 0.5) * c
     cutoff = 4.0 * params.field_sigma_m
-    tree = cKDTree(target)
-    if _distance_grid_compiled is not None:
-        # only the cells within the cutoff of a point: a box of them about each point
-        d = np.full((ny, nx), cutoff)
-        _distance_grid_compiled(np.ascontiguousarray(target, dtype=float), cx, cy, float(lo[0]), float(lo[1]),
-                                c, cutoff, int(np.ceil(cutoff / c)) + 1, d)
+    floor = params.field_floor
+    if _distance_grid_sq_compiled is not None:
+        # only the cells within the cutoff of a point: a box of them about each point; the same distances
+        # as the KD-tree's, and the log-likelihood evaluated only where one is below the cutoff (the rest
+        # of the table, most of it, is the same expression of the cutoff: numpy's float64 exp and log give
+        # an element the same bits wherever it sits in an array; checked against the full table in
+        # tests/test_likelihood_kernels.py)
+        tree = _LazyTree(target)
+        d2 = np.full((ny, nx), np.inf)
+        _distance_grid_sq_compiled(np.ascontiguousarray(target, dtype=float), cx, cy, float(lo[0]), float(lo[1]),
+                                   c, int(np.ceil(cutoff / c)) + 1, d2)
+        near = np.flatnonzero(d2 < np.inf)
+        r = np.sqrt(d2.reshape(-1)[near])
+        inside = r < cutoff
+        logl = np.full((ny, nx), np.log(floor + (1.0 - floor) * np.exp(-0.5 * (np.array([cutoff]) /
+                                                                          params.field_sigma_m) ** 2))[0])
+        logl.reshape(-1)[near[inside]] = np.log(floor + (1.0 - floor) * np.exp(
+            -0.5 * (r[inside] / params.field_sigma_m) ** 2))
     else:
+        tree = cKDTree(target)
         centres = np.stack(np.meshgrid(cx, cy, indexing="xy"), axis=-1).reshape(-1, 2)
         d, _ = tree.query(centres, k=1, distance_upper_bound=cutoff)
         d = np.minimum(d, cutoff).reshape(ny, nx)
-    floor = params.field_floor
-    logl = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (d / params.field_sigma_m) ** 2))
+        logl = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (d / params.field_sigma_m) ** 2))
     dl = params.inlier_distance_m
     inlier = float(np.log(floor + (1.0 - floor) * np.exp(-0.5 * (dl / params.field_sigma_m) ** 2)))
     support = float(np.log(floor + (1.0 - floor) * np.exp(-8.0)))

@@ -11,11 +11,13 @@ pytestmark = pytest.mark.skipif(C._bilinear_compiled is None, reason="numba is n
 
 def test_distance_grid_gives_the_kd_tree_field_bit_for_bit(monkeypatch):
     rng = np.random.default_rng(0)
-    for _ in range(3):
+    for trial in range(5):
         target = np.cumsum(rng.normal(0.0, 0.03, (800, 2)), axis=0) + rng.uniform(-3.0, 3.0, 2)
+        if trial >= 3:          # on cell centres, as a local map's points: distances land on the cutoff
+            target = np.unique(np.floor(target / 0.05), axis=0) * 0.05 + 0.025
         compiled = C.build_likelihood_field(target, MatchParams(), 1.0)
         with monkeypatch.context() as m:
-            m.setattr(C, "_distance_grid_compiled", None)
+            m.setattr(C, "_distance_grid_sq_compiled", None)
             reference = C.build_likelihood_field(target, MatchParams(), 1.0)
         assert np.array_equal(compiled.logl, reference.logl)
         assert np.array_equal(compiled.origin_xy, reference.origin_xy)
