@@ -433,27 +433,39 @@ def calibrated_odometry_factor(key_i: int, key_j: int, key_c: int, segment: Odom
     Jz = np.zeros((3, 3))                   # dz_c/dc as a right perturbation of z_c; its last row is fixed
     Jz[2, 0], Jz[2, 2] = dist, zth
 
+    # What depends on the calibration alone (the measurement Z and dz_c/dc) is kept for the last
+    # calibration seen (compared by its bytes): the reduced solver evaluates every factor at one c twice
+    # (the cost, then the linearisation), and the same numbers need not be made again.
+    last = [None, None, None, None, None, None, False]   # c bytes, E, B, T0, k, phi & Z, Jz filled
+
     def error(this, values, H):
         xi = values.atPose2(key_i)
         xj = values.atPose2(key_j)
-        b, s, e = values.atVector(key_c).tolist()
-        E = e ** powers
-        B = b ** powers
-        T0 = complex(E @ (C @ B))
-        k = 1.0 + s
-        phi = (1.0 + e) * zth + b * dist
-        Z = gtsam.Pose2(k * T0.real, k * T0.imag, phi)
+        cv = values.atVector(key_c)
+        key = cv.tobytes()
+        if key != last[0]:
+            b, s, e = cv.tolist()
+            E = e ** powers
+            B = b ** powers
+            T0 = complex(E @ (C @ B))
+            k = 1.0 + s
+            phi = (1.0 + e) * zth + b * dist
+            last[:] = [key, E, B, T0, k, (phi, gtsam.Pose2(k * T0.real, k * T0.imag, phi)), False]
+        Z = last[5][1]
         if H is None:
             return Z.localCoordinates(xi.between(xj))
         hx = xi.between(xj, H1, H2)
         err = Z.localCoordinates(hx, Hz, Hh)
-        Tb = k * complex(E @ (Cb @ B[:-1]))
-        Te = k * complex(E[:-1] @ (Ce @ B))
-        # translation derivatives rotated into z_c's frame
-        cph, sph = cos(phi), sin(phi)
-        Jz[0, 0], Jz[1, 0] = cph * Tb.real + sph * Tb.imag, -sph * Tb.real + cph * Tb.imag
-        Jz[0, 1], Jz[1, 1] = cph * T0.real + sph * T0.imag, -sph * T0.real + cph * T0.imag
-        Jz[0, 2], Jz[1, 2] = cph * Te.real + sph * Te.imag, -sph * Te.real + cph * Te.imag
+        if not last[6]:
+            E, B, T0, k, phi = last[1], last[2], last[3], last[4], last[5][0]
+            Tb = k * complex(E @ (Cb @ B[:-1]))
+            Te = k * complex(E[:-1] @ (Ce @ B))
+            # translation derivatives rotated into z_c's frame
+            cph, sph = cos(phi), sin(phi)
+            Jz[0, 0], Jz[1, 0] = cph * Tb.real + sph * Tb.imag, -sph * Tb.real + cph * Tb.imag
+            Jz[0, 1], Jz[1, 1] = cph * T0.real + sph * T0.imag, -sph * T0.real + cph * T0.imag
+            Jz[0, 2], Jz[1, 2] = cph * Te.real + sph * Te.imag, -sph * Te.real + cph * Te.imag
+            last[6] = True
         H[0] = Hh @ H1
         H[1] = Hh @ H2                      # (H2 is the identity for Pose2.between)
         H[2] = Hz @ Jz

@@ -496,3 +496,31 @@ def test_fixed_calibration_graph_measures_what_measured_at_does_bit_for_bit():
                 want = gtsam.Pose2(*(float(v) for v in pg.measured_at(rec, c)))   # as the graph held it
                 m = got.measured()
                 assert (m.x(), m.y(), m.theta()) == (want.x(), want.y(), want.theta()), (c, rec.i)
+
+
+def test_calibrated_factor_reuses_its_last_calibration_bit_for_bit():
+    """The factor keeps what depends on c alone for the last c it saw: in any order of evaluations (cost,
+    linearisation, other poses, another c, back again) it gives what a factor built afresh gives, to the
+    last bit, for calibrations that differ in one bit and in the sign of a zero."""
+    segs = cal.segments_from_samples([wiggly_segment(0)])
+    cov = OdometryNoise().covariance(segs.distance_m[0], segs.rotation_rad[0])
+    ki, kj, kc = gtsam.symbol("x", 0), gtsam.symbol("x", 1), cal.calibration_key()
+    kept = cal.calibrated_odometry_factor(ki, kj, kc, segs[0], cov)
+    c1 = np.array([0.05, 0.02, -0.03])
+    cs = [c1, np.array([0.0, 0.0, 0.0]), np.array([-0.0, 0.0, -0.0]), np.nextafter(c1, 1.0), c1]
+    rng = np.random.default_rng(9)
+    for c in cs + cs[::-1]:
+        for _ in range(2):
+            v = gtsam.Values()
+            v.insert(ki, gtsam.Pose2(*rng.normal(0.0, 1.0, 3)))
+            v.insert(kj, gtsam.Pose2(*rng.normal(0.0, 1.0, 3)))
+            v.insert(kc, c)
+            fresh = cal.calibrated_odometry_factor(ki, kj, kc, segs[0], cov)
+            for first in ("error", "linearize"):
+                for f in ((kept,) if first == "error" else (kept, kept)):
+                    if first == "error":
+                        assert f.error(v) == fresh.error(v)
+                    a, b = f.linearize(v).jacobian()
+                    ra, rb = cal.calibrated_odometry_factor(ki, kj, kc, segs[0], cov).linearize(v).jacobian()
+                    assert np.array_equal(a, ra) and np.array_equal(b, rb)
+                    assert np.array_equal(np.signbit(a), np.signbit(ra))
