@@ -135,9 +135,31 @@ def transform_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """p' = R(yaw) p + t for (N, 2) points and a (3,) pose."""
     c, s = np.cos(pose[2]), np.sin(pose[2])
     out = np.empty_like(pts)
+    if _transform_compiled is not None and isinstance(pts, np.ndarray) and pts.dtype == np.float64 \
+            and pts.ndim == 2 and pts.shape[1] == 2:
+        # the same products, difference and sums per point (numba does not fuse them into FMAs): the
+        # numpy lines below to the last bit, without their four temporaries (13 us -> ~1 us for 600
+        # points; the loop matcher's refinement transforms its source at every step)
+        _transform_compiled(float(c), float(s), float(pose[0]), float(pose[1]), pts, out)
+        return out
     out[:, 0] = c * pts[:, 0] - s * pts[:, 1] + pose[0]
     out[:, 1] = s * pts[:, 0] + c * pts[:, 1] + pose[1]
     return out
+
+
+def _transform(c: float, s: float, tx: float, ty: float, pts: np.ndarray, out: np.ndarray) -> None:
+    for n in range(pts.shape[0]):
+        x = pts[n, 0]
+        y = pts[n, 1]
+        out[n, 0] = c * x - s * y + tx
+        out[n, 1] = s * x + c * y + ty
+
+
+try:                                   # compiled where numba is installed
+    import numba as _numba
+    _transform_compiled = _numba.njit(cache=True, nogil=True)(_transform)
+except ImportError:                    # pragma: no cover - exercised where numba is absent
+    _transform_compiled = None
 
 
 def to_between_covariance(pose: np.ndarray, covariance_target: np.ndarray) -> np.ndarray:

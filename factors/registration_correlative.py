@@ -144,6 +144,22 @@ def _coarse_to_fine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
     return fine, score, e1 + e2
 
 
+def _scalar_prior_penalty(params: MatchParams, w: np.ndarray, prior: np.ndarray | None):
+    """``penalty(p)``: ``float(prior_penalty(params, w, prior, *(p - prior)))`` of one pose (3,) (0 without a
+    prior), in Python floats: the same operations in the same order on the same doubles, without a
+    dozen numpy scalar operations and the sum of the weights at every step of the refinement."""
+    if prior is None or params.prior_sigma_xy_m is None:
+        return lambda p: 0.0
+    n = params.score_temperature * max(float(np.sum(w)), 1e-12)
+    sxy2, syaw2 = params.prior_sigma_xy_m ** 2, params.prior_sigma_yaw_rad ** 2
+    px, py, pyaw = (float(v) for v in prior)
+
+    def penalty(p) -> float:
+        dx, dy, dyaw = float(p[0]) - px, float(p[1]) - py, float(p[2]) - pyaw
+        return (0.5 * (dx * dx + dy * dy) / sxy2 + 0.5 * (dyaw * dyaw) / syaw2) / n
+    return penalty
+
+
 def _refine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.ndarray,
             params: MatchParams, prior: np.ndarray | None = None) -> np.ndarray:
     """Sub-cell refinement on the exact log-likelihood (distances to the target points themselves),
@@ -152,14 +168,15 @@ def _refine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.nda
     scale = np.array([c, c, params.yaw_step_rad])
     total = max(float(np.sum(w)), 1e-12)
 
+    penalty = _scalar_prior_penalty(params, w, prior)
+
     def neg(z: np.ndarray) -> float:
         p = pose + z * scale
         m = mean_only(field.exact(transform_points(p, src)), w, field, params.min_support_fraction,
                       params.score_all_points, total)
         if not np.isfinite(m):
             return 1e6
-        return -float(m) + float(prior_penalty(params, w, prior, p[0] - prior[0], p[1] - prior[1], p[2] - prior[2])
-                                 if prior is not None else 0.0)
+        return -float(m) + penalty(p)
 
     res = optimize.minimize(neg, np.zeros(3), method="Nelder-Mead",
                             options={"xatol": 0.02, "fatol": 1e-6, "maxiter": 200,

@@ -152,3 +152,40 @@ def test_mean_only_is_mean_scores_mean_bit_for_bit():
                     given = C.mean_only(v, w, field, frac, all_points, max(float(np.sum(w)), 1e-12))
                     assert np.array_equal(got, ref) and np.array_equal(given, ref)
                     assert got.shape == ref.shape == shape[:-1]
+
+
+def test_compiled_transform_points_is_the_numpy_one_bit_for_bit():
+    from sonarslam.factors import registration as R
+    if R._transform_compiled is None:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(10)
+    for trial in range(300):
+        n = int(rng.integers(0, 700))
+        pts = rng.normal(0.0, rng.uniform(0.1, 50.0), (n, 2))
+        if trial % 3 == 0:
+            pts = np.asfortranarray(pts)
+        if trial % 5 == 0:
+            pts = np.c_[pts, -pts][:, ::2]                 # a strided view
+        pose = np.r_[rng.normal(0.0, 20.0, 2), rng.uniform(-7.0, 7.0)]
+        got = R.transform_points(pose, pts)
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        ref = np.empty_like(pts)
+        ref[:, 0] = c * pts[:, 0] - s * pts[:, 1] + pose[0]
+        ref[:, 1] = s * pts[:, 0] + c * pts[:, 1] + pose[1]
+        assert np.array_equal(got, ref) and np.array_equal(np.signbit(got), np.signbit(ref))
+    assert R.transform_points([1.0, 2.0, 0.5], np.ones((3, 2), dtype=np.float32)).dtype == np.float32
+
+
+def test_refinement_prior_penalty_in_floats_is_prior_penalty():
+    from sonarslam.factors import registration_correlative as RC
+    rng = np.random.default_rng(11)
+    for _ in range(2000):
+        params = MatchParams(prior_sigma_xy_m=float(rng.uniform(0.01, 3.0)),
+                             prior_sigma_yaw_rad=float(rng.uniform(0.01, 1.0)),
+                             score_temperature=float(rng.uniform(0.1, 3.0)))
+        w = rng.uniform(0.0, 1.0, int(rng.integers(1, 900)))
+        prior = rng.normal(0.0, 5.0, 3)
+        p = prior + rng.normal(0.0, 0.3, 3)
+        ref = float(RC.prior_penalty(params, w, prior, p[0] - prior[0], p[1] - prior[1], p[2] - prior[2]))
+        assert RC._scalar_prior_penalty(params, w, prior)(p) == ref
+    assert RC._scalar_prior_penalty(MatchParams(), w, None)(p) == 0.0
