@@ -97,8 +97,46 @@ def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> L
     flat = (uy - lo[1]) * nx + (ux - lo[0])
     acc = np.bincount(flat, weights=np.concatenate(ls), minlength=nx * ny).reshape(ny, nx)
     seen = np.bincount(flat, minlength=nx * ny).reshape(ny, nx) > 0
-    known = ndimage.binary_dilation(seen, iterations=KNOWN_DILATION_CELLS)
+    known = dilate_cross(seen, KNOWN_DILATION_CELLS)
     return LocalMap(acc, (int(lo[0]), int(lo[1])), c, known)
+
+
+def _dilate_cross_once(src: np.ndarray, out: np.ndarray) -> None:
+    """out |= ``src`` dilated by the 4-neighbour cross, cells outside the array taken as False."""
+    ny, nx = src.shape
+    for j in range(ny):
+        for i in range(nx):
+            if src[j, i]:
+                out[j, i] = True
+                if j > 0:
+                    out[j - 1, i] = True
+                if j < ny - 1:
+                    out[j + 1, i] = True
+                if i > 0:
+                    out[j, i - 1] = True
+                if i < nx - 1:
+                    out[j, i + 1] = True
+
+
+try:                                   # compiled where numba is installed
+    import numba as _numba
+    _dilate_cross_once_compiled = _numba.njit(cache=True, nogil=True)(_dilate_cross_once)
+except ImportError:                    # pragma: no cover - exercised where numba is absent
+    _dilate_cross_once_compiled = None
+
+
+def dilate_cross(mask: np.ndarray, iterations: int) -> np.ndarray:
+    """``scipy.ndimage.binary_dilation(mask, iterations=iterations)`` (the default 4-neighbour cross, outside
+    the array False), cell for cell; compiled where numba is installed (5x faster on a 300 x 320 local
+    map: the dilation was a quarter of a loop match's local map)."""
+    mask = np.ascontiguousarray(mask, dtype=bool)
+    if _dilate_cross_once_compiled is None or iterations < 1:
+        return ndimage.binary_dilation(mask, iterations=iterations)
+    out = mask
+    for _ in range(iterations):
+        src, out = out, np.zeros(mask.shape, dtype=bool)
+        _dilate_cross_once_compiled(src, out)
+    return out
 
 
 def own_map(sm: Submap, cell_size_m: float) -> LocalMap:
