@@ -22,7 +22,7 @@ Two ways to optimise:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Optional
+from typing import Callable, Literal, Optional, Union
 
 import gtsam
 import numpy as np
@@ -48,13 +48,37 @@ class FactorRecord:
 
 @dataclass
 class OptimizeResult:
+    """``initial_error``, ``final_error`` and ``loop_weights`` may be given as functions of no argument:
+    they are then evaluated on first access (``optimize`` does so: the back-end's re-optimisations after
+    every new loop read only the poses and the calibration, and the two costs alone were ~10 % of
+    them; the functions evaluate the graph as it was when the result was made, so the numbers do not
+    depend on when they are read)."""
     poses: np.ndarray                   # (K, 3) optimised node poses
     iterations: int
-    initial_error: float
-    final_error: float
-    loop_weights: np.ndarray            # (L,) robust weight of each loop factor at the solution, in [0, 1]
+    _initial_error: Union[float, Callable[[], float]]
+    _final_error: Union[float, Callable[[], float]]
+    _loop_weights: Union[np.ndarray, Callable[[], np.ndarray]]   # (L,) robust weight of each loop factor
     info: dict = field(default_factory=dict)
     calibration: Optional[np.ndarray] = None   # (3,) optimised c when calibration is enabled
+
+    @property
+    def initial_error(self) -> float:
+        if callable(self._initial_error):
+            self._initial_error = self._initial_error()
+        return self._initial_error
+
+    @property
+    def final_error(self) -> float:
+        if callable(self._final_error):
+            self._final_error = self._final_error()
+        return self._final_error
+
+    @property
+    def loop_weights(self) -> np.ndarray:
+        """(L,) robust weight of each loop factor at the solution, in [0, 1]."""
+        if callable(self._loop_weights):
+            self._loop_weights = self._loop_weights()
+        return self._loop_weights
 
 
 def _pose2(p: np.ndarray) -> gtsam.Pose2:
@@ -213,7 +237,7 @@ class PoseGraph:
         """Robust weight of each loop factor at ``poses``: Cauchy w = 1 / (1 + (r/c)^2) on the whitened
         residual r (so 0.5 at r = c); for GNC / no kernel, the same expression with c = the kernel scale
         (what a Cauchy kernel would have made of the residual)."""
-        return np.array([self.factor_weight(rec, poses) for rec in self.records if rec.kind == "loop"])
+        return self._weights([rec for rec in self.records if rec.kind == "loop"], poses)
 
     def values_to_array(self, values: gtsam.Values) -> np.ndarray:
         return np.array([_arr(values.atPose2(self.key(k))) for k in range(self.n_nodes)])
@@ -259,7 +283,7 @@ class PoseGraph:
                 raise ValueError("initial_calibration given but calibration is not enabled")
             start = gtsam.Values(start)
             start.update(self.calibration_key(), np.asarray(initial_calibration, dtype=float).reshape(-1))
-        initial_error = float(self.graph.error(start))
+        initial_error = self._error_later(start if start is not self.initial else gtsam.Values(start))
         if calibration_solver not in ("joint", "alternating", "reduced"):
             raise ValueError(f"calibration_solver must be joint, alternating or reduced, got {calibration_solver!r}")
         if self.loop_kernel == "gnc" and self.calibrated:
@@ -292,8 +316,27 @@ class PoseGraph:
             iterations = int(opt.iterations())
             info = {}
         poses = self.values_to_array(values)
-        return OptimizeResult(poses, iterations, initial_error, float(self.graph.error(values)),
-                              self.loop_weights(poses), info, self.calibration_from(values))
+        loops = [rec for rec in self.records if rec.kind == "loop"]
+        at = poses.copy()
+        return OptimizeResult(poses, iterations, initial_error, self._error_later(values),
+                              lambda: self._weights(loops, at), info, self.calibration_from(values))
+
+    def _error_later(self, values: gtsam.Values) -> Callable[[], float]:
+        """``float(graph.error(values))`` of the graph as it is now, evaluated when called (factors added
+        in between are left out: the first ones are summed in the same order, so the same number)."""
+        graph, n = self.graph, int(self.graph.size())
+
+        def error() -> float:
+            if int(graph.size()) == n:
+                return float(graph.error(values))
+            sub = gtsam.NonlinearFactorGraph()
+            for k in range(n):
+                sub.add(graph.at(k))
+            return float(sub.error(values))
+        return error
+
+    def _weights(self, loops: list, poses: np.ndarray) -> np.ndarray:
+        return np.array([self.factor_weight(rec, poses) for rec in loops])
 
     def optimize_growing(self, first_nodes: int = 20, growth: float = 2.0, **optimize_kwargs) -> OptimizeResult:
         """``optimize`` from a start that a drifting odometry cannot spoil: solve the graph of the first

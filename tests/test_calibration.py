@@ -524,3 +524,23 @@ def test_calibrated_factor_reuses_its_last_calibration_bit_for_bit():
                     ra, rb = cal.calibrated_odometry_factor(ki, kj, kc, segs[0], cov).linearize(v).jacobian()
                     assert np.array_equal(a, ra) and np.array_equal(b, rb)
                     assert np.array_equal(np.signbit(a), np.signbit(ra))
+
+
+@pytest.mark.parametrize("calibrate", [True, False])
+def test_optimize_result_costs_read_later_are_those_of_the_graph_it_solved(calibrate):
+    """``optimize`` leaves the initial and final cost and the loop weights to be evaluated when read: read
+    after nodes and factors were added to the graph, they are those read at once, to the last bit."""
+    c_true = np.array([2 * DEG, 0.01, -0.02])
+    now, *_ = build(c_true, calibrate=calibrate, laps=1)
+    later, ta, *_ = build(c_true, calibrate=calibrate, laps=1)
+    r_now = now.optimize()
+    ref = (r_now.initial_error, r_now.final_error, r_now.loop_weights.copy())
+    r_later = later.optimize()
+    k = later.add_node(ta[-1] + 1.0)
+    later.add("loop", 0, k, np.array([5.0, 0.0, 0.0]), np.eye(3) * 1e-4)
+    later.add("odometry", k - 1, k, np.array([1.0, 0.0, 0.0]), np.eye(3) * 1e-2)
+    assert (r_later.initial_error, r_later.final_error) == ref[:2]
+    assert np.array_equal(r_later.loop_weights, ref[2]) and len(ref[2]) > 0
+    assert np.array_equal(r_later.poses, r_now.poses)
+    # the graph with the new factors has another cost
+    assert float(later.graph.error(later.initial)) != pytest.approx(ref[0])
