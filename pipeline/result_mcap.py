@@ -271,6 +271,59 @@ class _PathBytes:
         return self._encode(items) if (self.ok and len(items)) else self._rosbags(items)
 
 
+class _CloudBytes:
+    """CDR bytes of the echo clouds (``_cloud``) of one frame: the message's bytes before the point data
+    and after it serialised once by rosbags, the stamp, width, row step and data length packed in, the
+    float32 points appended as they are. Used only if clouds of 1 to 100 seeded points come out as
+    ``serialize_cdr`` gives them; else ``encode`` serialises."""
+
+    def __init__(self, ts, header, frame: str) -> None:
+        self.ts, self.header, self.frame = ts, header, frame
+        sent = 1_234_567_891_987_654_321
+        one = self._rosbags(sent, np.array([[1.5, 2.5]]))
+        two = self._rosbags(sent, np.array([[1.5, 2.5], [3.5, 4.5]]))
+        n_pre = len(one) - 1 - 12                    # the 12 data bytes of one point, then is_dense
+        self.ok = len(two) == len(one) + 12 and n_pre > 8 and one[n_pre + 12:] == two[n_pre + 24:]
+        if self.ok:
+            self.prefix, self.suffix = one[:n_pre], one[n_pre + 12:]
+            pre2 = two[:n_pre]
+            changed = sorted({k - k % 4 for k in range(n_pre) if self.prefix[k] != pre2[k]})
+            width = [k for k in changed if self.prefix[k:k + 4] == struct.pack("<I", 1)
+                     and pre2[k:k + 4] == struct.pack("<I", 2)]
+            twelve = [k for k in changed if self.prefix[k:k + 4] == struct.pack("<I", 12)
+                      and pre2[k:k + 4] == struct.pack("<I", 24)]
+            self.stamp = _slots(self.prefix, [_stamp(sent)])[0][1]
+            self.ok = (len(width) == 1 and len(twelve) == 2 and twelve[-1] == n_pre - 4 and bool(self.stamp)
+                       and len(changed) == 3)
+            if self.ok:
+                self.width_at, self.sizes_at = width[0], twelve
+        if self.ok:
+            rng = np.random.default_rng(2)
+            self.ok = all(self._check(rng, n) for n in (1, 2, 3, 7, 100))
+
+    def _check(self, rng, n: int) -> bool:
+        t_ns, xy = int(rng.integers(0, 2 * 10 ** 18)), rng.normal(0.0, 20.0, (n, 2))
+        return self.encode(t_ns, xy) == self._rosbags(t_ns, xy)
+
+    def _rosbags(self, t_ns: int, xy: np.ndarray) -> bytes:
+        T = self.ts.types
+        return bytes(self.ts.serialize_cdr(_cloud(T, self.header(t_ns, self.frame), xy), "sensor_msgs/msg/PointCloud2"))
+
+    def encode(self, t_ns: int, xy: np.ndarray) -> bytes:
+        if not self.ok:
+            return self._rosbags(t_ns, xy)
+        pts = np.zeros((len(xy), 3), dtype="<f4")
+        pts[:, :2] = xy
+        buf = bytearray(self.prefix)
+        sec, nsec = _stamp(t_ns)[1]
+        for off in self.stamp:
+            struct.pack_into("<iI", buf, off, sec, nsec)
+        struct.pack_into("<I", buf, self.width_at, len(xy))
+        for off in self.sizes_at:
+            struct.pack_into("<I", buf, off, 12 * len(xy))
+        return bytes(buf) + pts.tobytes() + self.suffix
+
+
 def _slots(template: bytes, fields) -> list:
     """[(struct, offsets in ``template`` where the field's packed value occurs)] for (format, values) fields."""
     out = []
@@ -422,6 +475,7 @@ def _write_timeline(w: "_RosMcapWriter", put, rec: Recording, t: np.ndarray, pos
         lambda t_ns, *v: [_stamp(t_ns)] + _xyq(*v),
         (1_234_567_891_987_654_321, 101.125, -202.0625, 0.3125), _probes(3))
     correction_l, odom_l, poses_l = correction.tolist(), odom_at_t.tolist(), poses.tolist()
+    cloud_raw, cloud_cor = _CloudBytes(w.ts, header, "odom"), _CloudBytes(w.ts, header, "map")
     for t_ns, kind, k in events:
         if kind == 0:
             put("/tf", tf_bytes.encode(t_ns, *correction_l[k], *odom_l[k]), t_ns)
@@ -432,8 +486,8 @@ def _write_timeline(w: "_RosMcapWriter", put, rec: Recording, t: np.ndarray, pos
                   int(np.searchsorted(range_ns, t_ns, side="right")))
             idx = np.flatnonzero(ok[last_cloud_k:hi]) + last_cloud_k
             if len(idx):
-                put("/sonar/points_raw", _serialized(w, _cloud(T, header(t_ns, "odom"), end_raw[idx])), t_ns)
-                put("/sonar/points_corrected", _serialized(w, _cloud(T, header(t_ns, "map"), end_cor[idx])), t_ns)
+                put("/sonar/points_raw", cloud_raw.encode(t_ns, end_raw[idx]), t_ns)
+                put("/sonar/points_corrected", cloud_cor.encode(t_ns, end_cor[idx]), t_ns)
             last_cloud_k = max(last_cloud_k, hi)
         else:
             i = sensor_of[k]

@@ -118,3 +118,19 @@ def test_fast_message_path_writes_what_add_message_writes():
     assert _fast_add_checked(started) is not None          # result.mcap takes the fast path
     unchunked = Writer(io.BytesIO(), use_chunking=False)   # records straight to the stream: not handled
     assert _fast_add(unchunked) is None and _fast_add_checked(unchunked) is None
+
+
+def test_cloud_bytes_equal_serialize_cdr():
+    """The echo clouds from their template: byte for byte rosbags' PointCloud2, 1 to 500 points, both frames."""
+    from sonarslam.pipeline.result_mcap import _cloud, _CloudBytes
+    ts = typestore()
+    header = _msg_builders()[0]
+    rng = np.random.default_rng(4)
+    for frame in ("odom", "map"):
+        cb = _CloudBytes(ts, header, frame)
+        assert cb.ok
+        for n in (1, 2, 5, 64, 500):
+            t_ns = int(rng.integers(0, 2 * 10 ** 18))
+            xy = rng.normal(0.0, 30.0, (n, 2))
+            ref = bytes(ts.serialize_cdr(_cloud(ts.types, header(t_ns, frame), xy), "sensor_msgs/msg/PointCloud2"))
+            assert cb.encode(t_ns, xy) == ref
