@@ -441,10 +441,23 @@ class PoseGraph:
         return hit[1]
 
     def _poses_only(self, values: gtsam.Values) -> gtsam.Values:
+        """The node poses of ``values``: a copy without the calibration variable when that leaves exactly
+        the nodes (one C++ copy instead of a Python loop over them), else the nodes copied one by one."""
+        out = gtsam.Values(values)
+        if self.calibrated and out.exists(self.calibration_key()):
+            out.erase(self.calibration_key())
+        if out.size() == self.n_nodes and all(out.exists(self.key(k)) for k in (0, self.n_nodes - 1)) \
+                and self._node_keys_only(out):
+            return out
         out = gtsam.Values()
         for k in range(self.n_nodes):
             out.insert(self.key(k), values.atPose2(self.key(k)))
         return out
+
+    def _node_keys_only(self, values: gtsam.Values) -> bool:
+        """Whether every key of ``values`` is a node key x0..x(n-1) (with ``size() == n_nodes``: all of them)."""
+        lo, hi = self.key(0), self.key(self.n_nodes - 1)
+        return all(lo <= k <= hi for k in values.keys())
 
     def _alternating(self, start: gtsam.Values, max_iterations: int, relative_error_tol: float,
                      max_rounds: int, tol: float, reduced: bool) -> tuple[gtsam.Values, int, dict]:

@@ -544,3 +544,16 @@ def test_optimize_result_costs_read_later_are_those_of_the_graph_it_solved(calib
     assert np.array_equal(r_later.poses, r_now.poses)
     # the graph with the new factors has another cost
     assert float(later.graph.error(later.initial)) != pytest.approx(ref[0])
+
+
+def test_poses_only_is_the_nodes_copied_one_by_one():
+    for calibrate in (True, False):
+        pg, *_ = build(np.array([1 * DEG, 0.0, 0.0]), calibrate=calibrate, laps=1)
+        extra = gtsam.Values(pg.initial)
+        extra.insert(gtsam.symbol("l", 0), gtsam.Pose2(1.0, 2.0, 3.0))     # a key that is not a node
+        for values in (pg.initial, extra):
+            got = pg._poses_only(values)
+            assert sorted(got.keys()) == [pg.key(k) for k in range(pg.n_nodes)]
+            for k in range(pg.n_nodes):
+                a, b = got.atPose2(pg.key(k)), values.atPose2(pg.key(k))
+                assert (a.x(), a.y(), a.theta()) == (b.x(), b.y(), b.theta())
