@@ -557,3 +557,18 @@ def test_poses_only_is_the_nodes_copied_one_by_one():
             for k in range(pg.n_nodes):
                 a, b = got.atPose2(pg.key(k)), values.atPose2(pg.key(k))
                 assert (a.x(), a.y(), a.theta()) == (b.x(), b.y(), b.theta())
+
+
+def test_values_to_array_is_the_nodes_read_one_by_one():
+    rng = np.random.default_rng(12)
+    for calibrate in (True, False):
+        pg, *_ = build(np.array([1 * DEG, 0.0, 0.0]), calibrate=calibrate, laps=1)
+        moved = gtsam.Values()
+        for k in range(pg.n_nodes):
+            moved.insert(pg.key(k), gtsam.Pose2(*rng.normal(0.0, 10.0, 3)))
+        extra = gtsam.Values(moved)
+        extra.insert(gtsam.symbol("l", 0), gtsam.Pose2(1.0, 2.0, 3.0))     # a Pose2 that is not a node
+        for values in (pg.initial, moved, extra):
+            ref = np.array([[p.x(), p.y(), p.theta()] for p in (values.atPose2(pg.key(k)) for k in range(pg.n_nodes))])
+            got = pg.values_to_array(values)
+            assert np.array_equal(got, ref) and np.array_equal(np.signbit(got), np.signbit(ref))
