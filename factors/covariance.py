@@ -151,10 +151,11 @@ def _nearest_distance(q: np.ndarray, pts: np.ndarray, start: np.ndarray, nbx: in
         if fx >= -1.0 and fx < nbx + 1.0 and fy >= -1.0 and fy < nby + 1.0:
             ix = int(np.floor(fx))
             iy = int(np.floor(fy))
-            for j in range(max(iy - 1, 0), min(iy + 2, nby)):
-                for i in range(max(ix - 1, 0), min(ix + 2, nbx)):
-                    cell = j * nbx + i
-                    for p in range(start[cell], start[cell + 1]):
+            i_lo, i_hi = max(ix - 1, 0), min(ix + 2, nbx)
+            if i_lo < i_hi:
+                for j in range(max(iy - 1, 0), min(iy + 2, nby)):
+                    # the buckets of one row are consecutive in ``pts``: one range for the three
+                    for p in range(start[j * nbx + i_lo], start[j * nbx + i_hi]):
                         dx = x - pts[p, 0]
                         dy = y - pts[p, 1]
                         d2 = dx * dx + dy * dy
