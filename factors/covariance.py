@@ -58,8 +58,13 @@ class LikelihoodField:
         cutoff = 4.0 * self.sigma_m
         if self.buckets is not None:
             d = self.buckets.nearest_distance(xy, cutoff)
-        else:
-            d, _ = self.tree.query(xy, k=1, distance_upper_bound=cutoff)
+            # the expression below point by point, compiled: numpy's float64 exp and log are the C
+            # library's on this machine's numpy (no AVX512F kernels), so the same bits (0 mismatches in
+            # 20 M distances; tests/test_likelihood_kernels.py checks against the KD-tree path)
+            out = np.empty(len(d))
+            _loglik_compiled(d, self.floor, self.sigma_m, cutoff, out)
+            return out
+        d, _ = self.tree.query(xy, k=1, distance_upper_bound=cutoff)
         d = np.minimum(d, cutoff)
         return np.log(self.floor + (1.0 - self.floor) * np.exp(-0.5 * (d / self.sigma_m) ** 2))
 
@@ -75,6 +80,17 @@ class LikelihoodField:
             return out
         return ndimage.map_coordinates(self.logl, [u[:, 1], u[:, 0]], order=1, mode="constant",
                                        cval=self.floor_logl, prefilter=False)
+
+
+def _loglik(d: np.ndarray, floor: float, sigma: float, cutoff: float, out: np.ndarray) -> None:
+    """out = log(floor + (1 - floor) exp(-(min(d, cutoff) / sigma)^2 / 2)), element by element, in
+    ``LikelihoodField.exact``'s numpy order of operations (the square as a product, as numpy's ** 2)."""
+    for n in range(d.shape[0]):
+        x = d[n]
+        if x > cutoff:                  # np.minimum(d, cutoff) (a NaN stays NaN, as there)
+            x = cutoff
+        r = x / sigma
+        out[n] = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (r * r)))
 
 
 class _LazyTree:
@@ -217,12 +233,14 @@ try:                                   # the compiled kernels when numba is inst
     _bilinear_inner = _bilinear_compiled
     _bilinear_shifted_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_shifted)
     _bilinear_surface_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_surface)
+    _loglik_compiled = _numba.njit(cache=True, nogil=True)(_loglik)
     _distance_grid_sq_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid_sq)
     _nearest_distance_compiled = _numba.njit(cache=True, nogil=True)(_nearest_distance)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _bilinear_compiled = None
     _bilinear_shifted_compiled = None
     _bilinear_surface_compiled = None
+    _loglik_compiled = None
     _distance_grid_sq_compiled = None
     _nearest_distance_compiled = None
 

@@ -189,3 +189,16 @@ def test_refinement_prior_penalty_in_floats_is_prior_penalty():
         ref = float(RC.prior_penalty(params, w, prior, p[0] - prior[0], p[1] - prior[1], p[2] - prior[2]))
         assert RC._scalar_prior_penalty(params, w, prior)(p) == ref
     assert RC._scalar_prior_penalty(MatchParams(), w, None)(p) == 0.0
+
+
+def test_compiled_log_likelihood_of_distances_is_numpys():
+    """``exact``'s log-likelihood of the distances compiled: numpy's expression bit for bit, at the cutoff,
+    beyond it (inf), at zero and for NaN."""
+    rng = np.random.default_rng(12)
+    d = np.r_[rng.uniform(0.0, 0.3, 200_000), np.inf, 0.0, 0.2, np.nextafter(0.2, 0.0), np.nan]
+    for floor, sigma in ((0.01, 0.05), (0.2, 0.03)):
+        cutoff = 4.0 * sigma
+        ref = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (np.minimum(d, cutoff) / sigma) ** 2))
+        out = np.empty(len(d))
+        C._loglik_compiled(d, floor, sigma, cutoff, out)
+        assert np.array_equal(out, ref, equal_nan=True)
