@@ -58,13 +58,15 @@ class LikelihoodField:
         cutoff = 4.0 * self.sigma_m
         if self.buckets is not None:
             d = self.buckets.nearest_distance(xy, cutoff)
-            # the expression below point by point, compiled: numpy's float64 exp and log are the C
-            # library's on this machine's numpy (no AVX512F kernels), so the same bits (0 mismatches in
-            # 20 M distances; tests/test_likelihood_kernels.py checks against the KD-tree path)
-            out = np.empty(len(d))
-            _loglik_compiled(d, self.floor, self.sigma_m, cutoff, out)
-            return out
-        d, _ = self.tree.query(xy, k=1, distance_upper_bound=cutoff)
+            if _loglik_compiled is not None:
+                # the expression below point by point, compiled: without AVX512F numpy's float64 exp and
+                # log are the C library's, as numba's, so the same bits (0 mismatches in 20 M distances;
+                # tests/test_likelihood_kernels.py checks against the KD-tree path)
+                out = np.empty(len(d))
+                _loglik_compiled(d, self.floor, self.sigma_m, cutoff, out)
+                return out
+        else:
+            d, _ = self.tree.query(xy, k=1, distance_upper_bound=cutoff)
         d = np.minimum(d, cutoff)
         return np.log(self.floor + (1.0 - self.floor) * np.exp(-0.5 * (d / self.sigma_m) ** 2))
 
@@ -80,6 +82,18 @@ class LikelihoodField:
             return out
         return ndimage.map_coordinates(self.logl, [u[:, 1], u[:, 0]], order=1, mode="constant",
                                        cval=self.floor_logl, prefilter=False)
+
+
+def _numpy_has_avx512f() -> bool:
+    """Whether numpy dispatches to its AVX512F kernels (float64 exp and log of its own there), or cannot say."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as feats
+    except ImportError:                # pragma: no cover - numpy 1.x
+        try:
+            from numpy.core._multiarray_umath import __cpu_features__ as feats
+        except ImportError:
+            return True
+    return bool(feats.get("AVX512F", False))
 
 
 def _loglik(d: np.ndarray, floor: float, sigma: float, cutoff: float, out: np.ndarray) -> None:
@@ -234,6 +248,8 @@ try:                                   # the compiled kernels when numba is inst
     _bilinear_shifted_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_shifted)
     _bilinear_surface_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_surface)
     _loglik_compiled = _numba.njit(cache=True, nogil=True)(_loglik)
+    if _numpy_has_avx512f():           # numpy's own SIMD exp/log there: keep numpy's
+        _loglik_compiled = None
     _distance_grid_sq_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid_sq)
     _nearest_distance_compiled = _numba.njit(cache=True, nogil=True)(_nearest_distance)
 except ImportError:                    # pragma: no cover - exercised where numba is absent

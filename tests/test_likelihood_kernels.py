@@ -194,6 +194,8 @@ def test_refinement_prior_penalty_in_floats_is_prior_penalty():
 def test_compiled_log_likelihood_of_distances_is_numpys():
     """``exact``'s log-likelihood of the distances compiled: numpy's expression bit for bit, at the cutoff,
     beyond it (inf), at zero and for NaN."""
+    if C._loglik_compiled is None:
+        pytest.skip("numpy has its own AVX512F exp/log here: exact keeps numpy's expression")
     rng = np.random.default_rng(12)
     d = np.r_[rng.uniform(0.0, 0.3, 200_000), np.inf, 0.0, 0.2, np.nextafter(0.2, 0.0), np.nan]
     for floor, sigma in ((0.01, 0.05), (0.2, 0.03)):
