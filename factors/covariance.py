@@ -33,7 +33,7 @@ class LikelihoodField:
     logl: np.ndarray           # (ny, nx) log-likelihood, row = y index, column = x index
     floor_logl: float
     inlier_logl: float         # logl at inlier_distance_m: a point scoring above it is an inlier
-    tree: cKDTree              # the target points, for the exact (continuous) log-likelihood
+    tree: "cKDTree | _LazyTree"   # the target points, for the exact (continuous) log-likelihood
     sigma_m: float
     floor: float
     support_logl: float        # logl at 4 sigma: a point scoring above it has a target point near it
@@ -58,6 +58,13 @@ class LikelihoodField:
         cutoff = 4.0 * self.sigma_m
         if self.buckets is not None:
             d = self.buckets.nearest_distance(xy, cutoff)
+            if _loglik_compiled is not None:
+                # the expression below point by point, compiled: without AVX512F numpy's float64 exp and
+                # log are the C library's, as numba's, so the same bits (0 mismatches in 20 M distances;
+                # tests/test_likelihood_kernels.py checks against the KD-tree path)
+                out = np.empty(len(d))
+                _loglik_compiled(d, self.floor, self.sigma_m, cutoff, out)
+                return out
         else:
             d, _ = self.tree.query(xy, k=1, distance_upper_bound=cutoff)
         d = np.minimum(d, cutoff)
@@ -75,6 +82,43 @@ class LikelihoodField:
             return out
         return ndimage.map_coordinates(self.logl, [u[:, 1], u[:, 0]], order=1, mode="constant",
                                        cval=self.floor_logl, prefilter=False)
+
+
+def _numpy_has_avx512f() -> bool:
+    """Whether numpy dispatches to its AVX512F kernels (float64 exp and log of its own there), or cannot say."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as feats
+    except ImportError:                # pragma: no cover - numpy 1.x
+        try:
+            from numpy.core._multiarray_umath import __cpu_features__ as feats
+        except ImportError:
+            return True
+    return bool(feats.get("AVX512F", False))
+
+
+def _loglik(d: np.ndarray, floor: float, sigma: float, cutoff: float, out: np.ndarray) -> None:
+    """out = log(floor + (1 - floor) exp(-(min(d, cutoff) / sigma)^2 / 2)), element by element, in
+    ``LikelihoodField.exact``'s numpy order of operations (the square as a product, as numpy's ** 2)."""
+    for n in range(d.shape[0]):
+        x = d[n]
+        if x > cutoff:                  # np.minimum(d, cutoff) (a NaN stays NaN, as there)
+            x = cutoff
+        r = x / sigma
+        out[n] = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (r * r)))
+
+
+class _LazyTree:
+    """A cKDTree of ``points`` built on the first ``query``: with the compiled kernels the field's exact
+    distances come from ``PointBuckets`` and the tree is never asked (its build was ~4 % of a loop match)."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = points
+        self._tree: Optional[cKDTree] = None
+
+    def query(self, *args, **kwargs):
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        return self._tree.query(*args, **kwargs)
 
 
 def _bilinear(grid: np.ndarray, u: np.ndarray, v: np.ndarray, cval: float, out: np.ndarray) -> None:
@@ -99,13 +143,14 @@ def _bilinear(grid: np.ndarray, u: np.ndarray, v: np.ndarray, cval: float, out: 
         out[n] = (1.0 - ty) * top + ty * bottom
 
 
-def _distance_grid(pts: np.ndarray, cx: np.ndarray, cy: np.ndarray, x0: float, y0: float, c: float,
-                   cutoff: float, reach: int, d: np.ndarray) -> None:
-    """d[j, i] = min(d[j, i], distance from cell centre (cx[i], cy[j]) to the nearest of ``pts``) over the
-    cells within ``reach`` cells of each point; ``d`` starts at ``cutoff``. The nearest-neighbour distance
-    the KD-tree gives, bit for bit (same differences, squares and root), at the cost of the cells near
-    the points instead of every cell."""
-    ny, nx = d.shape
+def _distance_grid_sq(pts: np.ndarray, cx: np.ndarray, cy: np.ndarray, x0: float, y0: float, c: float,
+                      reach: int, d2: np.ndarray) -> None:
+    """d2[j, i] = min(d2[j, i], squared distance from cell centre (cx[i], cy[j]) to the nearest of ``pts``)
+    over the cells within ``reach`` cells of each point. ``build_likelihood_field`` takes the root once per
+    cell: the KD-tree's nearest distance bit for bit (the same differences, squares and sum; the root of the
+    least square is the least root, the root being correctly rounded and monotonic), at the cost of the
+    cells near the points instead of every cell, and without a root per cell and point."""
+    ny, nx = d2.shape
     for n in range(pts.shape[0]):
         px = pts[n, 0]
         py = pts[n, 1]
@@ -115,9 +160,9 @@ def _distance_grid(pts: np.ndarray, cx: np.ndarray, cy: np.ndarray, x0: float, y
             dy = cy[j] - py
             for i in range(max(i0 - reach, 0), min(i0 + reach + 1, nx)):
                 dx = cx[i] - px
-                r = np.sqrt(dx * dx + dy * dy)
-                if r < d[j, i]:
-                    d[j, i] = r
+                r2 = dx * dx + dy * dy
+                if r2 < d2[j, i]:
+                    d2[j, i] = r2
 
 
 def _nearest_distance(q: np.ndarray, pts: np.ndarray, start: np.ndarray, nbx: int, nby: int, x0: float,
@@ -136,10 +181,11 @@ def _nearest_distance(q: np.ndarray, pts: np.ndarray, start: np.ndarray, nbx: in
         if fx >= -1.0 and fx < nbx + 1.0 and fy >= -1.0 and fy < nby + 1.0:
             ix = int(np.floor(fx))
             iy = int(np.floor(fy))
-            for j in range(max(iy - 1, 0), min(iy + 2, nby)):
-                for i in range(max(ix - 1, 0), min(ix + 2, nbx)):
-                    cell = j * nbx + i
-                    for p in range(start[cell], start[cell + 1]):
+            i_lo, i_hi = max(ix - 1, 0), min(ix + 2, nbx)
+            if i_lo < i_hi:
+                for j in range(max(iy - 1, 0), min(iy + 2, nby)):
+                    # the buckets of one row are consecutive in ``pts``: one range for the three
+                    for p in range(start[j * nbx + i_lo], start[j * nbx + i_hi]):
                         dx = x - pts[p, 0]
                         dy = y - pts[p, 1]
                         d2 = dx * dx + dy * dy
@@ -163,17 +209,55 @@ def _bilinear_shifted(grid: np.ndarray, q: np.ndarray, dx: float, dys: np.ndarra
     _bilinear_inner(grid, u, v, cval, out.reshape(dys.shape[0] * n_pts))
 
 
+def _bilinear_surface(grid_t: np.ndarray, q: np.ndarray, dxs: np.ndarray, dys: np.ndarray, ox: float, oy: float,
+                      c: float, cval: float, out: np.ndarray) -> None:
+    """out[a, b, n] = ``_bilinear_shifted`` of point q[n] shifted by (dxs[a], dys[b]), for every a at once:
+    the same sums, quotients and interpolation, bit for bit, with ``grid_t`` the field's log-likelihood
+    *transposed* (nx, ny) and the loops point by point (a point's shifts read one small block of the
+    table, column by column; the shift-by-shift order swept the whole table per shift: 1.7x slower)."""
+    nx, ny = grid_t.shape
+    for n in range(q.shape[0]):
+        qx = q[n, 0]
+        qy = q[n, 1]
+        for a in range(dxs.shape[0]):
+            x = ((qx + dxs[a]) - ox) / c - 0.5
+            if not (x >= 0.0 and x <= nx - 1):
+                for b in range(dys.shape[0]):
+                    out[a, b, n] = cval
+                continue
+            i0 = min(int(x), nx - 1)
+            i1 = min(i0 + 1, nx - 1)
+            tx = x - i0
+            for b in range(dys.shape[0]):
+                y = ((qy + dys[b]) - oy) / c - 0.5
+                if not (y >= 0.0 and y <= ny - 1):
+                    out[a, b, n] = cval
+                    continue
+                j0 = min(int(y), ny - 1)
+                j1 = min(j0 + 1, ny - 1)
+                ty = y - j0
+                top = (1.0 - tx) * grid_t[i0, j0] + tx * grid_t[i1, j0]
+                bottom = (1.0 - tx) * grid_t[i0, j1] + tx * grid_t[i1, j1]
+                out[a, b, n] = (1.0 - ty) * top + ty * bottom
+
+
 try:                                   # the compiled kernels when numba is installed
     import numba as _numba
     _bilinear_compiled = _numba.njit(cache=True, nogil=True)(_bilinear)
     _bilinear_inner = _bilinear_compiled
     _bilinear_shifted_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_shifted)
-    _distance_grid_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid)
+    _bilinear_surface_compiled = _numba.njit(cache=True, nogil=True)(_bilinear_surface)
+    _loglik_compiled = _numba.njit(cache=True, nogil=True)(_loglik)
+    if _numpy_has_avx512f():           # numpy's own SIMD exp/log there: keep numpy's
+        _loglik_compiled = None
+    _distance_grid_sq_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid_sq)
     _nearest_distance_compiled = _numba.njit(cache=True, nogil=True)(_nearest_distance)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _bilinear_compiled = None
     _bilinear_shifted_compiled = None
-    _distance_grid_compiled = None
+    _bilinear_surface_compiled = None
+    _loglik_compiled = None
+    _distance_grid_sq_compiled = None
     _nearest_distance_compiled = None
 
 
@@ -217,18 +301,30 @@ def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: fl
     cx = lo[0] + (np.arange(nx) + 0.5) * c
     cy = lo[1] + (np.arange(ny) + 0.5) * c
     cutoff = 4.0 * params.field_sigma_m
-    tree = cKDTree(target)
-    if _distance_grid_compiled is not None:
-        # only the cells within the cutoff of a point: a box of them about each point
-        d = np.full((ny, nx), cutoff)
-        _distance_grid_compiled(np.ascontiguousarray(target, dtype=float), cx, cy, float(lo[0]), float(lo[1]),
-                                c, cutoff, int(np.ceil(cutoff / c)) + 1, d)
+    floor = params.field_floor
+    if _distance_grid_sq_compiled is not None:
+        # only the cells within the cutoff of a point: a box of them about each point; the same distances
+        # as the KD-tree's, and the log-likelihood evaluated only where one is below the cutoff (the rest
+        # of the table, most of it, is the same expression of the cutoff: numpy's float64 exp and log give
+        # an element the same bits wherever it sits in an array; checked against the full table in
+        # tests/test_likelihood_kernels.py)
+        tree = _LazyTree(target)
+        d2 = np.full((ny, nx), np.inf)
+        _distance_grid_sq_compiled(np.ascontiguousarray(target, dtype=float), cx, cy, float(lo[0]), float(lo[1]),
+                                   c, int(np.ceil(cutoff / c)) + 1, d2)
+        near = np.flatnonzero(d2 < np.inf)
+        r = np.sqrt(d2.reshape(-1)[near])
+        inside = r < cutoff
+        logl = np.full((ny, nx), np.log(floor + (1.0 - floor) * np.exp(-0.5 * (np.array([cutoff]) /
+                                                                          params.field_sigma_m) ** 2))[0])
+        logl.reshape(-1)[near[inside]] = np.log(floor + (1.0 - floor) * np.exp(
+            -0.5 * (r[inside] / params.field_sigma_m) ** 2))
     else:
+        tree = cKDTree(target)
         centres = np.stack(np.meshgrid(cx, cy, indexing="xy"), axis=-1).reshape(-1, 2)
         d, _ = tree.query(centres, k=1, distance_upper_bound=cutoff)
         d = np.minimum(d, cutoff).reshape(ny, nx)
-    floor = params.field_floor
-    logl = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (d / params.field_sigma_m) ** 2))
+        logl = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (d / params.field_sigma_m) ** 2))
     dl = params.inlier_distance_m
     inlier = float(np.log(floor + (1.0 - floor) * np.exp(-0.5 * (dl / params.field_sigma_m) ** 2)))
     support = float(np.log(floor + (1.0 - floor) * np.exp(-8.0)))
@@ -265,6 +361,18 @@ def mean_score(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_su
     return mean, frac
 
 
+def mean_only(values: np.ndarray, w: np.ndarray, field: LikelihoodField, min_support_fraction: float,
+              all_points: bool = False, total: Optional[float] = None) -> np.ndarray:
+    """``mean_score(...)[0]``, the same numbers, for the searches that discard the support fraction:
+    with ``all_points`` the plain mean needs neither the support mask nor its second product with ``w``
+    (half the work of a lattice's scoring). ``total``: ``max(sum(w), 1e-12)`` if the caller has it."""
+    if all_points:
+        if total is None:
+            total = max(float(np.sum(w)), 1e-12)
+        return (values @ w) / total
+    return mean_score(values, w, field, min_support_fraction, all_points)[0]
+
+
 def inlier_fraction(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.ndarray) -> float:
     v = field.lookup(transform_points(pose, src))
     return float(np.sum(w * (v >= field.inlier_logl)) / max(np.sum(w), 1e-12))
@@ -285,9 +393,23 @@ def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, p
     dyaw = np.arange(-ky, ky + 1) * params.yaw_step_rad
     # Score every lattice pose; translations are applied after rotation, so rotate once per yaw.
     scores = np.empty((len(dyaw), len(dxy), len(dxy)))
+    total = max(float(np.sum(w)), 1e-12)
     gx, gy = np.meshgrid(dxy, dxy, indexing="ij")     # [a, b] -> (dx = dxy[a], dy = dxy[b])
+    if _bilinear_surface_compiled is not None:
+        grid_t = np.ascontiguousarray(field.logl.T)
+        ox, oy = float(field.origin_xy[0]), float(field.origin_xy[1])
+        surf = np.empty((len(dxy), len(dxy), len(src)))
     for k, dth in enumerate(dyaw):
         q = transform_points(np.array([pose[0], pose[1], pose[2] + dth]), src)
+        if _bilinear_surface_compiled is not None:
+            # every (dx, dy) of this yaw in one call; each dx's (len(dxy), N) block scored as before, from
+            # a fresh copy (the product with w sees the same array as the per-dx lookups gave it)
+            _bilinear_surface_compiled(grid_t, np.ascontiguousarray(q), dxy, dxy, ox, oy,
+                                       float(field.cell_size_m), float(field.floor_logl), surf)
+            for a in range(len(dxy)):
+                scores[k, a, :] = mean_only(surf[a].copy(), w, field, params.min_support_fraction,
+                                            params.score_all_points, total)
+            continue
         for a, dx in enumerate(dxy):
             # (len(dxy), N) lookups for one dx and all dy: bilinear so that the surface is smooth
             # below one cell (the pose itself is sub-cell after refinement).
@@ -301,7 +423,7 @@ def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, p
                 pts[:, :, 0] += dx
                 pts[:, :, 1] += dxy[:, None]
                 v = field.lookup_bilinear(pts.reshape(-1, 2)).reshape(len(dxy), -1)
-            scores[k, a, :] = mean_score(v, w, field, params.min_support_fraction, params.score_all_points)[0]
+            scores[k, a, :] = mean_only(v, w, field, params.min_support_fraction, params.score_all_points, total)
     # The mean times the total weight is on the scale of a summed log-likelihood: the temperature keeps
     # its meaning (1 = independent points).
     s = params.score_temperature * float(np.sum(w)) * (scores - scores.max())

@@ -476,3 +476,99 @@ def test_growing_solve_escapes_the_local_minimum_of_a_cold_start():
     assert plain.optimize_growing().calibration is None
     with pytest.raises(ValueError, match="sets initial"):
         pg.optimize_growing(initial=np.zeros((pg.n_nodes, 3)))
+
+
+def test_fixed_calibration_graph_measures_what_measured_at_does_bit_for_bit():
+    """``_fixed_calibration_graph`` takes the calibrated measurements of all records from one batched
+    ``calibrated_increments`` call: each must be ``measured_at`` of its record to the last bit (the graph
+    back-end's results are compared byte for byte), over calibrations of every sign and a zero one, with
+    the segments given or concatenated by the graph itself."""
+    pg, *_ = build(np.array([3 * DEG, 0.02, -0.03]), laps=1)
+    cal_recs = [r for r in pg.records if r.segment is not None]
+    segs = cal.concatenate_segments([r.segment for r in cal_recs])
+    rng = np.random.default_rng(5)
+    for c in [np.zeros(3), np.array([3 * DEG, 0.02, -0.03])] + [rng.normal(0.0, [0.1, 0.05, 0.05]) for _ in range(5)]:
+        for given in (segs, None):
+            fixed = pg._fixed_calibration_graph(c, given)
+            assert fixed.size() == len(pg.records)
+            for rec in cal_recs:
+                got = fixed.at(rec.index - 1)     # the fixed graph has no calibration prior in front
+                want = gtsam.Pose2(*(float(v) for v in pg.measured_at(rec, c)))   # as the graph held it
+                m = got.measured()
+                assert (m.x(), m.y(), m.theta()) == (want.x(), want.y(), want.theta()), (c, rec.i)
+
+
+def test_calibrated_factor_reuses_its_last_calibration_bit_for_bit():
+    """The factor keeps what depends on c alone for the last c it saw: in any order of evaluations (cost,
+    linearisation, other poses, another c, back again) it gives what a factor built afresh gives, to the
+    last bit, for calibrations that differ in one bit and in the sign of a zero."""
+    segs = cal.segments_from_samples([wiggly_segment(0)])
+    cov = OdometryNoise().covariance(segs.distance_m[0], segs.rotation_rad[0])
+    ki, kj, kc = gtsam.symbol("x", 0), gtsam.symbol("x", 1), cal.calibration_key()
+    kept = cal.calibrated_odometry_factor(ki, kj, kc, segs[0], cov)
+    c1 = np.array([0.05, 0.02, -0.03])
+    cs = [c1, np.array([0.0, 0.0, 0.0]), np.array([-0.0, 0.0, -0.0]), np.nextafter(c1, 1.0), c1]
+    rng = np.random.default_rng(9)
+    for c in cs + cs[::-1]:
+        for _ in range(2):
+            v = gtsam.Values()
+            v.insert(ki, gtsam.Pose2(*rng.normal(0.0, 1.0, 3)))
+            v.insert(kj, gtsam.Pose2(*rng.normal(0.0, 1.0, 3)))
+            v.insert(kc, c)
+            fresh = cal.calibrated_odometry_factor(ki, kj, kc, segs[0], cov)
+            for first in ("error", "linearize"):
+                for f in ((kept,) if first == "error" else (kept, kept)):
+                    if first == "error":
+                        assert f.error(v) == fresh.error(v)
+                    a, b = f.linearize(v).jacobian()
+                    ra, rb = cal.calibrated_odometry_factor(ki, kj, kc, segs[0], cov).linearize(v).jacobian()
+                    assert np.array_equal(a, ra) and np.array_equal(b, rb)
+                    assert np.array_equal(np.signbit(a), np.signbit(ra))
+
+
+@pytest.mark.parametrize("calibrate", [True, False])
+def test_optimize_result_costs_read_later_are_those_of_the_graph_it_solved(calibrate):
+    """``optimize`` leaves the initial and final cost and the loop weights to be evaluated when read: read
+    after nodes and factors were added to the graph, they are those read at once, to the last bit."""
+    c_true = np.array([2 * DEG, 0.01, -0.02])
+    now, *_ = build(c_true, calibrate=calibrate, laps=1)
+    later, ta, *_ = build(c_true, calibrate=calibrate, laps=1)
+    r_now = now.optimize()
+    ref = (r_now.initial_error, r_now.final_error, r_now.loop_weights.copy())
+    r_later = later.optimize()
+    k = later.add_node(ta[-1] + 1.0)
+    later.add("loop", 0, k, np.array([5.0, 0.0, 0.0]), np.eye(3) * 1e-4)
+    later.add("odometry", k - 1, k, np.array([1.0, 0.0, 0.0]), np.eye(3) * 1e-2)
+    assert (r_later.initial_error, r_later.final_error) == ref[:2]
+    assert np.array_equal(r_later.loop_weights, ref[2]) and len(ref[2]) > 0
+    assert np.array_equal(r_later.poses, r_now.poses)
+    # the graph with the new factors has another cost
+    assert float(later.graph.error(later.initial)) != pytest.approx(ref[0])
+
+
+def test_poses_only_is_the_nodes_copied_one_by_one():
+    for calibrate in (True, False):
+        pg, *_ = build(np.array([1 * DEG, 0.0, 0.0]), calibrate=calibrate, laps=1)
+        extra = gtsam.Values(pg.initial)
+        extra.insert(gtsam.symbol("l", 0), gtsam.Pose2(1.0, 2.0, 3.0))     # a key that is not a node
+        for values in (pg.initial, extra):
+            got = pg._poses_only(values)
+            assert sorted(got.keys()) == [pg.key(k) for k in range(pg.n_nodes)]
+            for k in range(pg.n_nodes):
+                a, b = got.atPose2(pg.key(k)), values.atPose2(pg.key(k))
+                assert (a.x(), a.y(), a.theta()) == (b.x(), b.y(), b.theta())
+
+
+def test_values_to_array_is_the_nodes_read_one_by_one():
+    rng = np.random.default_rng(12)
+    for calibrate in (True, False):
+        pg, *_ = build(np.array([1 * DEG, 0.0, 0.0]), calibrate=calibrate, laps=1)
+        moved = gtsam.Values()
+        for k in range(pg.n_nodes):
+            moved.insert(pg.key(k), gtsam.Pose2(*rng.normal(0.0, 10.0, 3)))
+        extra = gtsam.Values(moved)
+        extra.insert(gtsam.symbol("l", 0), gtsam.Pose2(1.0, 2.0, 3.0))     # a Pose2 that is not a node
+        for values in (pg.initial, moved, extra):
+            ref = np.array([[p.x(), p.y(), p.theta()] for p in (values.atPose2(pg.key(k)) for k in range(pg.n_nodes))])
+            got = pg.values_to_array(values)
+            assert np.array_equal(got, ref) and np.array_equal(np.signbit(got), np.signbit(ref))

@@ -11,11 +11,13 @@ pytestmark = pytest.mark.skipif(C._bilinear_compiled is None, reason="numba is n
 
 def test_distance_grid_gives_the_kd_tree_field_bit_for_bit(monkeypatch):
     rng = np.random.default_rng(0)
-    for _ in range(3):
+    for trial in range(5):
         target = np.cumsum(rng.normal(0.0, 0.03, (800, 2)), axis=0) + rng.uniform(-3.0, 3.0, 2)
+        if trial >= 3:          # on cell centres, as a local map's points: distances land on the cutoff
+            target = np.unique(np.floor(target / 0.05), axis=0) * 0.05 + 0.025
         compiled = C.build_likelihood_field(target, MatchParams(), 1.0)
         with monkeypatch.context() as m:
-            m.setattr(C, "_distance_grid_compiled", None)
+            m.setattr(C, "_distance_grid_sq_compiled", None)
             reference = C.build_likelihood_field(target, MatchParams(), 1.0)
         assert np.array_equal(compiled.logl, reference.logl)
         assert np.array_equal(compiled.origin_xy, reference.origin_xy)
@@ -103,7 +105,102 @@ def test_score_surface_from_shifted_bilinear_lookups_is_the_numpy_one_bit_for_bi
         w = np.ones(n) if trial % 2 else rng.uniform(0.2, 1.0, n)
         pose = rng.normal(0.0, 0.05, 3)
         got = C.surface_covariance(field, src, w, pose, MatchParams())
-        with monkeypatch.context() as m:
-            m.setattr(C, "_bilinear_shifted_compiled", None)
+        with monkeypatch.context() as m:       # one compiled call per dx instead of one per yaw
+            m.setattr(C, "_bilinear_surface_compiled", None)
+            per_dx = C.surface_covariance(field, src, w, pose, MatchParams())
+            m.setattr(C, "_bilinear_shifted_compiled", None)    # and the numpy lookups
             ref = C.surface_covariance(field, src, w, pose, MatchParams())
         assert np.array_equal(got[0], ref[0]) and got[1] == ref[1]
+        assert np.array_equal(per_dx[0], ref[0]) and per_dx[1] == ref[1]
+
+
+def test_surface_kernel_gives_the_shifted_lookups_bit_for_bit():
+    """``_bilinear_surface`` (all shifts of one yaw, transposed table) against ``_bilinear_shifted`` (one
+    dx per call), points inside, on the edges and outside the table."""
+    rng = np.random.default_rng(8)
+    for trial in range(5):
+        ny, nx = (int(v) for v in rng.integers(5, 60, 2))
+        grid = rng.normal(size=(ny, nx))
+        c = 0.05
+        n = int(rng.integers(1, 500))
+        q = rng.uniform(-0.5, [nx * c + 0.5, ny * c + 0.5], (n, 2))
+        q[: n // 10] = np.round(q[: n // 10] / c) * c + 0.5 * c        # on cell centres
+        dxs = np.arange(-6, 7) * c
+        dys = np.arange(-int(rng.integers(0, 7)), 7) * c
+        got = np.empty((len(dxs), len(dys), n))
+        C._bilinear_surface_compiled(np.ascontiguousarray(grid.T), q, dxs, dys, 0.0, 0.0, c, -9.0, got)
+        for a, dx in enumerate(dxs):
+            ref = np.empty((len(dys), n))
+            C._bilinear_shifted_compiled(grid, q, float(dx), dys, 0.0, 0.0, c, -9.0, ref)
+            assert np.array_equal(got[a], ref)
+        assert (got == -9.0).any() and (got != -9.0).any()
+
+
+def test_mean_only_is_mean_scores_mean_bit_for_bit():
+    """The searches score with ``mean_only`` (no support fraction): the same numbers as ``mean_score``'s
+    mean, for the plain mean and the supported-points one, on values shaped as each search passes them."""
+    rng = np.random.default_rng(7)
+    field = C.build_likelihood_field(np.cumsum(rng.normal(0.0, 0.03, (400, 2)), axis=0), MatchParams(), 0.5)
+    for shape in ((250,), (13, 250), (9, 9, 250), (21, 21, 37)):
+        n = shape[-1]
+        v = rng.uniform(field.floor_logl, 0.0, shape)
+        for w in (np.ones(n), rng.uniform(0.0, 1.0, n)):
+            for all_points in (True, False):
+                for frac in (0.0, 0.5):
+                    ref = C.mean_score(v, w, field, frac, all_points)[0]
+                    got = C.mean_only(v, w, field, frac, all_points)
+                    given = C.mean_only(v, w, field, frac, all_points, max(float(np.sum(w)), 1e-12))
+                    assert np.array_equal(got, ref) and np.array_equal(given, ref)
+                    assert got.shape == ref.shape == shape[:-1]
+
+
+def test_compiled_transform_points_is_the_numpy_one_bit_for_bit():
+    from sonarslam.factors import registration as R
+    if R._transform_compiled is None:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(10)
+    for trial in range(300):
+        n = int(rng.integers(0, 700))
+        pts = rng.normal(0.0, rng.uniform(0.1, 50.0), (n, 2))
+        if trial % 3 == 0:
+            pts = np.asfortranarray(pts)
+        if trial % 5 == 0:
+            pts = np.c_[pts, -pts][:, ::2]                 # a strided view
+        pose = np.r_[rng.normal(0.0, 20.0, 2), rng.uniform(-7.0, 7.0)]
+        got = R.transform_points(pose, pts)
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        ref = np.empty_like(pts)
+        ref[:, 0] = c * pts[:, 0] - s * pts[:, 1] + pose[0]
+        ref[:, 1] = s * pts[:, 0] + c * pts[:, 1] + pose[1]
+        assert np.array_equal(got, ref) and np.array_equal(np.signbit(got), np.signbit(ref))
+    assert R.transform_points([1.0, 2.0, 0.5], np.ones((3, 2), dtype=np.float32)).dtype == np.float32
+
+
+def test_refinement_prior_penalty_in_floats_is_prior_penalty():
+    from sonarslam.factors import registration_correlative as RC
+    rng = np.random.default_rng(11)
+    for _ in range(2000):
+        params = MatchParams(prior_sigma_xy_m=float(rng.uniform(0.01, 3.0)),
+                             prior_sigma_yaw_rad=float(rng.uniform(0.01, 1.0)),
+                             score_temperature=float(rng.uniform(0.1, 3.0)))
+        w = rng.uniform(0.0, 1.0, int(rng.integers(1, 900)))
+        prior = rng.normal(0.0, 5.0, 3)
+        p = prior + rng.normal(0.0, 0.3, 3)
+        ref = float(RC.prior_penalty(params, w, prior, p[0] - prior[0], p[1] - prior[1], p[2] - prior[2]))
+        assert RC._scalar_prior_penalty(params, w, prior)(p) == ref
+    assert RC._scalar_prior_penalty(MatchParams(), w, None)(p) == 0.0
+
+
+def test_compiled_log_likelihood_of_distances_is_numpys():
+    """``exact``'s log-likelihood of the distances compiled: numpy's expression bit for bit, at the cutoff,
+    beyond it (inf), at zero and for NaN."""
+    if C._loglik_compiled is None:
+        pytest.skip("numpy has its own AVX512F exp/log here: exact keeps numpy's expression")
+    rng = np.random.default_rng(12)
+    d = np.r_[rng.uniform(0.0, 0.3, 200_000), np.inf, 0.0, 0.2, np.nextafter(0.2, 0.0), np.nan]
+    for floor, sigma in ((0.01, 0.05), (0.2, 0.03)):
+        cutoff = 4.0 * sigma
+        ref = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (np.minimum(d, cutoff) / sigma) ** 2))
+        out = np.empty(len(d))
+        C._loglik_compiled(d, floor, sigma, cutoff, out)
+        assert np.array_equal(out, ref, equal_nan=True)
