@@ -415,6 +415,21 @@ class PoseGraph:
                     sub.add(rec.kind, rec.i, rec.j, rec.measured, rec.covariance)
         return sub
 
+    def optimize_calibration_fixed(self, c: np.ndarray, initial: np.ndarray, max_iterations: int = 100,
+                                   relative_error_tol: float = 1e-6) -> tuple[np.ndarray, int, float]:
+        """Levenberg-Marquardt over the poses alone from ``initial`` (n_nodes, 3), the calibration held at
+        ``c`` (3,): (poses, iterations, final error of that graph)."""
+        fixed = self._fixed_calibration_graph(np.asarray(c, dtype=float))
+        start = gtsam.Values()
+        for k, p in enumerate(np.asarray(initial, dtype=float)):
+            start.insert(self.key(k), _pose2(p))
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setMaxIterations(max_iterations)
+        lm.setRelativeErrorTol(relative_error_tol)
+        opt = gtsam.LevenbergMarquardtOptimizer(fixed, start, lm)
+        values = opt.optimize()
+        return self.values_to_array(values), int(opt.iterations()), float(fixed.error(values))
+
     def _fixed_calibration_graph(self, c: np.ndarray, segments: Optional[OdometrySegments] = None
                                  ) -> gtsam.NonlinearFactorGraph:
         """The factors of ``records`` (same order) with every calibrated odometry factor replaced by a

@@ -379,19 +379,10 @@ class GraphBuilder:
                                           initial_calibration=res.calibration)
         if res.calibration is not None and self.support() < self.cfg.odometry.calibration_min_factors:
             # Too little to estimate a global variable from: solve with the calibration held at zero.
-            fixed = self.graph._fixed_calibration_graph(np.zeros(3))
-            start = gtsam.Values()
-            for k, p in enumerate(res.poses):
-                start.insert(self.graph.key(k), gtsam.Pose2(*p))
-            lm = gtsam.LevenbergMarquardtParams()
-            lm.setMaxIterations(s.max_iterations)
-            lm.setRelativeErrorTol(s.relative_error_tol)
-            opt = gtsam.LevenbergMarquardtOptimizer(fixed, start, lm)
-            values = opt.optimize()
-            poses = self.graph.values_to_array(values)
+            poses, iterations, final_error = self.graph.optimize_calibration_fixed(
+                np.zeros(3), res.poses, s.max_iterations, s.relative_error_tol)
             self.c_hat = np.zeros(3)
-            return Solution(poses, int(opt.iterations()), res.initial_error, float(fixed.error(values)),
-                            self.graph.loop_weights(poses), None)
+            return Solution(poses, iterations, res.initial_error, final_error, self.graph.loop_weights(poses), None)
         if res.calibration is not None:
             self.c_hat = np.asarray(res.calibration, dtype=float)
         return Solution(res.poses, res.iterations, res.initial_error, res.final_error, res.loop_weights,
