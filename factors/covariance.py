@@ -67,8 +67,7 @@ class LikelihoodField:
                 return out
         else:
             d, _ = self.tree.query(xy, k=1, distance_upper_bound=cutoff)
-        d = np.minimum(d, cutoff)
-        return np.log(self.floor + (1.0 - self.floor) * np.exp(-0.5 * (d / self.sigma_m) ** 2))
+        return field_logl(np.minimum(d, cutoff), self.floor, self.sigma_m)
 
     def lookup_bilinear(self, xy: np.ndarray) -> np.ndarray:
         """(N,) log-likelihood interpolated bilinearly between cell centres (for sub-cell refinement);
@@ -82,6 +81,12 @@ class LikelihoodField:
             return out
         return ndimage.map_coordinates(self.logl, [u[:, 1], u[:, 0]], order=1, mode="constant",
                                        cval=self.floor_logl, prefilter=False)
+
+
+def field_logl(d: np.ndarray, floor: float, sigma: float) -> np.ndarray:
+    """The likelihood field's log-likelihood of distances ``d`` (an array; numpy's float64 exp and log):
+    log(floor + (1 - floor) exp(-(d / sigma)^2 / 2))."""
+    return np.log(floor + (1.0 - floor) * np.exp(-0.5 * (d / sigma) ** 2))
 
 
 def _numpy_has_avx512f() -> bool:
@@ -315,16 +320,14 @@ def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: fl
         near = np.flatnonzero(d2 < np.inf)
         r = np.sqrt(d2.reshape(-1)[near])
         inside = r < cutoff
-        logl = np.full((ny, nx), np.log(floor + (1.0 - floor) * np.exp(-0.5 * (np.array([cutoff]) /
-                                                                          params.field_sigma_m) ** 2))[0])
-        logl.reshape(-1)[near[inside]] = np.log(floor + (1.0 - floor) * np.exp(
-            -0.5 * (r[inside] / params.field_sigma_m) ** 2))
+        logl = np.full((ny, nx), field_logl(np.array([cutoff]), floor, params.field_sigma_m)[0])
+        logl.reshape(-1)[near[inside]] = field_logl(r[inside], floor, params.field_sigma_m)
     else:
         tree = cKDTree(target)
         centres = np.stack(np.meshgrid(cx, cy, indexing="xy"), axis=-1).reshape(-1, 2)
         d, _ = tree.query(centres, k=1, distance_upper_bound=cutoff)
         d = np.minimum(d, cutoff).reshape(ny, nx)
-        logl = np.log(floor + (1.0 - floor) * np.exp(-0.5 * (d / params.field_sigma_m) ** 2))
+        logl = field_logl(d, floor, params.field_sigma_m)
     dl = params.inlier_distance_m
     inlier = float(np.log(floor + (1.0 - floor) * np.exp(-0.5 * (dl / params.field_sigma_m) ** 2)))
     support = float(np.log(floor + (1.0 - floor) * np.exp(-8.0)))

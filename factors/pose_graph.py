@@ -474,8 +474,7 @@ class PoseGraph:
         out = gtsam.Values(values)
         if self.calibrated and out.exists(self.calibration_key()):
             out.erase(self.calibration_key())
-        if out.size() == self.n_nodes and all(out.exists(self.key(k)) for k in (0, self.n_nodes - 1)) \
-                and self._node_keys_only(out):
+        if out.size() == self.n_nodes and self._node_keys_only(out):
             return out
         out = gtsam.Values()
         for k in range(self.n_nodes):

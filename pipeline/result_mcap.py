@@ -216,11 +216,7 @@ class _Patched:
     def encode(self, *args) -> bytes:
         if not self.ok:
             return bytes(self.ts.serialize_cdr(self.make(*args), self.msgtype))
-        buf = bytearray(self.template)
-        for (st, offs), (_, vals) in zip(self.slots, self.fields(*args)):
-            for off in offs:
-                st.pack_into(buf, off, *vals)
-        return bytes(buf)
+        return bytes(_patched(self.template, self.slots, self.fields(*args)))
 
 
 class _PathBytes:
@@ -258,12 +254,8 @@ class _PathBytes:
     def _encode(self, items) -> bytes:
         parts = [self.head, struct.pack("<I", len(items))]
         for n, (t_ns, x, y, yaw) in enumerate(items):
-            buf = bytearray(self.rest if n else self.first)
-            for (st, offs), (_, vals) in zip(self.slots_rest if n else self.slots_first,
-                                             [_stamp(t_ns)] + _xyq(x, y, yaw)):
-                for off in offs:
-                    st.pack_into(buf, off, *vals)
-            parts.append(buf)
+            parts.append(_patched(self.rest if n else self.first, self.slots_rest if n else self.slots_first,
+                                  [_stamp(t_ns)] + _xyq(x, y, yaw)))
         return b"".join(parts)
 
     def encode(self, items) -> bytes:
@@ -322,6 +314,16 @@ class _CloudBytes:
         for off in self.sizes_at:
             struct.pack_into("<I", buf, off, 12 * len(xy))
         return bytes(buf) + pts.tobytes() + self.suffix
+
+
+def _patched(template: bytes, slots: list, fields) -> bytearray:
+    """A copy of ``template`` with each field's values (``fields``: (format, values), in ``slots``' order) packed
+    at its offsets (``slots``, from ``_slots``)."""
+    buf = bytearray(template)
+    for (st, offs), (_, vals) in zip(slots, fields):
+        for off in offs:
+            st.pack_into(buf, off, *vals)
+    return buf
 
 
 def _slots(template: bytes, fields) -> list:
