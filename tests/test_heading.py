@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 
 from sonarslam.evaluation.sim import simulate
+from sonarslam.evaluation.sim.robot import OdometryModel
 from sonarslam.pipeline.backends import graph
 from sonarslam.pipeline.backends.graph.builder import GraphBuilder
 from sonarslam.pipeline.backends.graph.config import HeadingConfig
-from sonarslam.pipeline.backends.graph.heading import wall_frame, wall_runs, wrap_quarter
+from sonarslam.pipeline.backends.graph.heading import wall_frame, wall_frame_calibration, wall_runs, wrap_quarter
 from sonarslam.pipeline.config import Config, apply_overrides
 from sonarslam.factors.se2 import interpolate_poses
 
@@ -191,3 +192,87 @@ def test_auto_keeps_the_wall_frames_out_of_a_building_whose_walls_do_not_meet_at
     assert sel["chosen"] == "off", sel
     assert sel["off"]["heldout_mean_ll"] > sel["on"]["heldout_mean_ll"] + 0.5
     assert ate_rmse(res.t, res.poses, rec.truth_t, rec.truth_pose) < 0.05
+
+
+
+def _frames_under(drift: float, rotation_scale: float, n: int, rng, frame_noise: float = 0.02, building=0.3):
+    """Submaps 2 m apart along a winding drive, each with the wall frame a rectilinear building (frame
+    ``building``) gives in its anchor's raw-odometry frame, the raw odometry's heading being wrong by a
+    drift ``drift`` [rad/m] and a rotation scale ``rotation_scale`` (the calibration that corrects it);
+    None frames where ``building`` is None (random). Returns (submaps, odom_t, odom_pose)."""
+    y = np.cumsum(rng.uniform(-1.0, 1.2, n))               # raw odometry heading, unwrapped
+    s_mid = 2.0 * np.arange(n) + 1.0
+    heading = y + rotation_scale * (y - y[0]) + drift * s_mid     # the truth (correct_odometry's model)
+    subs = []
+    for k in range(n):
+        psi = (rng.uniform(-np.pi, np.pi) if building is None
+               else building - heading[k] + rng.normal(0.0, frame_noise))
+        subs.append(types.SimpleNamespace(wall_frame=(wrap_quarter(psi), 0.03), t_anchor=float(k),
+                                          path_m=s_mid[k] - 1.0, end_path_m=s_mid[k] + 1.0))
+    return subs, np.arange(n, dtype=float), np.c_[np.zeros((n, 2)), np.angle(np.exp(1j * y))]
+
+
+@pytest.mark.parametrize("drift, rotation_scale", [(0.057, -0.01), (-0.02, 0.03), (0.0, 0.0)])
+def test_the_wall_frame_search_finds_the_calibration_that_aligns_the_frames(drift, rotation_scale):
+    subs, t, pose = _frames_under(drift, rotation_scale, 120, np.random.default_rng(1))
+    c, info = wall_frame_calibration(subs, t, pose, 0.1, 0.05, 0.03, 10)
+    assert c is not None, info
+    assert c[0] == pytest.approx(drift, abs=2 * info["drift_step_rad_per_m"])
+    assert c[1] == 0.0
+    assert c[2] == pytest.approx(rotation_scale, abs=0.01)
+    assert info["rayleigh"] > info["threshold"]
+
+
+def test_the_wall_frame_search_believes_nothing_of_random_frames_or_too_few():
+    subs, t, pose = _frames_under(0.05, 0.0, 120, np.random.default_rng(2), building=None)
+    c, info = wall_frame_calibration(subs, t, pose, 0.1, 0.05, 0.03, 10)
+    assert c is None and info["reason"] == "frames_do_not_agree"
+    subs, t, pose = _frames_under(0.05, 0.0, 8, np.random.default_rng(3))
+    c, info = wall_frame_calibration(subs, t, pose, 0.1, 0.05, 0.03, 10)
+    assert c is None and info == {"wall_frames": 8, "reason": "too_few_wall_frames"}
+
+
+def _square_ring(laps: int, radius_error: float):
+    """A rectilinear corridor ring (6 m sides, 2.4 m wide, a niche and a pillar per side) driven ``laps``
+    times, wheels whose radii differ by 2 ``radius_error`` (odometry heading drift 2 e / wheelbase rad/m)."""
+    from sonarslam.evaluation.sim import scenarios as S
+    side, half = 6.0, 1.2
+    corners = [(0.0, 0.0), (side, 0.0), (side, side), (0.0, side)]
+
+    def world():
+        segs: list = []
+        for k in range(4):
+            a, b = np.array(corners[k]), np.array(corners[(k + 1) % 4])
+            u = (b - a) / side
+            n = np.array([u[1], -u[0]])                       # the right normal: outside the ring
+            segs += S._wall(tuple(a - half * u + half * n), tuple(b + half * u + half * n), -1,
+                            [("recess", 2.0 + 0.5 * k, 0.9, 0.3), ("pillar", 4.5, 0.3, 0.2)])
+            segs += S._wall(tuple(a + half * u - half * n), tuple(b - half * u - half * n), +1)
+        return S._world(segs, "square-ring")
+
+    lap = corners[1:] + corners[:1]
+    return S.Scenario("square-ring", world, corners[:1] + lap * laps, "pioneer-front8",
+                      {"speed_mps": 0.3, "radius_error_left": radius_error, "radius_error_right": -radius_error})
+
+
+def test_the_wall_frame_search_finds_the_simulated_wheel_drift_and_the_graph_starts_there():
+    """A square corridor ring driven six times with wheels that make the odometry heading drift at
+    (e_L - e_R) / wheelbase rad/m on a straight leg (evaluation/sim/robot.py): the search over the wall
+    frames finds the drift that removes it, and the builder starts from it; the hallway, with its two
+    stretches, is too little to believe and starts at zero."""
+    from sonarslam.evaluation.sim import scenarios as S
+    sc = _square_ring(6, 0.004)
+    S._SCENARIOS.setdefault(sc.name, sc)
+    rec = S.simulate(sc.name, seed=0)
+    cfg = apply_overrides(Config(backend="graph"), {"graph": {"heading": {"enabled": True}}})
+    builder = graph.build_graph(graph.build_submaps(rec, cfg), cfg, recording=rec)
+    search = builder.calibration_search
+    truth = -(2 * 0.004) / OdometryModel.wheelbase_m
+    assert search["rayleigh"] > search["threshold"], search
+    assert search["drift_rad_per_m"] == pytest.approx(truth, abs=2e-3)
+    assert builder.c_init[0] == search["drift_rad_per_m"]
+    hall = simulate("thesis-hallway", seed=0)
+    b = graph.build_graph(graph.build_submaps(hall, cfg), cfg, recording=hall)
+    assert b.calibration_search["reason"] == "frames_do_not_agree" and not np.any(b.c_init)
+    off = apply_overrides(cfg, {"graph": {"odometry": {"calibration_from_walls": False}}})
+    assert graph.build_graph(graph.build_submaps(hall, off), off, recording=hall).calibration_search is None

@@ -40,6 +40,7 @@ from ...recording import Recording
 from sonarslam.factors.se2 import interpolate_poses
 from ..base import BackendResult, ProgressFn, progress_or_null
 from .builder import GraphBuilder
+from .heading import wall_frame_calibration
 from .config import GraphConfig
 from .correction import correct_poses
 from .odometry_prep import prepare_odometry
@@ -53,7 +54,15 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
                 recording: Optional[Recording] = None) -> GraphBuilder:
     """Every submap added to a new ``GraphBuilder`` in time order (the batch use of the builder); with
     ``recording``, each odometry factor carries the odometry samples between its anchors (calibration)."""
-    builder = GraphBuilder(config, n_expected=len(submaps))
+    oc, c0, search = config.graph.odometry, None, None
+    if (recording is not None and oc.calibration and oc.calibration_from_walls
+            and config.graph.heading.enabled is True and not config.graph.solver.online):
+        c0, search = wall_frame_calibration(submaps, recording.odom_t, recording.odom_pose,
+                                            oc.calibration_drift_sigma_rad_per_m, oc.calibration_rotation_scale_sigma,
+                                            config.graph.heading.sigma_floor_rad, oc.calibration_min_factors)
+    builder = GraphBuilder(config, n_expected=len(submaps), initial_calibration=c0,
+                           initial_calibration_sigma=None if c0 is None else 2.0 * search["drift_step_rad_per_m"])
+    builder.calibration_search = search
     segments = None
     if recording is not None and config.graph.odometry.calibration and len(submaps) > 1:
         segments = segments_from_odometry(recording.odom_t, recording.odom_pose,
@@ -245,6 +254,8 @@ def finish(original: Recording, recording: Recording, submaps: list[Submap], bui
         total = last if calibration is None else calibration + last
         extra["calibration"] = {"drift_rad_per_m": float(total[0]), "distance_scale": float(total[1]),
                                 "rotation_scale": float(total[2]), "held_at_zero": solution.calibration is None}
+        if builder.calibration_search is not None:
+            extra["calibration"]["wall_search"] = builder.calibration_search
         if np.any(last != 0):
             # the odometry between anchors, under the last pass's residual calibration
             recording = dataclasses.replace(recording, odom_pose=correct_odometry(recording.odom_pose, last))

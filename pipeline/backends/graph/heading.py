@@ -143,13 +143,13 @@ class HeadingTracker:
     6 m), so it is predicted and learnt from the residuals, and the gate is the filter's own 3 sigmas (at
     least ``min_gate_rad``, at most ``max_residual_rad``, short of the pi/4 ambiguity)."""
 
-    def __init__(self, hc, calibration_drift_sigma: Optional[float]) -> None:
+    def __init__(self, hc, calibration_drift_sigma: Optional[float], calibration_drift: float = 0.0) -> None:
         self.hc = hc
         self.building_frame: Optional[float] = None      # Theta, set by the first wall frame
         self.drift = 0.0                                 # drift per metre left in the running estimate
         sd = HEADING_DRIFT_SIGMA if calibration_drift_sigma is None else calibration_drift_sigma
         self.P = np.diag([0.0, sd ** 2])                 # covariance of (heading error, drift)
-        self._cal = 0.0                                  # the calibration drift the filter is relative to
+        self._cal = calibration_drift                    # the calibration drift the filter is relative to
 
     def first(self, est0: np.ndarray, sm) -> None:
         if sm.wall_frame is not None:
@@ -210,3 +210,66 @@ class HeadingTracker:
             return True
         e = wrap_quarter(yaw - fi[0] + fk[0])
         return abs(e) <= max(self.hc.min_gate_rad, 3.0 * float(np.hypot(fi[1], fk[1])))
+
+
+# A wall-frame search is believed when its Rayleigh statistic beats what the best of the searched
+# (drift, rotation scale) cells would reach on uniform random frames with this probability.
+WALL_SEARCH_FALSE_ALARM = 1e-3
+
+
+def wall_frame_calibration(submaps: list, odom_t: np.ndarray, odom_pose: np.ndarray, drift_sigma: float,
+                           rotation_scale_sigma: float, sigma_floor_rad: float, min_frames: int
+                           ) -> tuple[Optional[np.ndarray], dict]:
+    """The odometry calibration (drift [rad/m], 0, rotation scale) under which the submaps' wall frames
+    agree best modulo pi/2 across the whole run, searched globally; None (and why) where they do not agree
+    beyond chance. A start for the graph's calibration variable, which then estimates it jointly.
+
+    Under calibration (b, e) anchor k's heading is ``y_k + e (y_k - y_0) + b s_k`` (``correct_odometry``; y
+    the raw odometry yaw unwrapped, s the path, taken at the submap's middle for the drift its frame was
+    measured under), and ``heading + psi_k`` is the building frame modulo pi/2 in a rectilinear building.
+    The score of (b, e) is the weighted mean resultant length R of ``4 (heading + psi_k)`` (weights
+    1 / sigma_k^2), on a lattice over +-2 prior sigmas fine enough that the phase of the farthest frame
+    moves at most pi/4 between neighbours. Believed when the Rayleigh statistic ``n_eff R^2`` of the best
+    cell exceeds ``ln(cells / WALL_SEARCH_FALSE_ALARM)`` (``n_eff`` the weights' effective count, at most
+    the number of straight stretches the frames lie on: frames of one stretch share their walls).
+    ``info["drift_step_rad_per_m"]``: the lattice step in drift, the search's resolution.
+
+    The graph's own estimate starts at zero and follows the loops and heading factors it accepts; with
+    intel's 3.3 deg/m a start at zero reaches the right basin only when enough wall frames come before the
+    first loops (docs/experiments.md, 2026-12-22): this search has no basin to miss."""
+    idx = [k for k, s in enumerate(submaps) if s.wall_frame is not None]
+    info: dict = {"wall_frames": len(idx)}
+    if len(idx) < max(min_frames, 2):
+        info["reason"] = "too_few_wall_frames"
+        return None, info
+    yaw = np.unwrap(np.asarray(odom_pose, dtype=float)[:, 2])
+    t = np.array([submaps[k].t_anchor for k in idx])
+    y = np.interp(t, odom_t, yaw)
+    y_rel = y - np.interp(submaps[0].t_anchor, odom_t, yaw)
+    s_mid = np.array([0.5 * (submaps[k].path_m + submaps[k].end_path_m) for k in idx])
+    psi = np.array([submaps[k].wall_frame[0] for k in idx])
+    w = 1.0 / np.maximum([submaps[k].wall_frame[1] for k in idx], sigma_floor_rad) ** 2
+    # Frames along one straight stretch see the same walls, so they are one sample, not many: the count
+    # of independent frames is at most the number of stretches (a new one after a turn of pi/4 or more).
+    stretches = 1 + int(np.sum(np.abs(np.diff(y)) >= 0.25 * np.pi))
+    n_eff = min(float(w.sum() ** 2 / np.sum(w ** 2)), float(stretches))
+    span_s = max(float(np.ptp(s_mid)), 1.0)
+    span_y = max(float(np.ptp(y_rel)), 1.0)
+    db, de = np.pi / (16.0 * span_s), np.pi / (16.0 * span_y)
+    b = np.arange(-2.0 * drift_sigma, 2.0 * drift_sigma + 0.5 * db, db)
+    e = np.arange(-2.0 * rotation_scale_sigma, 2.0 * rotation_scale_sigma + 0.5 * de, de)
+    base = np.exp(4j * (y + psi)) * (w / w.sum())
+    rot_b = np.exp(4j * np.outer(b, s_mid))                      # (B, K)
+    R = np.empty((len(b), len(e)))
+    for j, ej in enumerate(e):
+        R[:, j] = np.abs(rot_b @ (base * np.exp(4j * ej * y_rel)))
+    i, j = np.unravel_index(int(np.argmax(R)), R.shape)
+    z = n_eff * float(R[i, j]) ** 2
+    threshold = float(np.log(R.size / WALL_SEARCH_FALSE_ALARM))
+    info.update(drift_rad_per_m=float(b[i]), rotation_scale=float(e[j]), resultant=float(R[i, j]),
+                rayleigh=z, threshold=threshold, cells=int(R.size), drift_step_rad_per_m=float(db),
+                independent_frames=n_eff)
+    if z <= threshold:
+        info["reason"] = "frames_do_not_agree"
+        return None, info
+    return np.array([b[i], 0.0, e[j]]), info
