@@ -219,28 +219,44 @@ def _bilinear_surface(grid_t: np.ndarray, q: np.ndarray, dxs: np.ndarray, dys: n
     """out[a, b, n] = ``_bilinear_shifted`` of point q[n] shifted by (dxs[a], dys[b]), for every a at once:
     the same sums, quotients and interpolation, bit for bit, with ``grid_t`` the field's log-likelihood
     *transposed* (nx, ny) and the loops point by point (a point's shifts read one small block of the
-    table, column by column; the shift-by-shift order swept the whole table per shift: 1.7x slower)."""
+    table, column by column; the shift-by-shift order swept the whole table per shift: 1.7x slower).
+    A point's row coordinates (y, j0, j1, ty of each dy) do not depend on dx: made once per point, not
+    once per (dx, dy)."""
     nx, ny = grid_t.shape
+    nb = dys.shape[0]
+    jy0 = np.empty(nb, dtype=np.int64)
+    jy1 = np.empty(nb, dtype=np.int64)
+    tys = np.empty(nb)
+    yok = np.empty(nb, dtype=np.bool_)
     for n in range(q.shape[0]):
         qx = q[n, 0]
         qy = q[n, 1]
+        for b in range(nb):
+            y = ((qy + dys[b]) - oy) / c - 0.5
+            if not (y >= 0.0 and y <= ny - 1):
+                yok[b] = False
+                continue
+            yok[b] = True
+            j0 = min(int(y), ny - 1)
+            jy0[b] = j0
+            jy1[b] = min(j0 + 1, ny - 1)
+            tys[b] = y - j0
         for a in range(dxs.shape[0]):
             x = ((qx + dxs[a]) - ox) / c - 0.5
             if not (x >= 0.0 and x <= nx - 1):
-                for b in range(dys.shape[0]):
+                for b in range(nb):
                     out[a, b, n] = cval
                 continue
             i0 = min(int(x), nx - 1)
             i1 = min(i0 + 1, nx - 1)
             tx = x - i0
-            for b in range(dys.shape[0]):
-                y = ((qy + dys[b]) - oy) / c - 0.5
-                if not (y >= 0.0 and y <= ny - 1):
+            for b in range(nb):
+                if not yok[b]:
                     out[a, b, n] = cval
                     continue
-                j0 = min(int(y), ny - 1)
-                j1 = min(j0 + 1, ny - 1)
-                ty = y - j0
+                j0 = jy0[b]
+                j1 = jy1[b]
+                ty = tys[b]
                 top = (1.0 - tx) * grid_t[i0, j0] + tx * grid_t[i1, j0]
                 bottom = (1.0 - tx) * grid_t[i0, j1] + tx * grid_t[i1, j1]
                 out[a, b, n] = (1.0 - ty) * top + ty * bottom
