@@ -65,9 +65,14 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
     shifts = np.arange(-nw, nw + 1, shift_cells)
     idx = [field.indices(transform_points(np.array([guess[0], guess[1], yaw]), src)) for yaw in yaws]
     ny, nx = table.shape
+    padded = None
     if _shifted_values_compiled is not None:
         f, plx, ply = np.ascontiguousarray(table, dtype=float), 0, 0
         v = np.empty((len(shifts), len(shifts), len(src)))
+        padded = _floor_padded(f, float(field.floor_logl), idx, nw + 1)
+        if padded is not None:
+            f, plx, ply = padded
+            rbase = np.empty(len(src), dtype=np.int64)
     else:
         ix_all = np.concatenate([i[0] for i in idx])
         iy_all = np.concatenate([i[1] for i in idx])
@@ -83,7 +88,9 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
     for k in range(len(yaws)):
         ix = idx[k][0] + plx
         iy = idx[k][1] + ply
-        if _shifted_values_compiled is not None:
+        if padded is not None:
+            _shifted_values_padded_compiled(f.reshape(-1), f.shape[1], ix, iy, shifts, rbase, v)
+        elif _shifted_values_compiled is not None:
             _shifted_values_compiled(f, float(field.floor_logl), ix, iy, shifts, v)
         else:
             v = f[iy[None, None, :] + shifts[:, None, None], ix[None, None, :] + shifts[None, :, None]]
@@ -122,11 +129,54 @@ def _shifted_values(table: np.ndarray, floor: float, ix: np.ndarray, iy: np.ndar
                     out[a, b, n] = floor
 
 
+def _shifted_values_padded(flat: np.ndarray, nxp: int, ix: np.ndarray, iy: np.ndarray, shifts: np.ndarray,
+                           rbase: np.ndarray, out: np.ndarray) -> None:
+    """out[a, b, n] = table[iy[n] + shifts[a], ix[n] + shifts[b]] of a table padded with the floor far
+    enough that every index is inside (``flat``: it row by row, ``nxp`` columns; ``rbase`` scratch of
+    len(ix)): ``_shifted_values``' numbers without a bounds test per value, a point's row offset made once
+    per row shift."""
+    for a in range(shifts.shape[0]):
+        sa = shifts[a]
+        for n in range(ix.shape[0]):
+            rbase[n] = (iy[n] + sa) * nxp + ix[n]
+        for b in range(shifts.shape[0]):
+            sb = shifts[b]
+            for n in range(ix.shape[0]):
+                out[a, b, n] = flat[rbase[n] + sb]
+
+
+# A padded copy of the table is made when it holds at most this many times the table's cells; otherwise
+# (source points far outside the field) the gather tests its bounds value by value.
+_MAX_PADDED_RATIO = 4.0
+
+
+def _floor_padded(table: np.ndarray, floor: float, idx: list, reach: int):
+    """(padded table, x pad, y pad): ``table`` padded with ``floor`` so that every base index of ``idx``
+    ((ix, iy) per yaw) plus every shift within ``reach`` cells is inside, or None if that copy would be
+    more than ``_MAX_PADDED_RATIO`` times the table."""
+    ny, nx = table.shape
+    if not idx or not len(idx[0][0]):
+        return None
+    ix_all = np.concatenate([i[0] for i in idx])
+    iy_all = np.concatenate([i[1] for i in idx])
+    lo_x, hi_x = int(ix_all.min()), int(ix_all.max())
+    lo_y, hi_y = int(iy_all.min()), int(iy_all.max())
+    plx, phx = max(0, reach - lo_x), max(0, hi_x + reach - nx + 1)
+    ply, phy = max(0, reach - lo_y), max(0, hi_y + reach - ny + 1)
+    if (ny + ply + phy) * (nx + plx + phx) > _MAX_PADDED_RATIO * ny * nx:
+        return None
+    out = np.full((ny + ply + phy, nx + plx + phx), floor)
+    out[ply:ply + ny, plx:plx + nx] = table
+    return out, plx, ply
+
+
 try:                                   # compiled where numba is installed
     import numba as _numba
     _shifted_values_compiled = _numba.njit(cache=True, nogil=True)(_shifted_values)
+    _shifted_values_padded_compiled = _numba.njit(cache=True, nogil=True)(_shifted_values_padded)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _shifted_values_compiled = None
+    _shifted_values_padded_compiled = None
 
 
 def _coarse_to_fine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, guess: np.ndarray,

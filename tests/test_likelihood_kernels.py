@@ -77,11 +77,14 @@ def test_compiled_lattice_gather_gives_the_padded_gather_bit_for_bit(monkeypatch
         guess = np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), rng.normal(0, 0.05)])
         pooled = ndimage.maximum_filter(field.logl, size=3, mode="constant", cval=field.floor_logl)
         for kw in ({}, {"shift_cells": 3, "logl": pooled, "prior": guess}):
-            got = RC._lattice_search(field, src, w, guess, params, **kw)
+            got = RC._lattice_search(field, src, w, guess, params, **kw)      # the floor-padded table
             with monkeypatch.context() as m:
+                m.setattr(RC, "_MAX_PADDED_RATIO", 0.0)       # no padded copy: bounds tested value by value
+                checked = RC._lattice_search(field, src, w, guess, params, **kw)
                 m.setattr(RC, "_shifted_values_compiled", None)
                 ref = RC._lattice_search(field, src, w, guess, params, **kw)
-            assert np.array_equal(got[0], ref[0]) and got[1] == ref[1] and got[2] == ref[2]
+            for r in (got, checked):
+                assert np.array_equal(r[0], ref[0]) and r[1] == ref[1] and r[2] == ref[2]
     # the gather itself, with indices far outside the table on every side
     table = rng.normal(size=(20, 30))
     ix = rng.integers(-15, 45, 100)
@@ -93,6 +96,16 @@ def test_compiled_lattice_gather_gives_the_padded_gather_bit_for_bit(monkeypatch
     f = np.pad(table, pad, constant_values=-9.0)
     ref = f[iy[None, None, :] + pad + shifts[:, None, None], ix[None, None, :] + pad + shifts[None, :, None]]
     assert np.array_equal(out, ref)
+    # and from the floor-padded table, each base index moved by the pads
+    monkeypatch.setattr(RC, "_MAX_PADDED_RATIO", 1e9)      # indices far outside this small table
+    padded = RC._floor_padded(table, -9.0, [(ix, iy)], 5)
+    fp, plx, ply = padded
+    got = np.empty_like(out)
+    RC._shifted_values_padded_compiled(fp.reshape(-1), fp.shape[1], ix + plx, iy + ply, shifts,
+                                       np.empty(100, dtype=np.int64), got)
+    assert np.array_equal(got, ref)
+    monkeypatch.setattr(RC, "_MAX_PADDED_RATIO", 4.0)
+    assert RC._floor_padded(table, -9.0, [(ix + 1000, iy)], 5) is None      # far off: no padded copy
 
 
 def test_score_surface_from_shifted_bilinear_lookups_is_the_numpy_one_bit_for_bit(monkeypatch):
