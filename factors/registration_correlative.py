@@ -17,7 +17,7 @@ from __future__ import annotations
 from typing import Callable, Optional
 
 import numpy as np
-from scipy import ndimage, optimize
+from scipy import ndimage
 
 from .covariance import (LikelihoodField, build_likelihood_field, inlier_fraction, mean_only, mean_score,
                          surface_covariance)
@@ -228,12 +228,79 @@ def _refine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.nda
             return 1e6
         return -float(m) + penalty(p)
 
-    res = optimize.minimize(neg, np.zeros(3), method="Nelder-Mead",
-                            options={"xatol": 0.02, "fatol": 1e-6, "maxiter": 200,
-                                     "initial_simplex": np.array([[0, 0, 0], [0.5, 0, 0], [0, 0.5, 0],
-                                                                  [0, 0, 0.5]], dtype=float)})
-    z = np.clip(res.x, -1.0, 1.0)
+    z = np.clip(_nelder_mead(neg, _REFINE_SIMPLEX, xatol=0.02, fatol=1e-6, maxiter=200), -1.0, 1.0)
     return pose + z * scale
+
+
+_REFINE_SIMPLEX = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (0.0, 0.5, 0.0), (0.0, 0.0, 0.5))
+
+
+def _nelder_mead(fun: Callable[[np.ndarray], float], simplex, xatol: float, fatol: float,
+                 maxiter: int) -> np.ndarray:
+    """``scipy.optimize.minimize(fun, x0, method="Nelder-Mead", options={"xatol", "fatol", "maxiter",
+    "initial_simplex": simplex})``'s ``x``, bit for bit, for finite ``fun`` values: scipy's non-adaptive
+    algorithm (rho 1, chi 2, psi 0.5, sigma 0.5; no bounds, no maxfev) step for step, the vertices in Python
+    floats instead of (N + 1, N) arrays (the same products, differences and row sums in the same order;
+    the vertices ordered by scipy's ``np.argsort`` of their values wherever two values tie). scipy's own
+    bookkeeping per iteration (tiny array operations, a result object per step) was a fifth of a loop
+    match's refinement."""
+    sim = [[float(v) for v in row] for row in simplex]
+    n = len(sim[0])
+    if len(sim) != n + 1 or any(len(row) != n for row in sim):
+        raise ValueError("the initial simplex must be (N + 1, N)")
+    fsim = [float(fun(np.array(row))) for row in sim]
+
+    def order(sim, fsim):
+        if len(set(fsim)) == len(fsim):          # all distinct: one order, whatever the sort
+            ind = sorted(range(len(fsim)), key=fsim.__getitem__)
+        else:
+            ind = [int(k) for k in np.argsort(np.array(fsim))]
+        return [sim[k] for k in ind], [fsim[k] for k in ind]
+
+    sim, fsim = order(sim, fsim)
+    sim, fsim = order(sim, fsim)                 # scipy sorts twice before its first step
+    iterations = 1
+    while iterations < maxiter:
+        s0 = sim[0]
+        if (max(abs(row[k] - s0[k]) for row in sim[1:] for k in range(n)) <= xatol
+                and max(abs(fsim[0] - f) for f in fsim[1:]) <= fatol):
+            break
+        xbar = list(sim[0])
+        for row in sim[1:-1]:
+            xbar = [a + b for a, b in zip(xbar, row)]
+        xbar = [a / n for a in xbar]
+        worst = sim[-1]
+        xr = [2 * a - 1 * b for a, b in zip(xbar, worst)]              # (1 + rho) xbar - rho x_worst
+        fxr = float(fun(np.array(xr)))
+        if fxr < fsim[0]:
+            xe = [3 * a - 2 * b for a, b in zip(xbar, worst)]          # (1 + rho chi) xbar - rho chi x_worst
+            fxe = float(fun(np.array(xe)))
+            sim[-1], fsim[-1] = (xe, fxe) if fxe < fxr else (xr, fxr)
+        elif fxr < fsim[-2]:
+            sim[-1], fsim[-1] = xr, fxr
+        else:
+            shrink = False
+            if fxr < fsim[-1]:
+                xc = [1.5 * a - 0.5 * b for a, b in zip(xbar, worst)]  # (1 + psi rho) xbar - psi rho x_worst
+                fxc = float(fun(np.array(xc)))
+                if fxc <= fxr:
+                    sim[-1], fsim[-1] = xc, fxc
+                else:
+                    shrink = True
+            else:
+                xcc = [0.5 * a + 0.5 * b for a, b in zip(xbar, worst)]  # (1 - psi) xbar + psi x_worst
+                fxcc = float(fun(np.array(xcc)))
+                if fxcc < fsim[-1]:
+                    sim[-1], fsim[-1] = xcc, fxcc
+                else:
+                    shrink = True
+            if shrink:
+                for j in range(1, n + 1):
+                    sim[j] = [a + 0.5 * (b - a) for a, b in zip(sim[0], sim[j])]
+                    fsim[j] = float(fun(np.array(sim[j])))
+        iterations += 1
+        sim, fsim = order(sim, fsim)
+    return np.array(sim[0])
 
 
 def match_correlative(source: np.ndarray, target: np.ndarray, guess: np.ndarray,
