@@ -498,7 +498,10 @@ class PoseGraph:
         c = np.asarray(start.atVector(self.calibration_key()), dtype=float)
         poses = self._poses_only(start)
         iterations, rounds, moved, backtracks = 0, 0, np.inf, 0
-        c_acc, f_acc, poses_acc = None, np.inf, None
+        # The cost of the joint graph is read only to compare a reduced round with the last accepted one:
+        # it is evaluated when a later round asks for it (``joint_acc``: where it was accepted), so a call
+        # that ends after its first round, or the alternating solver, never evaluates it.
+        c_acc, f_acc, poses_acc, joint_acc = None, np.inf, None, None
         while rounds < max(1, max_rounds):
             opt = gtsam.LevenbergMarquardtOptimizer(self._fixed_calibration_graph(c, segs), poses, lm)
             poses = opt.optimize()
@@ -508,8 +511,12 @@ class PoseGraph:
                 break
             joint = gtsam.Values(poses)
             joint.insert(self.calibration_key(), c)
-            f = float(self.graph.error(joint))
-            if reduced and c_acc is not None and f > f_acc * (1.0 + 1e-9):
+            f = None
+            if reduced and c_acc is not None:
+                if f_acc is None:
+                    f_acc = float(self.graph.error(joint_acc))
+                f = float(self.graph.error(joint))
+            if f is not None and f > f_acc * (1.0 + 1e-9):
                 # The Gauss-Newton step raised the cost (poses re-solved): halve it from the last accepted c.
                 backtracks += 1
                 c = c_acc + 0.5 * (c - c_acc)
@@ -519,7 +526,7 @@ class PoseGraph:
                     c = c_acc
                     break
                 continue
-            c_acc, f_acc, poses_acc = c, f, poses
+            c_acc, f_acc, poses_acc, joint_acc = c, f, poses, joint
             if reduced:
                 delta = self.graph.linearize(joint).optimize()
                 c_new = c + np.asarray(delta.at(self.calibration_key()))
