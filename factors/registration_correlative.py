@@ -85,6 +85,14 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
         f = np.pad(table, ((ply, phy), (plx, phx)), mode="constant", constant_values=field.floor_logl)
     best = (-np.inf, 0, 0, 0)
     total = max(float(np.sum(w)), 1e-12)
+    pen_xy = None
+    if prior is not None and params.prior_sigma_xy_m is not None:
+        # prior_penalty's translation part and divisor are the same for every yaw: made once, then each
+        # yaw's penalty is (pen_xy + its yaw term) / pen_n, prior_penalty's operations on the same numbers
+        pen_n = params.score_temperature * max(float(np.sum(w)), 1e-12)
+        dx = guess[0] + shifts[None, :] * c - prior[0]
+        dy = guess[1] + shifts[:, None] * c - prior[1]
+        pen_xy = 0.5 * (np.square(dx) + np.square(dy)) / params.prior_sigma_xy_m ** 2
     for k in range(len(yaws)):
         ix = idx[k][0] + plx
         iy = idx[k][1] + ply
@@ -95,9 +103,8 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
         else:
             v = f[iy[None, None, :] + shifts[:, None, None], ix[None, None, :] + shifts[None, :, None]]
         s = mean_only(v, w, field, params.min_support_fraction, params.score_all_points, total)   # (sy, sx)
-        if prior is not None:
-            s = s - prior_penalty(params, w, prior, guess[0] + shifts[None, :] * c - prior[0],
-                                  guess[1] + shifts[:, None] * c - prior[1], yaws[k] - prior[2])
+        if pen_xy is not None:
+            s = s - (pen_xy + 0.5 * np.square(yaws[k] - prior[2]) / params.prior_sigma_yaw_rad ** 2) / pen_n
         jy, jx = np.unravel_index(int(np.argmax(s)), s.shape)
         if not np.isfinite(s[jy, jx]):
             continue                   # no candidate of this yaw has enough supported points

@@ -217,3 +217,49 @@ def test_compiled_log_likelihood_of_distances_is_numpys():
         out = np.empty(len(d))
         C._loglik_compiled(d, floor, sigma, cutoff, out)
         assert np.array_equal(out, ref, equal_nan=True)
+
+
+def test_lattice_prior_made_once_per_search_is_prior_penalty_per_yaw():
+    """``_lattice_search``'s prior (translation part and divisor made once per search) against the search
+    as it was, ``prior_penalty`` per yaw on the numpy gather."""
+    from sonarslam.factors import registration_correlative as RC
+
+    def reference(field, src, w, guess, params, prior):
+        c = params.cell_size_m
+        nw = int(np.ceil(params.window_xy_m / c - 1e-9))
+        nyaw = int(np.ceil(params.window_yaw_rad / params.yaw_step_rad - 1e-9))
+        yaws = guess[2] + np.arange(-nyaw, nyaw + 1) * params.yaw_step_rad
+        shifts = np.arange(-nw, nw + 1)
+        total = max(float(np.sum(w)), 1e-12)
+        best = (-np.inf, 0, 0, 0)
+        for k in range(len(yaws)):
+            ix, iy = field.indices(RC.transform_points(np.array([guess[0], guess[1], yaws[k]]), src))
+            pad = nw + 1 + int(max(np.abs(ix).max(), np.abs(iy).max()))
+            f = np.pad(field.logl, pad, constant_values=field.floor_logl)
+            v = f[iy[None, None, :] + pad + shifts[:, None, None], ix[None, None, :] + pad + shifts[None, :, None]]
+            s = C.mean_only(v, w, field, params.min_support_fraction, params.score_all_points, total)
+            s = s - RC.prior_penalty(params, w, prior, guess[0] + shifts[None, :] * c - prior[0],
+                                     guess[1] + shifts[:, None] * c - prior[1], yaws[k] - prior[2])
+            jy, jx = np.unravel_index(int(np.argmax(s)), s.shape)
+            if not np.isfinite(s[jy, jx]):
+                continue
+            if s[jy, jx] > best[0] + 1e-12 or (abs(s[jy, jx] - best[0]) <= 1e-12 and
+                                               abs(k - nyaw) < abs(best[1] - nyaw)):
+                best = (float(s[jy, jx]), k, int(shifts[jx]), int(shifts[jy]))
+        _, k, sx, sy = best
+        return np.array([guess[0] + sx * c, guess[1] + sy * c, yaws[k]]), best[0]
+
+    rng = np.random.default_rng(13)
+    for trial in range(8):
+        target = np.cumsum(rng.normal(0.0, 0.03, (600, 2)), axis=0)
+        src = target[rng.integers(0, 600, 200)] + rng.normal(0.0, 0.02, (200, 2))
+        params = MatchParams(window_xy_m=0.2 + 0.1 * trial, window_yaw_rad=0.1,
+                             prior_sigma_xy_m=float(rng.uniform(0.05, 1.0)),
+                             prior_sigma_yaw_rad=float(rng.uniform(0.02, 0.5)), score_all_points=bool(trial % 2))
+        field = C.build_likelihood_field(target, params, params.window_xy_m)
+        w = rng.uniform(0.5, 1.0, 200)
+        guess = rng.normal(0.0, [0.1, 0.1, 0.05])
+        prior = guess + rng.normal(0.0, [0.05, 0.05, 0.02])
+        got = RC._lattice_search(field, src, w, guess, params, prior=prior)
+        ref = reference(field, src, w, guess, params, prior)
+        assert np.array_equal(got[0], ref[0]) and got[1] == ref[1]
