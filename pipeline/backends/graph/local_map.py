@@ -79,6 +79,8 @@ def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> L
     cells and a few none, a one-cell effect that the likelihood field's sigma covers).
     """
     c = cell_size_m
+    if _lattice_cells_compiled is not None:
+        return _local_map_compiled(submaps, poses, c)
     xs, ls = [], []
     for sm, pose in zip(submaps, poses):
         ctr, val = nonzero_cells(sm, c)
@@ -101,6 +103,59 @@ def local_map(submaps: list[Submap], poses: np.ndarray, cell_size_m: float) -> L
     return LocalMap(acc, (int(lo[0]), int(lo[1])), c, known)
 
 
+def _local_map_compiled(submaps: list[Submap], poses: np.ndarray, c: float) -> LocalMap:
+    """``local_map`` with the compiled kernels: each submap's cells moved and floored to lattice indices in
+    one pass (``transform_points``' products and sums, the same quotient and floor), then summed into the
+    lattice in the order ``np.bincount`` sums the concatenated cells (from zero, one cell after the other),
+    without the (N, 2) temporaries, the concatenations and the second bincount for the seen cells."""
+    parts = []
+    for sm, pose in zip(submaps, poses):
+        ctr, val = nonzero_cells(sm, c)
+        if len(ctr):
+            parts.append((ctr, val, pose))
+    if not parts:
+        return LocalMap(np.zeros((1, 1)), (0, 0), c, np.zeros((1, 1), dtype=bool))
+    n_all = sum(len(p[0]) for p in parts)
+    ux = np.empty(n_all, dtype=np.int64)
+    uy = np.empty(n_all, dtype=np.int64)
+    off = 0
+    for ctr, _, pose in parts:
+        # cos and sin from numpy, as transform_points takes them
+        _lattice_cells_compiled(np.ascontiguousarray(ctr, dtype=float), float(np.cos(pose[2])),
+                                float(np.sin(pose[2])), float(pose[0]), float(pose[1]), float(c), ux, uy, off)
+        off += len(ctr)
+    lo0, lo1 = int(ux.min()) - KNOWN_DILATION_CELLS, int(uy.min()) - KNOWN_DILATION_CELLS
+    nx = int(ux.max()) + KNOWN_DILATION_CELLS - lo0 + 1
+    ny = int(uy.max()) + KNOWN_DILATION_CELLS - lo1 + 1
+    acc = np.zeros(nx * ny)
+    seen = np.zeros(nx * ny, dtype=bool)
+    off = 0
+    for ctr, val, _ in parts:
+        _accumulate_cells_compiled(ux, uy, np.ascontiguousarray(val, dtype=float), off, lo0, lo1, nx, acc, seen)
+        off += len(ctr)
+    known = dilate_cross(seen.reshape(ny, nx), KNOWN_DILATION_CELLS)
+    return LocalMap(acc.reshape(ny, nx), (lo0, lo1), c, known)
+
+
+def _lattice_cells(ctr: np.ndarray, cs: float, sn: float, tx: float, ty: float, c: float, ux: np.ndarray,
+                   uy: np.ndarray, off: int) -> None:
+    """ux[off + n], uy[off + n] = floor(transform_points(pose, ctr)[n] / c) (cs, sn: cos and sin of the yaw)."""
+    for n in range(ctr.shape[0]):
+        x = ctr[n, 0]
+        y = ctr[n, 1]
+        ux[off + n] = np.int64(np.floor((cs * x - sn * y + tx) / c))
+        uy[off + n] = np.int64(np.floor((sn * x + cs * y + ty) / c))
+
+
+def _accumulate_cells(ux: np.ndarray, uy: np.ndarray, val: np.ndarray, off: int, lo0: int, lo1: int, nx: int,
+                      acc: np.ndarray, seen: np.ndarray) -> None:
+    """acc[cell] += val[n] and seen[cell] = True for the cells (ux, uy)[off + n] of val's values, in order."""
+    for n in range(val.shape[0]):
+        f = (uy[off + n] - lo1) * nx + (ux[off + n] - lo0)
+        acc[f] += val[n]
+        seen[f] = True
+
+
 def _dilate_cross_once(src: np.ndarray, out: np.ndarray) -> None:
     """out |= ``src`` dilated by the 4-neighbour cross, cells outside the array taken as False."""
     ny, nx = src.shape
@@ -121,8 +176,12 @@ def _dilate_cross_once(src: np.ndarray, out: np.ndarray) -> None:
 try:                                   # compiled where numba is installed
     import numba as _numba
     _dilate_cross_once_compiled = _numba.njit(cache=True, nogil=True)(_dilate_cross_once)
+    _lattice_cells_compiled = _numba.njit(cache=True, nogil=True)(_lattice_cells)
+    _accumulate_cells_compiled = _numba.njit(cache=True, nogil=True)(_accumulate_cells)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _dilate_cross_once_compiled = None
+    _lattice_cells_compiled = None
+    _accumulate_cells_compiled = None
 
 
 def dilate_cross(mask: np.ndarray, iterations: int) -> np.ndarray:
