@@ -54,3 +54,31 @@ def test_compiled_local_map_is_the_numpy_one_bit_for_bit(monkeypatch):
                     0.0, 0.0)]
     e = LM.local_map(empty, np.zeros((1, 3)), c)
     assert e.logodds.shape == (1, 1) and not e.known.any()
+
+
+def test_overlap_inliers_from_buckets_is_the_kd_tree_one(monkeypatch):
+    """``matching.overlap_inliers`` with the bucketed nearest distance against the KD-tree path, points at
+    the inlier distance to the last bits among them."""
+    from sonarslam.factors import covariance as C
+    from sonarslam.pipeline.backends.graph import matching as M
+    from sonarslam.pipeline.backends.graph.submaps import Submap
+    if C._nearest_distance_compiled is None:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(4)
+    c = 0.035
+    for trial in range(40):
+        lo = (rng.normal(0.0, 2.0, (60, 70)) * (rng.uniform(size=(60, 70)) < 0.2)).astype(np.float32)
+        sm = Submap(0, 0, 1, 0.0, np.zeros(3), 0.0, 0.0, lo, (-30, -35), np.zeros((0, 2)), 1, 0.0, 0.0)
+        lm = LM.own_map(sm, c)
+        tgt = lm.points(0.5)
+        n = int(rng.integers(1, 400))
+        k = rng.integers(0, len(tgt), n)
+        ang = rng.uniform(0.0, 2.0 * np.pi, n)
+        r = np.where(rng.uniform(size=n) < 0.3, 0.07 * (1.0 + rng.uniform(-1e-15, 1e-15, n)), rng.uniform(0, 0.2, n))
+        pts = tgt[k] + np.c_[r * np.cos(ang), r * np.sin(ang)]
+        got = M.overlap_inliers(lm, pts, tgt, 0.07)
+        with monkeypatch.context() as m:
+            m.setattr(M, "_nearest_distance_compiled", None)
+            ref = M.overlap_inliers(lm, pts, tgt, 0.07)
+        assert got == ref
+    assert M.overlap_inliers(lm, pts, np.zeros((0, 2)), 0.07) == (0.0, int(lm.known_at(pts).sum()))

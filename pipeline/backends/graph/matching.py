@@ -7,6 +7,7 @@ import gtsam
 import numpy as np
 from scipy.spatial import cKDTree
 
+from sonarslam.factors.covariance import PointBuckets, _nearest_distance_compiled
 from sonarslam.factors.registration import MatchParams, RegistrationResult, transform_points
 from sonarslam.factors.registration_correlative import match_correlative
 from sonarslam.factors.registration_icp import match_icp, match_kiss
@@ -94,7 +95,13 @@ def overlap_inliers(lm: LocalMap, pts: np.ndarray, tgt: np.ndarray, inlier_m: fl
     n_over = int(over.sum())
     if not n_over:
         return 0.0, 0
-    d, _ = cKDTree(tgt).query(pts[over], k=1, distance_upper_bound=inlier_m + 1e-9)
+    bound = inlier_m + 1e-9
+    if _nearest_distance_compiled is not None and len(tgt):
+        # the KD-tree's distances bit for bit (inf beyond the bound), from buckets a little wider than it:
+        # for one query set of a few hundred points the bucket sort costs less than the tree's build
+        d = PointBuckets(tgt, 1.25 * bound).nearest_distance(pts[over], bound)
+    else:
+        d, _ = cKDTree(tgt).query(pts[over], k=1, distance_upper_bound=bound)
     return float(np.mean(d <= inlier_m)), n_over
 
 
