@@ -37,7 +37,7 @@ class LikelihoodField:
     sigma_m: float
     floor: float
     support_logl: float        # logl at 4 sigma: a point scoring above it has a target point near it
-    buckets: Optional["PointBuckets"] = None   # the target points by square bucket (compiled ``exact``)
+    buckets: Optional["NearestCells"] = None   # the target points' candidates per cell (compiled ``exact``)
 
     def indices(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(ix, iy) int64 cell indices of (N, 2) points (may be outside the array)."""
@@ -114,7 +114,7 @@ def _loglik(d: np.ndarray, floor: float, sigma: float, cutoff: float, out: np.nd
 
 class _LazyTree:
     """A cKDTree of ``points`` built on the first ``query``: with the compiled kernels the field's exact
-    distances come from ``PointBuckets`` and the tree is never asked (its build was ~4 % of a loop match)."""
+    distances come from ``NearestCells`` and the tree is never asked (its build was ~4 % of a loop match)."""
 
     def __init__(self, points: np.ndarray) -> None:
         self.points = points
@@ -199,6 +199,71 @@ def _nearest_distance(q: np.ndarray, pts: np.ndarray, start: np.ndarray, nbx: in
         out[n] = np.sqrt(best) if best < ub2 else np.inf
 
 
+def _near_cells(pts: np.ndarray, x0: float, y0: float, g: float, ncx: int, ncy: int, reach: float,
+                u2: np.ndarray, t2: np.ndarray, start: np.ndarray, cx: np.ndarray, cy: np.ndarray,
+                mode: int) -> None:
+    """One pass of ``NearestCells``' build over the cells of side ``g`` (from (x0, y0), ``ncx`` x ``ncy``)
+    within ``reach`` of each point: mode 0, u2[cell] = min of the squared distance from a point to the cell's
+    farthest corner (an upper bound of any query's nearest distance in the cell); mode 1, count the points
+    whose squared distance to the cell is at most t2[cell] into start[cell + 1]; mode 2, store them at
+    start[cell] (advanced)."""
+    for n in range(pts.shape[0]):
+        px = pts[n, 0]
+        py = pts[n, 1]
+        i_lo = max(int(np.floor((px - reach - x0) / g)), 0)
+        i_hi = min(int(np.floor((px + reach - x0) / g)), ncx - 1)
+        j_lo = max(int(np.floor((py - reach - y0) / g)), 0)
+        j_hi = min(int(np.floor((py + reach - y0) / g)), ncy - 1)
+        for j in range(j_lo, j_hi + 1):
+            ry0 = y0 + j * g
+            ry1 = ry0 + g
+            if mode == 0:
+                hy = max(abs(py - ry0), abs(py - ry1))
+            else:
+                hy = ry0 - py if py < ry0 else (py - ry1 if py > ry1 else 0.0)
+            for i in range(i_lo, i_hi + 1):
+                rx0 = x0 + i * g
+                rx1 = rx0 + g
+                c = j * ncx + i
+                if mode == 0:
+                    hx = max(abs(px - rx0), abs(px - rx1))
+                    h2 = hx * hx + hy * hy
+                    if h2 < u2[c]:
+                        u2[c] = h2
+                    continue
+                dx = rx0 - px if px < rx0 else (px - rx1 if px > rx1 else 0.0)
+                if dx * dx + hy * hy <= t2[c]:
+                    if mode == 1:
+                        start[c + 1] += 1
+                    else:
+                        k = start[c]
+                        cx[k] = px
+                        cy[k] = py
+                        start[c] = k + 1
+
+
+def _near_cells_query(q: np.ndarray, x0: float, y0: float, g: float, ncx: int, ncy: int, start: np.ndarray,
+                      cx: np.ndarray, cy: np.ndarray, ub2: float, out: np.ndarray) -> None:
+    """out[n] = distance from q[n] to the nearest of its cell's candidates if its square is below ``ub2``,
+    else inf: ``_nearest_distance``'s differences, squares, sum, comparison and root on a subset that holds
+    every point that can be the nearest one within the bound (``NearestCells``)."""
+    for n in range(q.shape[0]):
+        x = q[n, 0]
+        y = q[n, 1]
+        fx = (x - x0) / g
+        fy = (y - y0) / g
+        best = np.inf
+        if fx >= 0.0 and fx < ncx and fy >= 0.0 and fy < ncy:
+            c = int(fy) * ncx + int(fx)
+            for k in range(start[c], start[c + 1]):
+                dx = x - cx[k]
+                dy = y - cy[k]
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    best = d2
+        out[n] = np.sqrt(best) if best < ub2 else np.inf
+
+
 def _bilinear_shifted(grid: np.ndarray, q: np.ndarray, dx: float, dys: np.ndarray, ox: float, oy: float,
                       c: float, cval: float, out: np.ndarray) -> None:
     """out[a, n] = ``LikelihoodField.lookup_bilinear`` of point q[n] + (dx, dys[a]) (``grid`` the field's
@@ -273,6 +338,8 @@ try:                                   # the compiled kernels when numba is inst
         _loglik_compiled = None
     _distance_grid_sq_compiled = _numba.njit(cache=True, nogil=True)(_distance_grid_sq)
     _nearest_distance_compiled = _numba.njit(cache=True, nogil=True)(_nearest_distance)
+    _near_cells_compiled = _numba.njit(cache=True, nogil=True)(_near_cells)
+    _near_cells_query_compiled = _numba.njit(cache=True, nogil=True)(_near_cells_query)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _bilinear_compiled = None
     _bilinear_shifted_compiled = None
@@ -280,6 +347,8 @@ except ImportError:                    # pragma: no cover - exercised where numb
     _loglik_compiled = None
     _distance_grid_sq_compiled = None
     _nearest_distance_compiled = None
+    _near_cells_compiled = None
+    _near_cells_query_compiled = None
 
 
 class PointBuckets:
@@ -306,6 +375,48 @@ class PointBuckets:
         out = np.empty(len(q))
         _nearest_distance_compiled(np.ascontiguousarray(q, dtype=float), self.pts, self.start, self.nbx, self.nby,
                                    self.x0, self.y0, self.b, float(bound) ** 2, out)
+        return out
+
+
+class NearestCells:
+    """The points' candidates for the nearest one per cell of a grid of ``cell_m`` (default half the bound):
+    the points within ``bound`` of the cell and no farther from it than the nearest farthest-corner
+    distance of any point (so every point that can be nearest to a query in the cell within the bound),
+    with a margin for rounding; ``nearest_distance`` then scans one cell's few candidates instead of 3 x 3
+    buckets of ``PointBuckets``: the same distances bit for bit (the same arithmetic on a subset that holds
+    the minimum; tests/test_likelihood_kernels.py compares with the KD-tree)."""
+
+    def __init__(self, pts: np.ndarray, bound: float, cell_m: Optional[float] = None) -> None:
+        pts = np.ascontiguousarray(pts, dtype=float)
+        self.bound = float(bound)
+        g = self.g = float(cell_m) if cell_m is not None else 0.5 * self.bound
+        # a point or query rounded across a cell edge moves by ~1e-16 of its coordinates: the margin covers it
+        margin = 1e-9 * (1.0 + float(np.abs(pts).max()) + self.bound)
+        reach = self.bound + margin
+        self.x0, self.y0 = (float(v) for v in pts.min(axis=0) - reach - g)
+        hi = pts.max(axis=0) + reach + g
+        self.ncx, self.ncy = (int(v) for v in np.ceil((hi - [self.x0, self.y0]) / g) + 1)
+        nc = self.ncx * self.ncy
+        u2 = np.full(nc, np.inf)
+        start = np.zeros(nc + 1, dtype=np.int64)
+        none = np.empty(0)
+        args = (pts, self.x0, self.y0, g, self.ncx, self.ncy, reach)
+        _near_cells_compiled(*args, u2, none, start, none, none, 0)
+        t2 = np.square(np.minimum(self.bound, np.sqrt(u2)) + margin)
+        _near_cells_compiled(*args, u2, t2, start, none, none, 1)
+        start = np.cumsum(start)
+        self.cx, self.cy = np.empty(int(start[-1])), np.empty(int(start[-1]))
+        _near_cells_compiled(*args, u2, t2, start.copy(), self.cx, self.cy, 2)
+        self.start = start
+
+    def nearest_distance(self, q: np.ndarray, bound: float) -> np.ndarray:
+        """(N,) distance from each of ``q`` (N, 2) to the nearest point, inf where none is nearer than
+        ``bound`` (<= the bound the cells were built for)."""
+        if not bound <= self.bound:
+            raise ValueError(f"bound {bound} exceeds the cells' bound {self.bound}")
+        out = np.empty(len(q))
+        _near_cells_query_compiled(np.ascontiguousarray(q, dtype=float), self.x0, self.y0, self.g, self.ncx,
+                                   self.ncy, self.start, self.cx, self.cy, float(bound) ** 2, out)
         return out
 
 
@@ -347,8 +458,8 @@ def build_likelihood_field(target: np.ndarray, params: MatchParams, margin_m: fl
     dl = params.inlier_distance_m
     inlier = float(np.log(floor + (1.0 - floor) * np.exp(-0.5 * (dl / params.field_sigma_m) ** 2)))
     support = float(np.log(floor + (1.0 - floor) * np.exp(-8.0)))
-    # Buckets a little wider than the cutoff, so rounding in a bucket index cannot hide a point within it.
-    buckets = PointBuckets(target, 1.25 * cutoff) if _nearest_distance_compiled is not None else None
+    # Each cell's candidates for the nearest target point within the cutoff (the KD-tree's distances).
+    buckets = NearestCells(target, cutoff) if _near_cells_compiled is not None else None
     return LikelihoodField(lo, c, logl, float(np.log(floor)), inlier, tree, params.field_sigma_m, floor,
                            support + 1e-9, buckets)
 

@@ -49,8 +49,35 @@ def test_bucketed_nearest_distance_gives_the_kd_tree_answer_bit_for_bit():
         got = C.PointBuckets(pts, 1.25 * cutoff).nearest_distance(q, cutoff)
         assert np.array_equal(got, ref)                 # inf where nothing is within the bound, in both
         assert np.isinf(got).any() and np.isfinite(got).any()
+        for cell in (None, 0.035, 0.3):                 # each cell's candidates (the field's search)
+            assert np.array_equal(C.NearestCells(pts, cutoff, cell).nearest_distance(q, cutoff), ref)
+        assert np.array_equal(C.NearestCells(pts, cutoff).nearest_distance(q, 0.5 * cutoff),
+                              C.cKDTree(pts).query(q, k=1, distance_upper_bound=0.5 * cutoff)[0])
     with pytest.raises(ValueError, match="exceeds the bucket size"):
         C.PointBuckets(pts, cutoff).nearest_distance(q, 2.0 * cutoff)
+    with pytest.raises(ValueError, match="exceeds the cells' bound"):
+        C.NearestCells(pts, cutoff).nearest_distance(q, 2.0 * cutoff)
+
+
+def test_nearest_cells_give_the_kd_tree_answer_bit_for_bit_on_walls_far_from_the_origin():
+    """Wall-like targets (the local maps' cell centres) 1 km from the origin, queries about the walls,
+    on cell corners and at the bound: ``NearestCells`` against the KD-tree, value for value."""
+    rng = np.random.default_rng(5)
+    cutoff = 4.0 * MatchParams().field_sigma_m
+    for trial in range(6):
+        t = np.linspace(0.0, 1.0, 2000)
+        wall = np.c_[rng.uniform(-5, 5) + 8.0 * t, rng.uniform(-5, 5) + 3.0 * np.sin(rng.uniform(1, 6) * t)]
+        pts = np.unique(np.floor(wall / 0.035), axis=0) * 0.035 + 0.0175 + (1000.0 if trial % 2 else 0.0)
+        k = rng.integers(0, len(pts), 3000)
+        ang = rng.uniform(0.0, 2.0 * np.pi, 3000)
+        r = np.where(rng.uniform(size=3000) < 0.3, cutoff * (1.0 + rng.uniform(-1e-15, 1e-15, 3000)),
+                     rng.uniform(0.0, 0.4, 3000))
+        q = pts[k] + np.c_[r * np.cos(ang), r * np.sin(ang)]
+        cells = C.NearestCells(pts, cutoff)
+        q = np.r_[q, np.c_[cells.x0 + cells.g * rng.integers(0, cells.ncx, 200),      # on cell corners
+                           cells.y0 + cells.g * rng.integers(0, cells.ncy, 200)]]
+        ref, _ = C.cKDTree(pts).query(q, k=1, distance_upper_bound=cutoff)
+        assert np.array_equal(cells.nearest_distance(q, cutoff), ref)
 
 
 def test_exact_log_likelihood_is_the_kd_tree_one(monkeypatch):
