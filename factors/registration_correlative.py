@@ -17,7 +17,7 @@ from __future__ import annotations
 from typing import Callable, Optional
 
 import numpy as np
-from scipy import ndimage, optimize
+from scipy import ndimage
 
 from .covariance import (LikelihoodField, build_likelihood_field, inlier_fraction, mean_only, mean_score,
                          surface_covariance)
@@ -65,9 +65,14 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
     shifts = np.arange(-nw, nw + 1, shift_cells)
     idx = [field.indices(transform_points(np.array([guess[0], guess[1], yaw]), src)) for yaw in yaws]
     ny, nx = table.shape
+    padded = None
     if _shifted_values_compiled is not None:
         f, plx, ply = np.ascontiguousarray(table, dtype=float), 0, 0
         v = np.empty((len(shifts), len(shifts), len(src)))
+        padded = _floor_padded(f, float(field.floor_logl), idx, nw + 1)
+        if padded is not None:
+            f, plx, ply = padded
+            rbase = np.empty(len(src), dtype=np.int64)
     else:
         ix_all = np.concatenate([i[0] for i in idx])
         iy_all = np.concatenate([i[1] for i in idx])
@@ -80,17 +85,26 @@ def _lattice_search(field: LikelihoodField, src: np.ndarray, w: np.ndarray, gues
         f = np.pad(table, ((ply, phy), (plx, phx)), mode="constant", constant_values=field.floor_logl)
     best = (-np.inf, 0, 0, 0)
     total = max(float(np.sum(w)), 1e-12)
+    pen_xy = None
+    if prior is not None and params.prior_sigma_xy_m is not None:
+        # prior_penalty's translation part and divisor are the same for every yaw: made once, then each
+        # yaw's penalty is (pen_xy + its yaw term) / pen_n, prior_penalty's operations on the same numbers
+        pen_n = params.score_temperature * max(float(np.sum(w)), 1e-12)
+        dx = guess[0] + shifts[None, :] * c - prior[0]
+        dy = guess[1] + shifts[:, None] * c - prior[1]
+        pen_xy = 0.5 * (np.square(dx) + np.square(dy)) / params.prior_sigma_xy_m ** 2
     for k in range(len(yaws)):
         ix = idx[k][0] + plx
         iy = idx[k][1] + ply
-        if _shifted_values_compiled is not None:
+        if padded is not None:
+            _shifted_values_padded_compiled(f.reshape(-1), f.shape[1], ix, iy, shifts, rbase, v)
+        elif _shifted_values_compiled is not None:
             _shifted_values_compiled(f, float(field.floor_logl), ix, iy, shifts, v)
         else:
             v = f[iy[None, None, :] + shifts[:, None, None], ix[None, None, :] + shifts[None, :, None]]
         s = mean_only(v, w, field, params.min_support_fraction, params.score_all_points, total)   # (sy, sx)
-        if prior is not None:
-            s = s - prior_penalty(params, w, prior, guess[0] + shifts[None, :] * c - prior[0],
-                                  guess[1] + shifts[:, None] * c - prior[1], yaws[k] - prior[2])
+        if pen_xy is not None:
+            s = s - (pen_xy + 0.5 * np.square(yaws[k] - prior[2]) / params.prior_sigma_yaw_rad ** 2) / pen_n
         jy, jx = np.unravel_index(int(np.argmax(s)), s.shape)
         if not np.isfinite(s[jy, jx]):
             continue                   # no candidate of this yaw has enough supported points
@@ -122,11 +136,54 @@ def _shifted_values(table: np.ndarray, floor: float, ix: np.ndarray, iy: np.ndar
                     out[a, b, n] = floor
 
 
+def _shifted_values_padded(flat: np.ndarray, nxp: int, ix: np.ndarray, iy: np.ndarray, shifts: np.ndarray,
+                           rbase: np.ndarray, out: np.ndarray) -> None:
+    """out[a, b, n] = table[iy[n] + shifts[a], ix[n] + shifts[b]] of a table padded with the floor far
+    enough that every index is inside (``flat``: it row by row, ``nxp`` columns; ``rbase`` scratch of
+    len(ix)): ``_shifted_values``' numbers without a bounds test per value, a point's row offset made once
+    per row shift."""
+    for a in range(shifts.shape[0]):
+        sa = shifts[a]
+        for n in range(ix.shape[0]):
+            rbase[n] = (iy[n] + sa) * nxp + ix[n]
+        for b in range(shifts.shape[0]):
+            sb = shifts[b]
+            for n in range(ix.shape[0]):
+                out[a, b, n] = flat[rbase[n] + sb]
+
+
+# A padded copy of the table is made when it holds at most this many times the table's cells; otherwise
+# (source points far outside the field) the gather tests its bounds value by value.
+_MAX_PADDED_RATIO = 4.0
+
+
+def _floor_padded(table: np.ndarray, floor: float, idx: list, reach: int):
+    """(padded table, x pad, y pad): ``table`` padded with ``floor`` so that every base index of ``idx``
+    ((ix, iy) per yaw) plus every shift within ``reach`` cells is inside, or None if that copy would be
+    more than ``_MAX_PADDED_RATIO`` times the table."""
+    ny, nx = table.shape
+    if not idx or not len(idx[0][0]):
+        return None
+    ix_all = np.concatenate([i[0] for i in idx])
+    iy_all = np.concatenate([i[1] for i in idx])
+    lo_x, hi_x = int(ix_all.min()), int(ix_all.max())
+    lo_y, hi_y = int(iy_all.min()), int(iy_all.max())
+    plx, phx = max(0, reach - lo_x), max(0, hi_x + reach - nx + 1)
+    ply, phy = max(0, reach - lo_y), max(0, hi_y + reach - ny + 1)
+    if (ny + ply + phy) * (nx + plx + phx) > _MAX_PADDED_RATIO * ny * nx:
+        return None
+    out = np.full((ny + ply + phy, nx + plx + phx), floor)
+    out[ply:ply + ny, plx:plx + nx] = table
+    return out, plx, ply
+
+
 try:                                   # compiled where numba is installed
     import numba as _numba
     _shifted_values_compiled = _numba.njit(cache=True, nogil=True)(_shifted_values)
+    _shifted_values_padded_compiled = _numba.njit(cache=True, nogil=True)(_shifted_values_padded)
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _shifted_values_compiled = None
+    _shifted_values_padded_compiled = None
 
 
 def _coarse_to_fine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, guess: np.ndarray,
@@ -178,12 +235,79 @@ def _refine(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.nda
             return 1e6
         return -float(m) + penalty(p)
 
-    res = optimize.minimize(neg, np.zeros(3), method="Nelder-Mead",
-                            options={"xatol": 0.02, "fatol": 1e-6, "maxiter": 200,
-                                     "initial_simplex": np.array([[0, 0, 0], [0.5, 0, 0], [0, 0.5, 0],
-                                                                  [0, 0, 0.5]], dtype=float)})
-    z = np.clip(res.x, -1.0, 1.0)
+    z = np.clip(_nelder_mead(neg, _REFINE_SIMPLEX, xatol=0.02, fatol=1e-6, maxiter=200), -1.0, 1.0)
     return pose + z * scale
+
+
+_REFINE_SIMPLEX = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (0.0, 0.5, 0.0), (0.0, 0.0, 0.5))
+
+
+def _nelder_mead(fun: Callable[[np.ndarray], float], simplex, xatol: float, fatol: float,
+                 maxiter: int) -> np.ndarray:
+    """``scipy.optimize.minimize(fun, x0, method="Nelder-Mead", options={"xatol", "fatol", "maxiter",
+    "initial_simplex": simplex})``'s ``x``, bit for bit, for finite ``fun`` values: scipy's non-adaptive
+    algorithm (rho 1, chi 2, psi 0.5, sigma 0.5; no bounds, no maxfev) step for step, the vertices in Python
+    floats instead of (N + 1, N) arrays (the same products, differences and row sums in the same order;
+    the vertices ordered by scipy's ``np.argsort`` of their values wherever two values tie). scipy's own
+    bookkeeping per iteration (tiny array operations, a result object per step) was a fifth of a loop
+    match's refinement."""
+    sim = [[float(v) for v in row] for row in simplex]
+    n = len(sim[0])
+    if len(sim) != n + 1 or any(len(row) != n for row in sim):
+        raise ValueError("the initial simplex must be (N + 1, N)")
+    fsim = [float(fun(np.array(row))) for row in sim]
+
+    def order(sim, fsim):
+        if len(set(fsim)) == len(fsim):          # all distinct: one order, whatever the sort
+            ind = sorted(range(len(fsim)), key=fsim.__getitem__)
+        else:
+            ind = [int(k) for k in np.argsort(np.array(fsim))]
+        return [sim[k] for k in ind], [fsim[k] for k in ind]
+
+    sim, fsim = order(sim, fsim)
+    sim, fsim = order(sim, fsim)                 # scipy sorts twice before its first step
+    iterations = 1
+    while iterations < maxiter:
+        s0 = sim[0]
+        if (max(abs(row[k] - s0[k]) for row in sim[1:] for k in range(n)) <= xatol
+                and max(abs(fsim[0] - f) for f in fsim[1:]) <= fatol):
+            break
+        xbar = list(sim[0])
+        for row in sim[1:-1]:
+            xbar = [a + b for a, b in zip(xbar, row)]
+        xbar = [a / n for a in xbar]
+        worst = sim[-1]
+        xr = [2 * a - 1 * b for a, b in zip(xbar, worst)]              # (1 + rho) xbar - rho x_worst
+        fxr = float(fun(np.array(xr)))
+        if fxr < fsim[0]:
+            xe = [3 * a - 2 * b for a, b in zip(xbar, worst)]          # (1 + rho chi) xbar - rho chi x_worst
+            fxe = float(fun(np.array(xe)))
+            sim[-1], fsim[-1] = (xe, fxe) if fxe < fxr else (xr, fxr)
+        elif fxr < fsim[-2]:
+            sim[-1], fsim[-1] = xr, fxr
+        else:
+            shrink = False
+            if fxr < fsim[-1]:
+                xc = [1.5 * a - 0.5 * b for a, b in zip(xbar, worst)]  # (1 + psi rho) xbar - psi rho x_worst
+                fxc = float(fun(np.array(xc)))
+                if fxc <= fxr:
+                    sim[-1], fsim[-1] = xc, fxc
+                else:
+                    shrink = True
+            else:
+                xcc = [0.5 * a + 0.5 * b for a, b in zip(xbar, worst)]  # (1 - psi) xbar + psi x_worst
+                fxcc = float(fun(np.array(xcc)))
+                if fxcc < fsim[-1]:
+                    sim[-1], fsim[-1] = xcc, fxcc
+                else:
+                    shrink = True
+            if shrink:
+                for j in range(1, n + 1):
+                    sim[j] = [a + 0.5 * (b - a) for a, b in zip(sim[0], sim[j])]
+                    fsim[j] = float(fun(np.array(sim[j])))
+        iterations += 1
+        sim, fsim = order(sim, fsim)
+    return np.array(sim[0])
 
 
 def match_correlative(source: np.ndarray, target: np.ndarray, guess: np.ndarray,

@@ -49,8 +49,35 @@ def test_bucketed_nearest_distance_gives_the_kd_tree_answer_bit_for_bit():
         got = C.PointBuckets(pts, 1.25 * cutoff).nearest_distance(q, cutoff)
         assert np.array_equal(got, ref)                 # inf where nothing is within the bound, in both
         assert np.isinf(got).any() and np.isfinite(got).any()
+        for cell in (None, 0.035, 0.3):                 # each cell's candidates (the field's search)
+            assert np.array_equal(C.NearestCells(pts, cutoff, cell).nearest_distance(q, cutoff), ref)
+        assert np.array_equal(C.NearestCells(pts, cutoff).nearest_distance(q, 0.5 * cutoff),
+                              C.cKDTree(pts).query(q, k=1, distance_upper_bound=0.5 * cutoff)[0])
     with pytest.raises(ValueError, match="exceeds the bucket size"):
         C.PointBuckets(pts, cutoff).nearest_distance(q, 2.0 * cutoff)
+    with pytest.raises(ValueError, match="exceeds the cells' bound"):
+        C.NearestCells(pts, cutoff).nearest_distance(q, 2.0 * cutoff)
+
+
+def test_nearest_cells_give_the_kd_tree_answer_bit_for_bit_on_walls_far_from_the_origin():
+    """Wall-like targets (the local maps' cell centres) 1 km from the origin, queries about the walls,
+    on cell corners and at the bound: ``NearestCells`` against the KD-tree, value for value."""
+    rng = np.random.default_rng(5)
+    cutoff = 4.0 * MatchParams().field_sigma_m
+    for trial in range(6):
+        t = np.linspace(0.0, 1.0, 2000)
+        wall = np.c_[rng.uniform(-5, 5) + 8.0 * t, rng.uniform(-5, 5) + 3.0 * np.sin(rng.uniform(1, 6) * t)]
+        pts = np.unique(np.floor(wall / 0.035), axis=0) * 0.035 + 0.0175 + (1000.0 if trial % 2 else 0.0)
+        k = rng.integers(0, len(pts), 3000)
+        ang = rng.uniform(0.0, 2.0 * np.pi, 3000)
+        r = np.where(rng.uniform(size=3000) < 0.3, cutoff * (1.0 + rng.uniform(-1e-15, 1e-15, 3000)),
+                     rng.uniform(0.0, 0.4, 3000))
+        q = pts[k] + np.c_[r * np.cos(ang), r * np.sin(ang)]
+        cells = C.NearestCells(pts, cutoff)
+        q = np.r_[q, np.c_[cells.x0 + cells.g * rng.integers(0, cells.ncx, 200),      # on cell corners
+                           cells.y0 + cells.g * rng.integers(0, cells.ncy, 200)]]
+        ref, _ = C.cKDTree(pts).query(q, k=1, distance_upper_bound=cutoff)
+        assert np.array_equal(cells.nearest_distance(q, cutoff), ref)
 
 
 def test_exact_log_likelihood_is_the_kd_tree_one(monkeypatch):
@@ -77,11 +104,14 @@ def test_compiled_lattice_gather_gives_the_padded_gather_bit_for_bit(monkeypatch
         guess = np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), rng.normal(0, 0.05)])
         pooled = ndimage.maximum_filter(field.logl, size=3, mode="constant", cval=field.floor_logl)
         for kw in ({}, {"shift_cells": 3, "logl": pooled, "prior": guess}):
-            got = RC._lattice_search(field, src, w, guess, params, **kw)
+            got = RC._lattice_search(field, src, w, guess, params, **kw)      # the floor-padded table
             with monkeypatch.context() as m:
+                m.setattr(RC, "_MAX_PADDED_RATIO", 0.0)       # no padded copy: bounds tested value by value
+                checked = RC._lattice_search(field, src, w, guess, params, **kw)
                 m.setattr(RC, "_shifted_values_compiled", None)
                 ref = RC._lattice_search(field, src, w, guess, params, **kw)
-            assert np.array_equal(got[0], ref[0]) and got[1] == ref[1] and got[2] == ref[2]
+            for r in (got, checked):
+                assert np.array_equal(r[0], ref[0]) and r[1] == ref[1] and r[2] == ref[2]
     # the gather itself, with indices far outside the table on every side
     table = rng.normal(size=(20, 30))
     ix = rng.integers(-15, 45, 100)
@@ -93,6 +123,16 @@ def test_compiled_lattice_gather_gives_the_padded_gather_bit_for_bit(monkeypatch
     f = np.pad(table, pad, constant_values=-9.0)
     ref = f[iy[None, None, :] + pad + shifts[:, None, None], ix[None, None, :] + pad + shifts[None, :, None]]
     assert np.array_equal(out, ref)
+    # and from the floor-padded table, each base index moved by the pads
+    monkeypatch.setattr(RC, "_MAX_PADDED_RATIO", 1e9)      # indices far outside this small table
+    padded = RC._floor_padded(table, -9.0, [(ix, iy)], 5)
+    fp, plx, ply = padded
+    got = np.empty_like(out)
+    RC._shifted_values_padded_compiled(fp.reshape(-1), fp.shape[1], ix + plx, iy + ply, shifts,
+                                       np.empty(100, dtype=np.int64), got)
+    assert np.array_equal(got, ref)
+    monkeypatch.setattr(RC, "_MAX_PADDED_RATIO", 4.0)
+    assert RC._floor_padded(table, -9.0, [(ix + 1000, iy)], 5) is None      # far off: no padded copy
 
 
 def test_score_surface_from_shifted_bilinear_lookups_is_the_numpy_one_bit_for_bit(monkeypatch):
@@ -204,3 +244,49 @@ def test_compiled_log_likelihood_of_distances_is_numpys():
         out = np.empty(len(d))
         C._loglik_compiled(d, floor, sigma, cutoff, out)
         assert np.array_equal(out, ref, equal_nan=True)
+
+
+def test_lattice_prior_made_once_per_search_is_prior_penalty_per_yaw():
+    """``_lattice_search``'s prior (translation part and divisor made once per search) against the search
+    as it was, ``prior_penalty`` per yaw on the numpy gather."""
+    from sonarslam.factors import registration_correlative as RC
+
+    def reference(field, src, w, guess, params, prior):
+        c = params.cell_size_m
+        nw = int(np.ceil(params.window_xy_m / c - 1e-9))
+        nyaw = int(np.ceil(params.window_yaw_rad / params.yaw_step_rad - 1e-9))
+        yaws = guess[2] + np.arange(-nyaw, nyaw + 1) * params.yaw_step_rad
+        shifts = np.arange(-nw, nw + 1)
+        total = max(float(np.sum(w)), 1e-12)
+        best = (-np.inf, 0, 0, 0)
+        for k in range(len(yaws)):
+            ix, iy = field.indices(RC.transform_points(np.array([guess[0], guess[1], yaws[k]]), src))
+            pad = nw + 1 + int(max(np.abs(ix).max(), np.abs(iy).max()))
+            f = np.pad(field.logl, pad, constant_values=field.floor_logl)
+            v = f[iy[None, None, :] + pad + shifts[:, None, None], ix[None, None, :] + pad + shifts[None, :, None]]
+            s = C.mean_only(v, w, field, params.min_support_fraction, params.score_all_points, total)
+            s = s - RC.prior_penalty(params, w, prior, guess[0] + shifts[None, :] * c - prior[0],
+                                     guess[1] + shifts[:, None] * c - prior[1], yaws[k] - prior[2])
+            jy, jx = np.unravel_index(int(np.argmax(s)), s.shape)
+            if not np.isfinite(s[jy, jx]):
+                continue
+            if s[jy, jx] > best[0] + 1e-12 or (abs(s[jy, jx] - best[0]) <= 1e-12 and
+                                               abs(k - nyaw) < abs(best[1] - nyaw)):
+                best = (float(s[jy, jx]), k, int(shifts[jx]), int(shifts[jy]))
+        _, k, sx, sy = best
+        return np.array([guess[0] + sx * c, guess[1] + sy * c, yaws[k]]), best[0]
+
+    rng = np.random.default_rng(13)
+    for trial in range(8):
+        target = np.cumsum(rng.normal(0.0, 0.03, (600, 2)), axis=0)
+        src = target[rng.integers(0, 600, 200)] + rng.normal(0.0, 0.02, (200, 2))
+        params = MatchParams(window_xy_m=0.2 + 0.1 * trial, window_yaw_rad=0.1,
+                             prior_sigma_xy_m=float(rng.uniform(0.05, 1.0)),
+                             prior_sigma_yaw_rad=float(rng.uniform(0.02, 0.5)), score_all_points=bool(trial % 2))
+        field = C.build_likelihood_field(target, params, params.window_xy_m)
+        w = rng.uniform(0.5, 1.0, 200)
+        guess = rng.normal(0.0, [0.1, 0.1, 0.05])
+        prior = guess + rng.normal(0.0, [0.05, 0.05, 0.02])
+        got = RC._lattice_search(field, src, w, guess, params, prior=prior)
+        ref = reference(field, src, w, guess, params, prior)
+        assert np.array_equal(got[0], ref[0]) and got[1] == ref[1]
