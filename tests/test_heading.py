@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from sonarslam.evaluation.sim import simulate
+from sonarslam.evaluation.metrics import ate_rmse
 from sonarslam.evaluation.sim.robot import OdometryModel
 from sonarslam.pipeline.backends import graph
 from sonarslam.pipeline.backends.graph.builder import GraphBuilder
@@ -271,6 +272,12 @@ def test_the_wall_frame_search_finds_the_simulated_wheel_drift_and_the_graph_sta
     assert search["rayleigh"] > search["threshold"], search
     assert search["drift_rad_per_m"] == pytest.approx(truth, abs=2e-3)
     assert builder.c_init[0] == search["drift_rad_per_m"]
+    # the whole run fuses its submaps again under the search's calibration and maps the ring (on a ring
+    # driven one way drift and rotation scale trade off, so the run's drift is not the test: its ATE is)
+    res = graph.run_once(rec, cfg)
+    assert res.extra["calibration_wall_search"]["drift_rad_per_m"] == search["drift_rad_per_m"]
+    ate = ate_rmse(res.t, res.poses, rec.truth_t, rec.truth_pose)
+    assert ate < 0.05 and ate < 0.1 * ate_rmse(rec.odom_t, rec.odom_pose, rec.truth_t, rec.truth_pose)
     hall = simulate("thesis-hallway", seed=0)
     b = graph.build_graph(graph.build_submaps(hall, cfg), cfg, recording=hall)
     assert b.calibration_search["reason"] == "frames_do_not_agree" and not np.any(b.c_init)

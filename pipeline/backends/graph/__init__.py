@@ -5,7 +5,8 @@
 
 1. ``odometry_prep.prepare_odometry`` (``graph.odometry``): despike, remove a heading drift per metre;
 2. ``submaps.build_submaps`` (``graph.submaps``, ``graph.lines``): cut the readings into submaps and
-   fuse each in its anchor's frame (``local_map`` sums several in one frame);
+   fuse each in its anchor's frame (``local_map`` sums several in one frame); with wall frames, where the
+   submaps' frames agree on a calibration of the odometry (``wall_search``), cut and fused again under it;
 3. ``builder.GraphBuilder`` (``graph.matching``, ``sequential``, ``sparse``, ``lines``, ``loops``): one
    node per anchor, odometry, sequential or sparse, line and loop factors, added one submap at a time
    (``matching`` registers a submap against a local map);
@@ -54,12 +55,7 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
                 recording: Optional[Recording] = None) -> GraphBuilder:
     """Every submap added to a new ``GraphBuilder`` in time order (the batch use of the builder); with
     ``recording``, each odometry factor carries the odometry samples between its anchors (calibration)."""
-    oc, c0, search = config.graph.odometry, None, None
-    if (recording is not None and oc.calibration and oc.calibration_from_walls
-            and config.graph.heading.enabled is True and not config.graph.solver.online):
-        c0, search = wall_frame_calibration(submaps, recording.odom_t, recording.odom_pose,
-                                            oc.calibration_drift_sigma_rad_per_m, oc.calibration_rotation_scale_sigma,
-                                            config.graph.heading.sigma_floor_rad, oc.calibration_min_factors)
+    c0, search = wall_search(submaps, recording, config) if recording is not None else (None, None)
     builder = GraphBuilder(config, n_expected=len(submaps), initial_calibration=c0,
                            initial_calibration_sigma=None if c0 is None else 2.0 * search["drift_step_rad_per_m"])
     builder.calibration_search = search
@@ -72,6 +68,19 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
         builder.add_submap(sm, None if segments is None or k == 0 else segments[k - 1])
         report(k + 1, len(submaps), "graph")
     return builder
+
+
+def wall_search(submaps: list[Submap], recording: Recording, config) -> tuple[Optional[np.ndarray], Optional[dict]]:
+    """``heading.wall_frame_calibration`` of the submaps under ``recording``'s odometry where it applies (wall
+    frames and calibration on, ``odometry.calibration_from_walls``, batch): (calibration or None, what the
+    search found); (None, None) where it does not apply."""
+    oc = config.graph.odometry
+    if not (oc.calibration and oc.calibration_from_walls and config.graph.heading.enabled is True
+            and not config.graph.solver.online):
+        return None, None
+    return wall_frame_calibration(submaps, recording.odom_t, recording.odom_pose, oc.calibration_drift_sigma_rad_per_m,
+                                  oc.calibration_rotation_scale_sigma, config.graph.heading.sigma_floor_rad,
+                                  oc.calibration_min_factors)
 
 
 def with_heading(config, enabled: bool):
@@ -202,6 +211,15 @@ def run_once(recording: Recording, config, progress: Optional[ProgressFn] = None
     for n_pass in range(cfg.odometry.calibration_passes + 1 if cfg.odometry.calibration else 1):
         t0 = time.perf_counter()
         submaps = build_submaps(recording, config, progress)
+        if n_pass == 0:
+            c0, search = wall_search(submaps, recording, config)
+            if c0 is not None:
+                # The submaps were fused under the raw odometry: cut and fuse them again under the calibration
+                # the wall frames agree on, and let the graph estimate what is left.
+                extra["calibration_wall_search"] = search
+                calibration = c0
+                recording = dataclasses.replace(prepared, odom_pose=correct_odometry(prepared.odom_pose, c0))
+                submaps = build_submaps(recording, config, progress)
         add_time("submaps", t0)
         extra["submaps"] = len(submaps)
         if not submaps:

@@ -59,9 +59,9 @@ class OdometryConfig(_Section):
     # hallway ATE 0.48 m against 0.06 m); drift and rotation scale are what the data show.
     calibration_distance_scale_sigma: float = Field(1e-4, gt=0.0)
     calibration_rotation_scale_sigma: float = Field(0.05, gt=0.0)
-    # The calibration variable starts where the submaps' wall frames agree best (a global search over
-    # drift and rotation scale, heading.wall_frame_calibration) when wall frames are on and they agree
-    # beyond chance; else at zero.
+    # With wall frames on, where the submaps' frames agree beyond chance on a calibration (a global search
+    # over drift and rotation scale, heading.wall_frame_calibration), the submaps are fused again under it and
+    # the calibration variable starts from the search on those; else at zero.
     calibration_from_walls: bool = True
     calibration_every_submaps: int = Field(10, ge=1)           # re-solve to update the estimate this often
     # A global variable needs broad support: with fewer non-odometry factors than this (lines, sequential,

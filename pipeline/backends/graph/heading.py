@@ -259,10 +259,12 @@ def wall_frame_calibration(submaps: list, odom_t: np.ndarray, odom_pose: np.ndar
     b = np.arange(-2.0 * drift_sigma, 2.0 * drift_sigma + 0.5 * db, db)
     e = np.arange(-2.0 * rotation_scale_sigma, 2.0 * rotation_scale_sigma + 0.5 * de, de)
     base = np.exp(4j * (y + psi)) * (w / w.sum())
-    rot_b = np.exp(4j * np.outer(b, s_mid))                      # (B, K)
+    by_e = base[None, :] * np.exp(4j * np.outer(e, y_rel))       # (E, K)
     R = np.empty((len(b), len(e)))
-    for j, ej in enumerate(e):
-        R[:, j] = np.abs(rot_b @ (base * np.exp(4j * ej * y_rel)))
+    rows = max(1, 2_000_000 // len(idx))                         # (rows, K) complex blocks, ~32 MB
+    for r0 in range(0, len(b), rows):
+        rot_b = np.exp(4j * np.outer(b[r0:r0 + rows], s_mid))    # (rows, K)
+        R[r0:r0 + rows] = np.abs(rot_b @ by_e.T)
     i, j = np.unravel_index(int(np.argmax(R)), R.shape)
     z = n_eff * float(R[i, j]) ** 2
     threshold = float(np.log(R.size / WALL_SEARCH_FALSE_ALARM))
