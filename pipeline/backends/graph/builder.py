@@ -51,8 +51,7 @@ class GraphBuilder:
     ``n_expected``: the number of submaps a batch run will add (only ``loops.debug_injected`` needs it).
     """
 
-    def __init__(self, config, n_expected: Optional[int] = None,
-                 initial_calibration: Optional[np.ndarray] = None,
+    def __init__(self, config, n_expected: Optional[int] = None, initial_calibration: Optional[np.ndarray] = None,
                  initial_calibration_sigma: Optional[float] = None) -> None:
         self.cfg = cfg = config.graph
         self.c = float(config.grid.cell_size_m)
@@ -67,10 +66,9 @@ class GraphBuilder:
         self.calibration_prior = (CalibrationPrior(oc.calibration_drift_sigma_rad_per_m,
                                                    oc.calibration_distance_scale_sigma,
                                                    oc.calibration_rotation_scale_sigma) if oc.calibration else None)
-        # the running calibration estimate (drift, distance, rotation), from ``initial_calibration`` if given
+        # the running calibration estimate (drift, distance, rotation) from its start, zero or given
         self.c_init = np.zeros(3) if initial_calibration is None else np.asarray(initial_calibration, float)
-        self.c_hat = self.c_init.copy()
-        self.calibration_search: Optional[dict] = None     # what graph.build_graph's wall-frame search found
+        self.c_hat, self.calibration_search = self.c_init.copy(), None   # and build_graph's wall search
         if self.calibration_prior is not None:
             self.graph.enable_calibration(self.calibration_prior, initial=self.c_hat)
         self.isam = Isam2Session(self.graph) if cfg.solver.online else None
@@ -92,10 +90,9 @@ class GraphBuilder:
         self.candidates: list[LoopCandidate] = []          # every loop the front-end found (bnb search)
         self._cand_rec: dict[int, FactorRecord] = {}        # candidate index -> its factor, once in the graph
         self.loops_pruned = 0
-        drift_sigma = cfg.odometry.calibration_drift_sigma_rad_per_m if cfg.odometry.calibration else None
-        if initial_calibration is not None and initial_calibration_sigma is not None:
-            drift_sigma = initial_calibration_sigma      # what is left of the drift after the start
-        self.heading = HeadingTracker(cfg.heading, drift_sigma, float(self.c_hat[0]))
+        # the heading filter's drift sigma: what is left of the drift after the start, or the prior's
+        sd = initial_calibration_sigma or (oc.calibration_drift_sigma_rad_per_m if oc.calibration else None)
+        self.heading = HeadingTracker(cfg.heading, sd, float(self.c_hat[0]))
 
     # --- the interface ---------------------------------------------------------------------------
     @property
@@ -385,8 +382,7 @@ class GraphBuilder:
                 res = self.graph.optimize(s.max_iterations, s.relative_error_tol, initial=res.poses,
                                           initial_calibration=res.calibration)
         if res.calibration is not None and self.support() < self.cfg.odometry.calibration_min_factors:
-            # Too little to estimate a global variable from: solve with the calibration held at its start
-            # (zero, or the wall-frame search's).
+            # Too little to estimate a global variable from: held at its start (zero or the wall search's).
             poses, iterations, final_error = self.graph.optimize_calibration_fixed(
                 self.c_init, res.poses, s.max_iterations, s.relative_error_tol)
             self.c_hat = self.c_init.copy()
