@@ -283,3 +283,12 @@ def test_the_wall_frame_search_finds_the_simulated_wheel_drift_and_the_graph_sta
     assert b.calibration_search["reason"] == "frames_do_not_agree" and not np.any(b.c_init)
     off = apply_overrides(cfg, {"graph": {"odometry": {"calibration_from_walls": False}}})
     assert graph.build_graph(graph.build_submaps(hall, off), off, recording=hall).calibration_search is None
+
+
+def test_submaps_cut_without_fusing_give_the_same_cuts_and_wall_frames(hallway_run):
+    rec, cfg, submaps = hallway_run
+    bare = graph.build_submaps(rec, cfg, fuse=False)
+    assert [(s.start, s.stop, s.path_m, s.end_path_m, s.t_anchor) for s in bare] == \
+        [(s.start, s.stop, s.path_m, s.end_path_m, s.t_anchor) for s in submaps]
+    assert [s.wall_frame for s in bare] == [s.wall_frame for s in submaps]
+    assert all(len(s.points) == 0 and not s.lines and s.logodds.shape == (1, 1) for s in bare)

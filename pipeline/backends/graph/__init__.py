@@ -6,7 +6,8 @@
 1. ``odometry_prep.prepare_odometry`` (``graph.odometry``): despike, remove a heading drift per metre;
 2. ``submaps.build_submaps`` (``graph.submaps``, ``graph.lines``): cut the readings into submaps and
    fuse each in its anchor's frame (``local_map`` sums several in one frame); with wall frames, where the
-   submaps' frames agree on a calibration of the odometry (``wall_search``), cut and fused again under it;
+   frames of the submaps cut under the raw odometry agree on a calibration (``wall_search``), cut and
+   fused under the odometry it corrects;
 3. ``builder.GraphBuilder`` (``graph.matching``, ``sequential``, ``sparse``, ``lines``, ``loops``): one
    node per anchor, odometry, sequential or sparse, line and loop factors, added one submap at a time
    (``matching`` registers a submap against a local map);
@@ -70,14 +71,20 @@ def build_graph(submaps: list[Submap], config, progress: Optional[ProgressFn] = 
     return builder
 
 
+def searches_walls(config) -> bool:
+    """Whether a run searches the wall frames for a calibration (``wall_search``)."""
+    oc = config.graph.odometry
+    return bool(oc.calibration and oc.calibration_from_walls and config.graph.heading.enabled is True
+                and not config.graph.solver.online)
+
+
 def wall_search(submaps: list[Submap], recording: Recording, config) -> tuple[Optional[np.ndarray], Optional[dict]]:
     """``heading.wall_frame_calibration`` of the submaps under ``recording``'s odometry where it applies (wall
     frames and calibration on, ``odometry.calibration_from_walls``, batch): (calibration or None, what the
     search found); (None, None) where it does not apply."""
-    oc = config.graph.odometry
-    if not (oc.calibration and oc.calibration_from_walls and config.graph.heading.enabled is True
-            and not config.graph.solver.online):
+    if not searches_walls(config):
         return None, None
+    oc = config.graph.odometry
     return wall_frame_calibration(submaps, recording.odom_t, recording.odom_pose, oc.calibration_drift_sigma_rad_per_m,
                                   oc.calibration_rotation_scale_sigma, config.graph.heading.sigma_floor_rad,
                                   oc.calibration_min_factors)
@@ -210,16 +217,16 @@ def run_once(recording: Recording, config, progress: Optional[ProgressFn] = None
     recording = prepared
     for n_pass in range(cfg.odometry.calibration_passes + 1 if cfg.odometry.calibration else 1):
         t0 = time.perf_counter()
-        submaps = build_submaps(recording, config, progress)
-        if n_pass == 0:
-            c0, search = wall_search(submaps, recording, config)
+        if n_pass == 0 and searches_walls(config):
+            # The wall frames of the submaps cut under the raw odometry (nothing fused): where they agree on
+            # a calibration, the submaps are cut and fused under the odometry it corrects, and the graph
+            # estimates what is left.
+            c0, search = wall_search(build_submaps(recording, config, fuse=False), recording, config)
             if c0 is not None:
-                # The submaps were fused under the raw odometry: cut and fuse them again under the calibration
-                # the wall frames agree on, and let the graph estimate what is left.
                 extra["calibration_wall_search"] = search
                 calibration = c0
                 recording = dataclasses.replace(prepared, odom_pose=correct_odometry(prepared.odom_pose, c0))
-                submaps = build_submaps(recording, config, progress)
+        submaps = build_submaps(recording, config, progress)
         add_time("submaps", t0)
         extra["submaps"] = len(submaps)
         if not submaps:

@@ -134,13 +134,14 @@ def submap_end(sub_cfg, cum_used: np.ndarray, dist_r: np.ndarray, rot_r: np.ndar
 
 def make_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, odom_r: np.ndarray,
                 dist_r: np.ndarray, rot_r: np.ndarray, keep: np.ndarray, far: Optional[np.ndarray], index: int,
-                s: int, e: int, prev_d: float, prev_r: float) -> Submap:
+                s: int, e: int, prev_d: float, prev_r: float, fuse: bool = True) -> Submap:
     """Submap ``index`` of readings [s, e) fused in the frame of reading s's odometry pose (``cfg`` the
-    ``graph`` section; ``prev_d``, ``prev_r``: the path and rotation at the previous anchor)."""
+    ``graph`` section; ``prev_d``, ``prev_r``: the path and rotation at the previous anchor). ``fuse``
+    false: the cut and the wall frame only (no grid, points or lines)."""
     idx = s + np.flatnonzero(keep[s:e])
     anchor = odom_r[s]
     sparse = False
-    if len(idx):
+    if len(idx) and fuse:
         lo, off, pts = _fuse_submap(cfg, c, proj, recording, anchor, odom_r, idx, far)
         if far is not None and len(pts) < cfg.submaps.sparse_min_points:
             # Open area: the near readings found (almost) nothing, so the far arcs are the only
@@ -160,7 +161,7 @@ def make_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, odo
     lines = []
     # No walls from a submap that turned: a sonar sweeping round smears its arcs into curves that
     # pass for short walls, and odometry's own yaw is at its worst there.
-    if cfg.lines.enabled and not grid_empty and rot_r[e - 1] - rot_r[s] <= cfg.lines.max_rotation_rad:
+    if fuse and cfg.lines.enabled and not grid_empty and rot_r[e - 1] - rot_r[s] <= cfg.lines.max_rotation_rad:
         jj, ii = np.nonzero(lo >= cfg.lines.occupied_logodds)
         lines = extract_lines(np.c_[(ii + off[0] + 0.5) * c, (jj + off[1] + 0.5) * c], seed=index,
                               inlier_m=cfg.lines.inlier_m, min_points=cfg.lines.min_points,
@@ -175,9 +176,10 @@ def make_submap(cfg, c: float, proj: ReadingProjector, recording: Recording, odo
                   sparse, frame)
 
 
-def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] = None) -> list[Submap]:
+def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] = None,
+                  fuse: bool = True) -> list[Submap]:
     """Cut ``recording`` into submaps (see the module docstring). Readings are all assigned to a submap;
-    a recording without readings gives no submap."""
+    a recording without readings gives no submap. ``fuse`` false: the cuts and wall frames only."""
     cfg = config.graph
     m = recording.n_readings
     if m == 0:
@@ -204,7 +206,7 @@ def build_submaps(recording: Recording, config, progress: Optional[ProgressFn] =
     while s < m:
         e = submap_end(cfg.submaps, cum_used, dist_r, rot_r, s, m)
         submaps.append(make_submap(cfg, c, proj, recording, odom_r, dist_r, rot_r, keep, far, len(submaps), s, e,
-                                   prev_d, prev_r))
+                                   prev_d, prev_r, fuse))
         prev_d, prev_r = dist_r[s], rot_r[s]
         s = e
         report(s, m, "submaps")
