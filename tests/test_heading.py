@@ -195,12 +195,11 @@ def test_auto_keeps_the_wall_frames_out_of_a_building_whose_walls_do_not_meet_at
     assert ate_rmse(res.t, res.poses, rec.truth_t, rec.truth_pose) < 0.05
 
 
-
 def _frames_under(drift: float, rotation_scale: float, n: int, rng, frame_noise: float = 0.02, building=0.3):
     """Submaps 2 m apart along a winding drive, each with the wall frame a rectilinear building (frame
     ``building``) gives in its anchor's raw-odometry frame, the raw odometry's heading being wrong by a
     drift ``drift`` [rad/m] and a rotation scale ``rotation_scale`` (the calibration that corrects it);
-    None frames where ``building`` is None (random). Returns (submaps, odom_t, odom_pose)."""
+    uniform random frames where ``building`` is None. Returns (submaps, odom_t, odom_pose)."""
     y = np.cumsum(rng.uniform(-1.0, 1.2, n))               # raw odometry heading, unwrapped
     s_mid = 2.0 * np.arange(n) + 1.0
     heading = y + rotation_scale * (y - y[0]) + drift * s_mid     # the truth (correct_odometry's model)
