@@ -417,8 +417,9 @@ class PoseGraph:
 
     def optimize_calibration_fixed(self, c: np.ndarray, initial: np.ndarray, max_iterations: int = 100,
                                    relative_error_tol: float = 1e-6) -> tuple[np.ndarray, int, float]:
-        """Levenberg-Marquardt over the poses alone from ``initial`` (n_nodes, 3), the calibration held at
-        ``c`` (3,): (poses, iterations, final error of that graph)."""
+        """Levenberg-Marquardt (GNC-LM with the GNC kernel) over the poses alone from ``initial``
+        (n_nodes, 3), the calibration held at ``c`` (3,): (poses, iterations (-1 for GNC), final error of
+        that graph)."""
         fixed = self._fixed_calibration_graph(np.asarray(c, dtype=float))
         start = gtsam.Values()
         for k, p in enumerate(np.asarray(initial, dtype=float)):
@@ -426,6 +427,12 @@ class PoseGraph:
         lm = gtsam.LevenbergMarquardtParams()
         lm.setMaxIterations(max_iterations)
         lm.setRelativeErrorTol(relative_error_tol)
+        if self.loop_kernel == "gnc":
+            params = gtsam.GncLMParams(lm)
+            params.setLossType(gtsam.GncLossType.TLS)
+            params.setKnownInliers([n for n, r in enumerate(self.records) if not r.robust])
+            values = gtsam.GncLMOptimizer(fixed, start, params).optimize()
+            return self.values_to_array(values), -1, float(fixed.error(values))
         opt = gtsam.LevenbergMarquardtOptimizer(fixed, start, lm)
         values = opt.optimize()
         return self.values_to_array(values), int(opt.iterations()), float(fixed.error(values))

@@ -357,6 +357,30 @@ def test_isam2_and_gnc_with_calibration():
     assert np.abs(r3.calibration - c_true).max() < 0.005 and ate(r3.poses, ta3) < 0.05
 
 
+def test_fixed_calibration_solve_under_gnc_rejects_a_false_loop():
+    # The solve with the calibration held (too little support to estimate it) weighs the loops by GNC too:
+    # a confident false loop 3 m off between two halves of the course is switched off, and the trajectory
+    # is as good as without it; plain LM (no kernel on GNC's loops) lets it wreck the solution.
+    c_true = np.array([3 * DEG, 0.02, -0.03])
+    clean, ta, *_ = build(c_true, kernel="gnc")
+    e_clean = ate(clean.optimize_calibration_fixed(c_true, clean.values_to_array(clean.initial))[0], ta)
+    pg, ta, *_ = build(c_true, kernel="gnc")
+    n = pg.n_nodes
+    pg.add("loop", n // 4, 3 * n // 4, np.array([3.0, 0.0, 0.0]), np.diag(LOOP_SIGMA ** 2))
+    poses, iterations, _ = pg.optimize_calibration_fixed(c_true, pg.values_to_array(pg.initial))
+    assert iterations == -1 and ate(poses, ta) < 1.1 * e_clean + 0.005
+    plain = PoseGraph("none")
+    for p in pg.values_to_array(pg.initial):
+        plain.add_node(p)
+    plain.enable_calibration()
+    for rec in pg.records:
+        if rec.segment is not None:
+            plain.add_calibrated_odometry(rec.i, rec.j, rec.segment, rec.covariance)
+        else:
+            plain.add(rec.kind, rec.i, rec.j, rec.measured, rec.covariance)
+    assert ate(plain.optimize_calibration_fixed(c_true, plain.values_to_array(plain.initial))[0], ta) > 0.2
+
+
 def test_graph_calibration_api_errors():
     pg = PoseGraph()
     pg.add_node(np.zeros(3))

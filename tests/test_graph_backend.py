@@ -503,3 +503,20 @@ def test_axis_points_are_the_cells_of_the_echoes_on_their_sensor_axes(hallway):
         d, _ = cKDTree(echo).query(s.points)
         assert np.all(d <= c * np.sqrt(0.5) + 1e-9)
     assert sum(len(s.points) for s in axis) != sum(len(a.points) for a in arcs)
+
+
+def test_final_solve_weighs_the_runs_loops_by_gnc():
+    # The loop scenario up to 60 %, wall frames off: the running estimate is made under Cauchy, the last
+    # solve under GNC (solver.final_kernel) over the same loops (the local_map search's, kept through the
+    # rebuild, in order); with final_kernel null the graph is solved as it was built.
+    rec = simulate("loop", seed=0, duration_scale=0.6)
+    for final, kernel in (("gnc", "gnc"), (None, "cauchy")):
+        cfg = small_config(heading__enabled=False, solver__final_kernel=final)
+        submaps = graph.build_submaps(rec, cfg)
+        builder = graph.build_graph(submaps, cfg, recording=rec)
+        before = [(r.i, r.j, tuple(r.measured)) for r in builder.loop_records]
+        assert builder.graph.loop_kernel == "cauchy" and len(before) >= 1
+        sol = builder.solve()
+        assert builder.graph.loop_kernel == kernel
+        assert [(r.i, r.j, tuple(r.measured)) for r in builder.loop_records] == before
+        assert len(sol.loop_weights) == len(before) and builder.details(sol)["loop_closures_accepted"] >= 1

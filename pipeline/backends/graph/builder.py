@@ -362,9 +362,10 @@ class GraphBuilder:
         """The optimised anchors: LM (or GNC) over the whole graph from the running estimate, or in online
         mode the last ISAM2 estimate."""
         pg, s = self.graph, self.cfg.solver
-        if self.isam is None and self.candidates:
-            # Batch: the loops in the graph become exactly the final consistent set.
-            self._rebuild_loops(set(self.consistent_set()))
+        if self.isam is None:
+            # Batch: the loops in the graph become exactly the final consistent set, under the final kernel.
+            keep = set(self.consistent_set()) if self.candidates else set(self._cand_rec)
+            self._rebuild_loops(keep, s.final_kernel or self.cfg.loops.kernel)
             pg = self.graph
         if self.isam is not None:
             poses = self.estimate
@@ -411,12 +412,14 @@ class GraphBuilder:
         except RuntimeError:             # an indeterminate system: nothing can be said
             return None
 
-    def _rebuild_loops(self, keep: set[int]) -> None:
-        """The graph again with the loop candidates ``keep`` as its searched loops (injected ones stay)."""
-        if keep == set(self._cand_rec):
-            return
+    def _rebuild_loops(self, keep: set[int], kernel: Optional[str] = None) -> None:
+        """The graph again with the loop candidates ``keep`` as its searched loops (injected ones and those
+        of the local_map search stay), with the loop kernel ``kernel`` (default: the graph's)."""
         old = self.graph
-        pg = PoseGraph(self.cfg.loops.kernel, self.cfg.loops.kernel_scale, old.robust_kinds)
+        kernel = kernel or old.loop_kernel
+        if keep == set(self._cand_rec) and kernel == old.loop_kernel:
+            return
+        pg = PoseGraph(kernel, self.cfg.loops.kernel_scale, old.robust_kinds)
         if old.calibrated:
             pg.enable_calibration(old.calibration_prior, initial=self.c_hat)
         for k in range(old.n_nodes):
@@ -440,7 +443,8 @@ class GraphBuilder:
             new_rec[q] = pg.add("loop", c.i, c.k, c.z, c.cov)
         self._cand_rec = new_rec
         self.injected_records = [moved[id(r)] for r in self.injected_records]
-        self.loop_records = [new_rec[q] for q in sorted(new_rec)]
+        self.loop_records = ([moved[id(r)] for r in self.loop_records if id(r) not in cand_of]
+                             + [new_rec[q] for q in sorted(new_rec)])
         self.graph = pg
 
     def details(self, solution: "Solution") -> dict:

@@ -253,6 +253,10 @@ class SolverConfig(_Section):
     relative_error_tol: float = Field(1e-6, gt=0.0)
     prior_sigma_xy_m: float = Field(0.001, gt=0.0)             # prior on the first anchor
     prior_sigma_yaw_rad: float = Field(0.001, gt=0.0)
+    # The kernel of the last batch solve over every loop the run made (None: loops.kernel, as during the
+    # run). GNC starts convex, so a true loop far from the drifted running estimate can still pull, where
+    # Cauchy from that estimate switches it off (docs/experiments.md, 2026-12-22, "a GNC final solve").
+    final_kernel: Optional[Literal["cauchy", "gnc"]] = "gnc"
 
 
 class RenderConfig(_Section):
