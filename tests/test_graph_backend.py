@@ -360,10 +360,12 @@ def test_the_incremental_builder_gives_the_batch_estimate(hallway):
 def test_calibration_recovers_the_simulated_heading_drift_and_beats_raw_odometry():
     # The simulator's wheel radii are 0.1 % apart on a 0.40 m wheelbase: odometry turns by
     # (0.0005 + 0.0005) / 0.40 = +0.0025 rad per metre of straight drive, so the correction is -0.0025 rad/m.
-    # The hallway's collinear walls (line factors) measure it; calibration on (default) vs off.
+    # The hallway's collinear walls (line factors) measure it; calibration on (default) vs off, wall frames
+    # off in both (their heading factors correct the drift too, and `auto` may pick either run: measured
+    # with the GNC last solve, frames off 0.023 vs 0.074 m; frames on 0.019 vs 0.024 m; auto 0.023 vs 0.024).
     rec = simulate("thesis-hallway", seed=0)          # the whole run: 40.8 m, 16 line factors
-    on = graph.run(rec, small_config())
-    off = graph.run(rec, small_config(odometry__calibration=False))
+    on = graph.run(rec, small_config(heading__enabled=False))
+    off = graph.run(rec, small_config(heading__enabled=False, odometry__calibration=False))
     cal = on.extra["calibration"]
     assert not cal["held_at_zero"]
     assert abs(cal["drift_rad_per_m"] - (-0.0025)) < 0.001
