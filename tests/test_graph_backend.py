@@ -522,3 +522,15 @@ def test_final_solve_weighs_the_runs_loops_by_gnc():
         assert builder.graph.loop_kernel == kernel
         assert [(r.i, r.j, tuple(r.measured)) for r in builder.loop_records] == before
         assert len(sol.loop_weights) == len(before) and builder.details(sol)["loop_closures_accepted"] >= 1
+
+
+def test_the_running_estimate_is_solved_by_gnc_every_few_loops():
+    # solver.gnc_every_loops: every 2nd loop added the running estimate is solved again by GNC over a copy of
+    # the graph (the graph stays Cauchy); None: never. Counted in the details as gnc_solves.
+    rec = simulate("loop", seed=0, duration_scale=0.6)
+    for every in (2, None):
+        cfg = small_config(heading__enabled=False, solver__gnc_every_loops=every, solver__final_kernel=None)
+        builder = graph.build_graph(graph.build_submaps(rec, cfg), cfg, recording=rec)
+        n = builder.details(builder.solve())["gnc_solves"]
+        assert builder.graph.loop_kernel == "cauchy" and builder.loops_added >= 2
+        assert n == (builder.loops_added // 2 if every else 0)

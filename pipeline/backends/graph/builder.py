@@ -10,7 +10,8 @@ every anchor (``estimate``); ``solve()`` optimises the whole graph at the end. T
 3. ``_add_lines``: collinear walls against each of the previous ``lines.neighbours`` submaps;
 4. ``_add_loop``: a match against the old submaps near the current estimate;
 5. ``_reoptimise``: after a new loop (or every submap in online mode, ISAM2), so that the local maps of
-   the submaps to come sit on the corrected estimate.
+   the submaps to come sit on the corrected estimate; every ``solver.gnc_every_loops`` loops GNC solves it
+   again from there.
 
 A match that fails gives no factor; its reason is counted in ``reasons``.
 """
@@ -90,6 +91,7 @@ class GraphBuilder:
         self.candidates: list[LoopCandidate] = []          # every loop the front-end found (bnb search)
         self._cand_rec: dict[int, FactorRecord] = {}        # candidate index -> its factor, once in the graph
         self.loops_pruned = 0
+        self.gnc_solves, self._gnc_at = 0, -1               # running-estimate solves by GNC (gnc_every_loops)
         # the heading filter's drift sigma: what is left of the drift after the start, or the prior's
         sd = initial_calibration_sigma or (oc.calibration_drift_sigma_rad_per_m if oc.calibration else None)
         self.heading = HeadingTracker(cfg.heading, sd, float(self.c_hat[0]))
@@ -351,11 +353,20 @@ class GraphBuilder:
                 self.c_hat = np.asarray(cal, dtype=float)
         elif new_loop:
             s = self.cfg.solver
-            res = self.graph.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate[:k],
-                                      initial_calibration=self.c_hat if self.calibration_prior is not None else None)
-            self._est = list(res.poses)
-            if res.calibration is not None and self.support() >= self.cfg.odometry.calibration_min_factors:
-                self.c_hat = np.asarray(res.calibration, dtype=float)
+            graphs = [self.graph]
+            every = s.gnc_every_loops
+            if (every is not None and self.graph.loop_kernel != "gnc" and self.loops_added > 0
+                    and self.loops_added % every == 0 and self._gnc_at != self.loops_added):
+                # then GNC over a copy of the graph from that estimate (the graph itself stays Cauchy)
+                self._gnc_at, self.gnc_solves = self.loops_added, self.gnc_solves + 1
+                graphs.append(None)
+            for pg in graphs:
+                pg = pg or self._copy_graph("gnc")
+                res = pg.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate[:k],
+                                  initial_calibration=self.c_hat if self.calibration_prior is not None else None)
+                self._est = list(res.poses)
+                if res.calibration is not None and self.support() >= self.cfg.odometry.calibration_min_factors:
+                    self.c_hat = np.asarray(res.calibration, dtype=float)
 
     # --- the end of a run ------------------------------------------------------------------------------
     def solve(self) -> "Solution":
@@ -412,6 +423,25 @@ class GraphBuilder:
         except RuntimeError:             # an indeterminate system: nothing can be said
             return None
 
+    def _copy_graph(self, kernel: str) -> PoseGraph:
+        """A new graph with this one's nodes (at the running estimate) and factors, under loop kernel
+        ``kernel``."""
+        old = self.graph
+        pg = self._empty_graph(kernel)
+        for r in old.records:
+            _copy_record(pg, r)
+        return pg
+
+    def _empty_graph(self, kernel: str) -> PoseGraph:
+        """A graph with this one's nodes at the running estimate (and its calibration), no factors."""
+        old = self.graph
+        pg = PoseGraph(kernel, self.cfg.loops.kernel_scale, old.robust_kinds)
+        if old.calibrated:
+            pg.enable_calibration(old.calibration_prior, initial=self.c_hat)
+        for k in range(old.n_nodes):
+            pg.add_node(self._est[k])
+        return pg
+
     def _rebuild_loops(self, keep: set[int], kernel: Optional[str] = None) -> None:
         """The graph again with the loop candidates ``keep`` as its searched loops (injected ones and those
         of the local_map search stay), with the loop kernel ``kernel`` (default: the graph's)."""
@@ -419,11 +449,7 @@ class GraphBuilder:
         kernel = kernel or old.loop_kernel
         if keep == set(self._cand_rec) and kernel == old.loop_kernel:
             return
-        pg = PoseGraph(kernel, self.cfg.loops.kernel_scale, old.robust_kinds)
-        if old.calibrated:
-            pg.enable_calibration(old.calibration_prior, initial=self.c_hat)
-        for k in range(old.n_nodes):
-            pg.add_node(self._est[k])
+        pg = self._empty_graph(kernel)
         cand_of = {id(r): q for q, r in self._cand_rec.items()}
         new_rec: dict[int, FactorRecord] = {}
         moved: dict[int, FactorRecord] = {}
@@ -431,11 +457,7 @@ class GraphBuilder:
             q = cand_of.get(id(r))
             if q is not None and q not in keep:
                 continue
-            if r.segment is not None:
-                nr = pg.add_calibrated_odometry(r.i, r.j, r.segment, r.covariance)
-            else:
-                nr = pg.add(r.kind, r.i, r.j, r.measured, r.covariance)
-            moved[id(r)] = nr
+            nr = moved[id(r)] = _copy_record(pg, r)
             if q is not None:
                 new_rec[q] = nr
         for q in sorted(keep - set(new_rec)):
@@ -470,6 +492,7 @@ class GraphBuilder:
                                           + (n_loops - accepted)),
             "loop_candidates": len(self.candidates),
             "loop_closures_pruned": int(self.loops_pruned),
+            "gnc_solves": int(self.gnc_solves),
             "loop_search": {"target_searches": self.loop_search.queries,
                             "nodes_scored": self.loop_search.evaluations, "time_s": self.timings["loop"]},
             "loop_closures_downweighted": int(n_loops - accepted),
@@ -488,6 +511,13 @@ class GraphBuilder:
         cal = self.c_hat if self.calibration_prior is not None else None
         return [(r.i, r.j, tuple(float(v) for v in self.graph.measured_at(r, cal)), np.linalg.inv(r.covariance))
                 for r in self.graph.records if r.kind not in ("prior", "heading")]
+
+
+def _copy_record(pg: PoseGraph, r: FactorRecord) -> FactorRecord:
+    """Factor ``r`` (of another graph over the same nodes) added to ``pg``."""
+    if r.segment is not None:
+        return pg.add_calibrated_odometry(r.i, r.j, r.segment, r.covariance)
+    return pg.add(r.kind, r.i, r.j, r.measured, r.covariance)
 
 
 def _chi2(rec: FactorRecord, poses: np.ndarray) -> float:

@@ -257,6 +257,10 @@ class SolverConfig(_Section):
     # run). GNC starts convex, so a true loop far from the drifted running estimate can still pull, where
     # Cauchy from that estimate switches it off (docs/experiments.md, 2026-12-22, "a GNC final solve").
     final_kernel: Optional[Literal["cauchy", "gnc"]] = "gnc"
+    # Every this many loops added, the running estimate is solved by GNC instead (None: never), so that the
+    # loop searches after it look where a true loop the Cauchy estimate could not reach has put the robot
+    # (docs/experiments.md, 2026-12-22, "GNC every 20 loops"). Batch mode only.
+    gnc_every_loops: Optional[int] = Field(20, ge=1)
 
 
 class RenderConfig(_Section):
