@@ -81,6 +81,15 @@ class OptimizeResult:
         return self._loop_weights
 
 
+def _gnc_params(lm: gtsam.LevenbergMarquardtParams, known_inliers: list[int]) -> gtsam.GncLMParams:
+    """GNC with the truncated-least-squares loss over ``lm``; the factors ``known_inliers`` (indices into the
+    graph GNC solves) are not weighed. The inlier threshold is GTSAM's default, 0.5 chi2(0.99, dof)."""
+    params = gtsam.GncLMParams(lm)
+    params.setLossType(gtsam.GncLossType.TLS)
+    params.setKnownInliers(known_inliers)
+    return params
+
+
 def _pose2(p: np.ndarray) -> gtsam.Pose2:
     return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))
 
@@ -223,6 +232,27 @@ class PoseGraph:
         self.records.append(rec)
         return rec
 
+    def copy(self, loop_kernel: Optional[str] = None, poses: Optional[np.ndarray] = None,
+             calibration: Optional[np.ndarray] = None, keep: Optional[Callable[[FactorRecord], bool]] = None
+             ) -> tuple["PoseGraph", dict[int, FactorRecord]]:
+        """A new graph with this one's nodes (starting at ``poses`` (n_nodes, 3), default their initial values;
+        the calibration at ``calibration``, default its initial value) and the factors for which ``keep`` holds
+        (default all, in order), under ``loop_kernel`` (default this one's). Returns it and {id(record of
+        this graph): its record in the new one}."""
+        pg = PoseGraph(loop_kernel or self.loop_kernel, self.loop_kernel_scale, self.robust_kinds)
+        if self.calibrated:
+            c0 = self.initial.atVector(self.calibration_key()) if calibration is None else calibration
+            pg.enable_calibration(self.calibration_prior, initial=c0)
+        poses = self.values_to_array(self.initial) if poses is None else np.asarray(poses, dtype=float)
+        for p in poses[: self.n_nodes]:
+            pg.add_node(p)
+        moved: dict[int, FactorRecord] = {}
+        for r in self.records:
+            if keep is None or keep(r):
+                moved[id(r)] = (pg.add_calibrated_odometry(r.i, r.j, r.segment, r.covariance) if r.segment is not None
+                                else pg.add(r.kind, r.i, r.j, r.measured, r.covariance))
+        return pg, moved
+
     def counts(self) -> dict[str, int]:
         return {k: sum(r.kind == k for r in self.records) for k in KINDS}
 
@@ -310,11 +340,8 @@ class PoseGraph:
             lm = gtsam.LevenbergMarquardtParams()
             lm.setMaxIterations(max_iterations)
             lm.setRelativeErrorTol(relative_error_tol)
-            params = gtsam.GncLMParams(lm)
-            params.setLossType(gtsam.GncLossType.TLS)
             known = [r.index for r in self.records if not r.robust]     # loops and lines are weighed
-            params.setKnownInliers(known)
-            opt = gtsam.GncLMOptimizer(self.graph, start, params)
+            opt = gtsam.GncLMOptimizer(self.graph, start, _gnc_params(lm, known))
             values = opt.optimize()
             iterations = -1         # GNC runs several LM solves; it does not report a total
             gnc_weights = np.asarray(opt.getWeights())
@@ -428,10 +455,8 @@ class PoseGraph:
         lm.setMaxIterations(max_iterations)
         lm.setRelativeErrorTol(relative_error_tol)
         if self.loop_kernel == "gnc":
-            params = gtsam.GncLMParams(lm)
-            params.setLossType(gtsam.GncLossType.TLS)
-            params.setKnownInliers([n for n, r in enumerate(self.records) if not r.robust])
-            values = gtsam.GncLMOptimizer(fixed, start, params).optimize()
+            known = [n for n, r in enumerate(self.records) if not r.robust]
+            values = gtsam.GncLMOptimizer(fixed, start, _gnc_params(lm, known)).optimize()
             return self.values_to_array(values), -1, float(fixed.error(values))
         opt = gtsam.LevenbergMarquardtOptimizer(fixed, start, lm)
         values = opt.optimize()
@@ -579,10 +604,7 @@ class PoseGraph:
             c = values.atVector(self.calibration_key())
             fixed = self._fixed_calibration_graph(c)
             poses = self._poses_only(values)
-            params = gtsam.GncLMParams(lm)
-            params.setLossType(gtsam.GncLossType.TLS)
-            params.setKnownInliers(known)
-            opt = gtsam.GncLMOptimizer(fixed, poses, params)
+            opt = gtsam.GncLMOptimizer(fixed, poses, _gnc_params(lm, known))
             solved = opt.optimize()
             weights = np.asarray(opt.getWeights())
             joint = gtsam.NonlinearFactorGraph()

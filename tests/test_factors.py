@@ -171,6 +171,21 @@ def test_robust_kinds_put_the_kernel_on_sequential_factors():
         PoseGraph("cauchy", robust_kinds=("prior",))
 
 
+def test_copy_keeps_nodes_and_chosen_factors_under_another_kernel():
+    # copy(): the same factors in the same order (a filter drops some), nodes at the given poses, another
+    # loop kernel; the mapping names each copied record. Solved, the GNC copy equals a GNC graph built so.
+    pg, truth = _square_graph("cauchy")
+    false = pg.add("loop", 1, 3, np.array([3.0, 0.0, 0.0]), np.eye(3) * 0.01 ** 2)
+    cp, moved = pg.copy("gnc", truth, keep=lambda r: r is not false)
+    assert cp.loop_kernel == "gnc" and cp.n_nodes == pg.n_nodes and id(false) not in moved
+    assert [(r.kind, r.i, r.j) for r in cp.records] == [(r.kind, r.i, r.j) for r in pg.records if r is not false]
+    assert all(moved[id(r)].kind == r.kind and np.array_equal(moved[id(r)].measured, r.measured)
+               for r in pg.records if r is not false)
+    assert np.allclose(cp.values_to_array(cp.initial), truth)
+    clean, _ = _square_graph("gnc")
+    assert np.allclose(cp.optimize().poses, clean.optimize(initial=truth).poses, atol=1e-9)
+
+
 def test_isam2_matches_batch():
     pg, truth = _square_graph("cauchy")
     batch = pg.optimize().poses

@@ -90,8 +90,7 @@ class GraphBuilder:
         self.loop_search = LoopSearch(cfg, self.c, self.noise, self.loop_params)
         self.candidates: list[LoopCandidate] = []          # every loop the front-end found (bnb search)
         self._cand_rec: dict[int, FactorRecord] = {}        # candidate index -> its factor, once in the graph
-        self.loops_pruned = 0
-        self.gnc_solves, self._gnc_at = 0, -1               # running-estimate solves by GNC (gnc_every_loops)
+        self.loops_pruned, self.gnc_solves, self._gnc_at = 0, 0, -1   # gnc_solves: by gnc_every_loops
         # the heading filter's drift sigma: what is left of the drift after the start, or the prior's
         sd = initial_calibration_sigma or (oc.calibration_drift_sigma_rad_per_m if oc.calibration else None)
         self.heading = HeadingTracker(cfg.heading, sd, float(self.c_hat[0]))
@@ -352,21 +351,19 @@ class GraphBuilder:
             if cal is not None:
                 self.c_hat = np.asarray(cal, dtype=float)
         elif new_loop:
-            s = self.cfg.solver
-            graphs = [self.graph]
-            every = s.gnc_every_loops
-            if (every is not None and self.graph.loop_kernel != "gnc" and self.loops_added > 0
-                    and self.loops_added % every == 0 and self._gnc_at != self.loops_added):
-                # then GNC over a copy of the graph from that estimate (the graph itself stays Cauchy)
-                self._gnc_at, self.gnc_solves = self.loops_added, self.gnc_solves + 1
-                graphs.append(None)
-            for pg in graphs:
-                pg = pg or self._copy_graph("gnc")
+            s, n = self.cfg.solver, self.loops_added
+            gnc = (s.gnc_every_loops is not None and self.graph.loop_kernel != "gnc" and n > 0
+                   and n % s.gnc_every_loops == 0 and self._gnc_at != n)
+            # and every gnc_every_loops loops GNC from there, over a copy of the graph (which stays Cauchy)
+            for pg in [self.graph] + ([None] if gnc else []):
+                pg = pg or self.graph.copy("gnc", self.estimate, self.c_hat)[0]
                 res = pg.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate[:k],
                                   initial_calibration=self.c_hat if self.calibration_prior is not None else None)
                 self._est = list(res.poses)
                 if res.calibration is not None and self.support() >= self.cfg.odometry.calibration_min_factors:
                     self.c_hat = np.asarray(res.calibration, dtype=float)
+            if gnc:
+                self._gnc_at, self.gnc_solves = n, self.gnc_solves + 1
 
     # --- the end of a run ------------------------------------------------------------------------------
     def solve(self) -> "Solution":
@@ -423,25 +420,6 @@ class GraphBuilder:
         except RuntimeError:             # an indeterminate system: nothing can be said
             return None
 
-    def _copy_graph(self, kernel: str) -> PoseGraph:
-        """A new graph with this one's nodes (at the running estimate) and factors, under loop kernel
-        ``kernel``."""
-        old = self.graph
-        pg = self._empty_graph(kernel)
-        for r in old.records:
-            _copy_record(pg, r)
-        return pg
-
-    def _empty_graph(self, kernel: str) -> PoseGraph:
-        """A graph with this one's nodes at the running estimate (and its calibration), no factors."""
-        old = self.graph
-        pg = PoseGraph(kernel, self.cfg.loops.kernel_scale, old.robust_kinds)
-        if old.calibrated:
-            pg.enable_calibration(old.calibration_prior, initial=self.c_hat)
-        for k in range(old.n_nodes):
-            pg.add_node(self._est[k])
-        return pg
-
     def _rebuild_loops(self, keep: set[int], kernel: Optional[str] = None) -> None:
         """The graph again with the loop candidates ``keep`` as its searched loops (injected ones and those
         of the local_map search stay), with the loop kernel ``kernel`` (default: the graph's)."""
@@ -449,17 +427,9 @@ class GraphBuilder:
         kernel = kernel or old.loop_kernel
         if keep == set(self._cand_rec) and kernel == old.loop_kernel:
             return
-        pg = self._empty_graph(kernel)
-        cand_of = {id(r): q for q, r in self._cand_rec.items()}
-        new_rec: dict[int, FactorRecord] = {}
-        moved: dict[int, FactorRecord] = {}
-        for r in old.records:
-            q = cand_of.get(id(r))
-            if q is not None and q not in keep:
-                continue
-            nr = moved[id(r)] = _copy_record(pg, r)
-            if q is not None:
-                new_rec[q] = nr
+        cand_of = {id(r): q for q, r in self._cand_rec.items()}      # a candidate's factor -> its index, else -1
+        pg, moved = old.copy(kernel, self.estimate, self.c_hat, lambda r: cand_of.get(id(r), -1) in keep | {-1})
+        new_rec = {cand_of[i]: nr for i, nr in moved.items() if i in cand_of}
         for q in sorted(keep - set(new_rec)):
             c = self.candidates[q]
             new_rec[q] = pg.add("loop", c.i, c.k, c.z, c.cov)
@@ -511,13 +481,6 @@ class GraphBuilder:
         cal = self.c_hat if self.calibration_prior is not None else None
         return [(r.i, r.j, tuple(float(v) for v in self.graph.measured_at(r, cal)), np.linalg.inv(r.covariance))
                 for r in self.graph.records if r.kind not in ("prior", "heading")]
-
-
-def _copy_record(pg: PoseGraph, r: FactorRecord) -> FactorRecord:
-    """Factor ``r`` (of another graph over the same nodes) added to ``pg``."""
-    if r.segment is not None:
-        return pg.add_calibrated_odometry(r.i, r.j, r.segment, r.covariance)
-    return pg.add(r.kind, r.i, r.j, r.measured, r.covariance)
 
 
 def _chi2(rec: FactorRecord, poses: np.ndarray) -> float:
