@@ -75,7 +75,8 @@ class OptimizeResult:
 
     @property
     def loop_weights(self) -> np.ndarray:
-        """(L,) robust weight of each loop factor at the solution, in [0, 1]."""
+        """(L,) robust weight of each loop factor at the solution, in [0, 1]: GNC's weight where GNC solved,
+        else the Cauchy weight of its residual (``PoseGraph.loop_weights``)."""
         if callable(self._loop_weights):
             self._loop_weights = self._loop_weights()
         return self._loop_weights
@@ -358,8 +359,10 @@ class PoseGraph:
         poses = self.values_to_array(values)
         loops = [rec for rec in self.records if rec.kind == "loop"]
         at = poses.copy()
-        return OptimizeResult(poses, iterations, initial_error, self._error_later(values),
-                              lambda: self._weights(loops, at), info, self.calibration_from(values))
+        gnc = info.get("gnc_weights_loops")       # GNC's own decision where it ran, else the Cauchy weight
+        weights = np.asarray(gnc, dtype=float) if gnc is not None else (lambda: self._weights(loops, at))
+        return OptimizeResult(poses, iterations, initial_error, self._error_later(values), weights, info,
+                              self.calibration_from(values))
 
     def _error_later(self, values: gtsam.Values) -> Callable[[], float]:
         """``float(graph.error(values))`` of the graph as it is now, evaluated when called (factors added

@@ -445,12 +445,10 @@ class GraphBuilder:
         accepted = int(np.sum(solution.loop_weights >= lc.accept_weight))
         n_loops = self.loops_added + self.loops_injected
         t = [s.t_anchor for s in self.submaps]
-        loops = []
-        for rec in self.loop_records:
-            w = float(pg.factor_weight(rec, solution.poses))
-            loops.append({"i": int(rec.i), "j": int(rec.j), "t_i": float(t[rec.i]), "t_j": float(t[rec.j]),
-                          "measured": [float(v) for v in rec.measured], "weight": w,
-                          "accepted": bool(w >= lc.accept_weight)})
+        weight = dict(zip((id(r) for r in pg.records if r.kind == "loop"), map(float, solution.loop_weights)))
+        loops = [{"i": int(rec.i), "j": int(rec.j), "t_i": float(t[rec.i]), "t_j": float(t[rec.j]),
+                  "measured": [float(v) for v in rec.measured], "weight": weight[id(rec)],
+                  "accepted": bool(weight[id(rec)] >= lc.accept_weight)} for rec in self.loop_records]
         return {
             "nodes": int(pg.n_nodes),
             "factors": pg.counts(),
@@ -467,7 +465,7 @@ class GraphBuilder:
                             "nodes_scored": self.loop_search.evaluations, "time_s": self.timings["loop"]},
             "loop_closures_downweighted": int(n_loops - accepted),
             "loop_weights": [float(w) for w in solution.loop_weights],
-            "injected_loop_weights": [float(pg.factor_weight(r, solution.poses)) for r in self.injected_records],
+            "injected_loop_weights": [weight[id(r)] for r in self.injected_records],
             "loops": loops,
             "optimizer_iterations": int(solution.iterations),
             "initial_error": solution.initial_error,
