@@ -406,8 +406,18 @@ TEST(Server, IdleConnectionsCannotStarveMonitorsOrControl) {
   std::vector<std::unique_ptr<Conn>> kept;
   for (int i = 0; i < 10; ++i) {
     const auto t0 = std::chrono::steady_clock::now();
-    auto m = std::make_unique<Conn>(port);
-    ASSERT_EQ(type_of(m->hello("monitor", kMon)), "welcome") << "monitor " << i;
+    // A monitor whose hello the server has not read before 32 newer connections arrive is the oldest
+    // pending one and is evicted (server_full), as the policy says; a client then reconnects. Within the
+    // same 1 s from its first connect (CI flake 2026-12-22: monitor 5 evicted under load).
+    std::unique_ptr<Conn> m;
+    std::string got;
+    int attempts = 0;
+    do {
+      m = std::make_unique<Conn>(port);
+      got = type_of(m->hello("monitor", kMon));
+      ++attempts;
+    } while (got != "welcome" && std::chrono::steady_clock::now() - t0 < 1s);
+    ASSERT_EQ(got, "welcome") << "monitor " << i << " after " << attempts << " connects";
     const Json st = status(*m);
     const double dt = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     ASSERT_TRUE(st.contains("mode")) << "monitor " << i;
