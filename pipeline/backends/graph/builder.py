@@ -344,26 +344,27 @@ class GraphBuilder:
         return rec is not None, rec
 
     def _reoptimise(self, new_loop: bool) -> None:
-        k = len(self._est)
         if self.isam is not None:
             self._est = list(self.isam.step())
             cal = self.isam.calibration
             if cal is not None:
                 self.c_hat = np.asarray(cal, dtype=float)
         elif new_loop:
-            s, n = self.cfg.solver, self.loops_added
-            gnc = (s.gnc_every_loops is not None and self.graph.loop_kernel != "gnc" and n > 0
-                   and n % s.gnc_every_loops == 0 and self._gnc_at != n)
-            # and every gnc_every_loops loops GNC from there, over a copy of the graph (which stays Cauchy)
-            for pg in [self.graph] + ([None] if gnc else []):
-                pg = pg or self.graph.copy("gnc", self.estimate, self.c_hat)[0]
-                res = pg.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate[:k],
-                                  initial_calibration=self.c_hat if self.calibration_prior is not None else None)
-                self._est = list(res.poses)
-                if res.calibration is not None and self.support() >= self.cfg.odometry.calibration_min_factors:
-                    self.c_hat = np.asarray(res.calibration, dtype=float)
-            if gnc:
+            self._solve_running(self.graph)
+            n, every = self.loops_added, self.cfg.solver.gnc_every_loops
+            if every is not None and self.graph.loop_kernel != "gnc" and n > 0 and n % every == 0 and self._gnc_at != n:
+                # and every gnc_every_loops loops GNC from there, over a copy of the graph (which stays Cauchy)
                 self._gnc_at, self.gnc_solves = n, self.gnc_solves + 1
+                self._solve_running(self.graph.copy("gnc", self.estimate, self.c_hat)[0])
+
+    def _solve_running(self, pg: PoseGraph) -> None:
+        """The running estimate (and calibration, where supported) from a batch solve of ``pg``."""
+        s = self.cfg.solver
+        res = pg.optimize(s.max_iterations, s.relative_error_tol, initial=self.estimate,
+                          initial_calibration=self.c_hat if self.calibration_prior is not None else None)
+        self._est = list(res.poses)
+        if res.calibration is not None and self.support() >= self.cfg.odometry.calibration_min_factors:
+            self.c_hat = np.asarray(res.calibration, dtype=float)
 
     # --- the end of a run ------------------------------------------------------------------------------
     def solve(self) -> "Solution":
@@ -427,8 +428,9 @@ class GraphBuilder:
         kernel = kernel or old.loop_kernel
         if keep == set(self._cand_rec) and kernel == old.loop_kernel:
             return
-        cand_of = {id(r): q for q, r in self._cand_rec.items()}      # a candidate's factor -> its index, else -1
-        pg, moved = old.copy(kernel, self.estimate, self.c_hat, lambda r: cand_of.get(id(r), -1) in keep | {-1})
+        cand_of = {id(r): q for q, r in self._cand_rec.items()}      # a candidate's factor -> its index
+        pg, moved = old.copy(kernel, self.estimate, self.c_hat,
+                             keep=lambda r: id(r) not in cand_of or cand_of[id(r)] in keep)
         new_rec = {cand_of[i]: nr for i, nr in moved.items() if i in cand_of}
         for q in sorted(keep - set(new_rec)):
             c = self.candidates[q]

@@ -255,11 +255,11 @@ class SolverConfig(_Section):
     prior_sigma_yaw_rad: float = Field(0.001, gt=0.0)
     # The kernel of the last batch solve over every loop the run made (None: loops.kernel, as during the
     # run). GNC starts convex, so a true loop far from the drifted running estimate can still pull, where
-    # Cauchy from that estimate switches it off (docs/experiments.md, 2026-12-22, "a GNC final solve").
+    # Cauchy from that estimate switches it off (docs/experiments.md, "the last solve under GNC").
     final_kernel: Optional[Literal["cauchy", "gnc"]] = "gnc"
-    # Every this many loops added, the running estimate is solved by GNC instead (None: never), so that the
-    # loop searches after it look where a true loop the Cauchy estimate could not reach has put the robot
-    # (docs/experiments.md, 2026-12-22, "GNC every 20 loops"). Batch mode only.
+    # Every this many loops added, the running estimate is solved again by GNC after its Cauchy solve (None:
+    # never), so that the loop searches after it look where a true loop the Cauchy estimate could not reach
+    # has put the robot (docs/experiments.md, "GNC every 20 loops on the running estimate"). Batch mode only.
     gnc_every_loops: Optional[int] = Field(20, ge=1)
 
 
