@@ -9,6 +9,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from sonarslam.errors import SonarslamError
 from sonarslam.gridmap.export import load_map_server
 from sonarslam.pipeline.outputs import read_tum, write_json
 from sonarslam.pipeline.readers import load_recording
@@ -42,12 +43,16 @@ def evaluate_arrays(truth: Recording, t: np.ndarray, poses: np.ndarray, occ: Opt
 
 def evaluate_relations(t: np.ndarray, poses: np.ndarray, relations_path: str | Path,
                        summary: Optional[dict] = None, log_path: Optional[str | Path] = None,
-                       source: str = "summary.json") -> dict[str, Any]:
+                       source: str = "summary.json", log_from: str = "--log") -> dict[str, Any]:
     """Relation error (Kuemmerle) of a trajectory against a relation file and, when the run's summary holds
     the graph back-end's anchors (and loops), the per-submap yaw error (and loop precision / recall)
-    against the reference solved from the same file (``evaluation.reference``; ``log_path``: the recording
-    whose odometry links the reference's components). Keys: ``relations``, and ``reference``,
-    ``submap_yaw``, ``loops`` where they apply."""
+    against the reference solved from the same file (``evaluation.reference``). ``log_path``: the
+    recording whose odometry links the reference's components and places it between relation stamps
+    (without it, a straight line: on intel, half the relation stamps left out are then 11.5 deg off at the
+    90th percentile, against 2.6 deg through the odometry; docs/experiments.md, 2026-12-22 midday).
+    ``log_from``: where the path came from; one taken from summary.json that no longer reads is reported
+    in ``reference.odometry.error`` and the reference solved without it. Keys: ``relations``, and
+    ``reference``, ``submap_yaw``, ``loops`` where they apply."""
     from .relations import load_relations, relation_errors
     rel = load_relations(relations_path)
     out: dict[str, Any] = {"relations": relation_errors(rel, t, poses).as_dict()}
@@ -57,9 +62,16 @@ def evaluate_relations(t: np.ndarray, poses: np.ndarray, relations_path: str | P
         return out
     from .loops import score_loops, submap_yaw_errors
     from .reference import reference_summary, solve_reference
-    odo = load_recording(log_path) if log_path is not None else None
+    odo, used = None, None
+    if log_path is not None:
+        try:
+            odo, used = load_recording(log_path), {"log": str(log_path), "from": log_from}
+        except SonarslamError as e:
+            if log_from == "--log":
+                raise
+            used = {"log": None, "from": log_from, "error": str(e)}
     ref = solve_reference(rel, odo.odom_t if odo else None, odo.odom_pose if odo else None)
-    out["reference"] = reference_summary(ref, rel)
+    out["reference"] = {**reference_summary(ref, rel), "odometry": used}
     if isinstance(details, dict) and "anchor_t" in details:
         out["submap_yaw"] = submap_yaw_errors(details, ref, source)
         if "loops" in details:
@@ -91,9 +103,21 @@ def evaluate_output(out_dir: str | Path, truth_path: Optional[str | Path] = None
         m["truth"] = str(truth_path)
     if relations_path is not None:
         summary = _read_summary(out / "summary.json")
-        m.update(evaluate_relations(t, poses, relations_path, summary, log_path, str(out / "summary.json")))
+        log_from = "--log"
+        details = (summary or {}).get("backend_details", (summary or {}).get("backend"))
+        if log_path is None and isinstance(details, dict) and "anchor_t" in details:
+            log_path, log_from = _summary_source(summary), "summary.json input.source"
+        m.update(evaluate_relations(t, poses, relations_path, summary, log_path, str(out / "summary.json"),
+                                    log_from))
     write_json(out / "metrics.json", m)
     return m
+
+
+def _summary_source(summary: Optional[dict]) -> Optional[Path]:
+    """The recording summary.json says the map was made from (``input.source``)."""
+    inp = (summary or {}).get("input")
+    src = inp.get("source") if isinstance(inp, dict) else None
+    return Path(src) if isinstance(src, str) and src else None
 
 
 def _read_summary(path: Path) -> Optional[dict]:

@@ -509,9 +509,9 @@ def inlier_fraction(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose
 
 
 def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, pose: np.ndarray,
-                       params: MatchParams) -> tuple[np.ndarray, int]:
-    """Covariance (3, 3) over (x, y, yaw) in the target frame of the match at ``pose``, and the number
-    of translational directions (0, 1 or 2) that the surface constrains.
+                       params: MatchParams) -> tuple[np.ndarray, int, bool]:
+    """Covariance (3, 3) over (x, y, yaw) in the target frame of the match at ``pose``, the number of
+    translational directions (0, 1 or 2) that the surface constrains, and whether it constrains the yaw.
 
     The surface is sampled on a lattice of +-covariance_half_width_cells cells and
     +-covariance_half_width_yaw_steps yaw steps about ``pose``.
@@ -590,7 +590,8 @@ def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, p
         out[:2, 2] = proj @ cov[:2, 2]
         out[2, :2] = out[:2, 2]
     out[:2, :2] = txy
-    if cov[2, 2] >= params.unconstrained_ratio * uniform_yaw:
+    yaw_constrained = bool(cov[2, 2] < params.unconstrained_ratio * uniform_yaw)
+    if not yaw_constrained:
         out[2, 2] = params.unconstrained_sigma_rad ** 2
         out[:2, 2] = 0.0
         out[2, :2] = 0.0
@@ -598,4 +599,4 @@ def surface_covariance(field: LikelihoodField, src: np.ndarray, w: np.ndarray, p
     ev = np.linalg.eigvalsh(out)
     if ev.min() <= 0:
         out += np.eye(3) * (1e-9 - ev.min())
-    return out, constrained
+    return out, constrained, yaw_constrained

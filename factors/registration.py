@@ -111,6 +111,7 @@ class RegistrationResult:
     n_target: int = 0
     reason: Optional[str] = None           # one of REASONS when ok is False
     constrained_directions: int = 0        # translational directions the surface constrains (0..2)
+    yaw_constrained: bool = True           # False: the surface is flat in yaw (its variance set to the cap)
     evaluations: int = 0                   # candidate poses scored
     info: dict = field(default_factory=dict)
 

@@ -349,11 +349,12 @@ def match_correlative(source: np.ndarray, target: np.ndarray, guess: np.ndarray,
         r = _fail(reason, guess, len(src), len(tgt))
         r.pose, r.inlier_fraction, r.score, r.evaluations = pose, frac, score, evals
         return r
-    cov, constrained = surface_covariance(field, src, w, pose, params)
+    cov, constrained, yaw_constrained = surface_covariance(field, src, w, pose, params)
     if constrained == 0:
         r = _fail(REASON_UNCONSTRAINED, guess, len(src), len(tgt))
         r.pose, r.inlier_fraction, r.score, r.evaluations = pose, frac, score, evals
         return r
     return RegistrationResult(True, pose, cov, score=score, inlier_fraction=frac, n_source=len(src),
-                              n_target=len(tgt), constrained_directions=constrained, evaluations=evals,
+                              n_target=len(tgt), constrained_directions=constrained,
+                              yaw_constrained=yaw_constrained, evaluations=evals,
                               info={"lattice_pose": lattice, "lattice_score": lattice_score})

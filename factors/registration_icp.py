@@ -80,13 +80,14 @@ def _finish(src: np.ndarray, tgt: np.ndarray, w: np.ndarray, pose: np.ndarray, g
     elif frac < params.min_inlier_fraction:
         fail = REASON_LOW_INLIER_FRACTION
     if fail is None:
-        cov, constrained = surface_covariance(field, src, w, pose, params)
+        cov, constrained, yaw_constrained = surface_covariance(field, src, w, pose, params)
         if constrained == 0:
             fail = REASON_UNCONSTRAINED
         else:
             return RegistrationResult(True, pose, cov, score=score, inlier_fraction=frac,
                                       n_source=len(src), n_target=len(tgt),
-                                      constrained_directions=constrained, info=info)
+                                      constrained_directions=constrained,
+                                      yaw_constrained=yaw_constrained, info=info)
     return RegistrationResult(False, pose, np.full((3, 3), np.nan), score=score, inlier_fraction=frac,
                               n_source=len(src), n_target=len(tgt), reason=fail, info=info)
 

@@ -78,6 +78,21 @@ def test_corridor_covariance_weak_along_strong_across():
     assert abs(abs(weak @ np.array([1, 1]) / np.sqrt(2)) - 1) < 0.05
 
 
+def test_a_round_room_leaves_the_yaw_unconstrained_and_a_corner_does_not():
+    # A circular wall about the source origin: any turn about it fits, so the yaw is flagged and given the
+    # capped sigma; both translations are still fixed. An L-shaped corner fixes all three.
+    a = np.linspace(0.0, 2 * np.pi, 360, endpoint=False)
+    ring = 2.0 * np.c_[np.cos(a), np.sin(a)]
+    r = match_correlative(ring, ring, np.zeros(3), MatchParams())
+    assert r.ok and r.constrained_directions == 2 and not r.yaw_constrained
+    assert np.isclose(r.covariance_target[2, 2], MatchParams().unconstrained_sigma_rad ** 2)
+    corner = walls([(0, 0, 3, 0), (0, 0, 0, 2)], 0.035)
+    src = transform_points(inverse(TRUE), corner[(corner[:, 0] < 2.2) & (corner[:, 1] < 1.6)])
+    r = match_correlative(src, corner, np.zeros(3), MatchParams())
+    assert r.ok and r.constrained_directions == 2 and r.yaw_constrained
+    assert r.covariance_target[2, 2] < 0.01 * MatchParams().unconstrained_sigma_rad ** 2
+
+
 def test_uninformative_submap_gives_no_factor():
     # An open hall: a handful of points from one far pillar.
     target = walls(ROOM, 0.035)

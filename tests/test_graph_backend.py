@@ -534,3 +534,43 @@ def test_the_running_estimate_is_solved_by_gnc_every_few_loops():
         n = builder.details(builder.solve())["gnc_solves"]
         assert builder.graph.loop_kernel == "cauchy" and builder.loops_added >= 2
         assert n == (builder.loops_added // 2 if every else 0)
+
+
+def _hand_submap(k: int, anchor: np.ndarray, path_m: float, pts: np.ndarray, c: float) -> "graph.Submap":
+    """A submap whose occupied cells are those of ``pts`` (anchor frame), log-odds 5 there."""
+    idx = np.unique(np.floor(pts / c).astype(int), axis=0) if len(pts) else np.zeros((0, 2), int)
+    off = tuple(idx.min(axis=0)) if len(idx) else (0, 0)
+    shape = (tuple(idx.max(axis=0) - np.array(off) + 1) if len(idx) else (1, 1))[::-1]
+    lo = np.zeros(shape, np.float32)
+    lo[idx[:, 1] - off[1], idx[:, 0] - off[0]] = 5.0
+    centres = (idx + 0.5) * c
+    return graph.Submap(k, 10 * k, 10 * k + 10, float(k), np.asarray(anchor, float), path_m, path_m + 0.1, lo,
+                        (int(off[0]), int(off[1])), centres, 10, 3.0 if k else 0.0, 0.0)
+
+
+@pytest.mark.parametrize("room, refused", [("round", True), ("corner", False)])
+def test_a_loop_match_that_leaves_the_yaw_open_is_refused(room, refused):
+    """Back at the start of a 12 m square: the submap there matches the first one exactly. When all it saw
+    is a round wall 0.5 m about the anchor, a turn of a few degrees moves no point by more than the field's
+    sigma (the matcher flags the yaw), and the loop is refused, counted by its reason; with
+    ``loops.refuse_unconstrained_yaw`` off it enters the graph. In a corner the same return is a loop."""
+    from sonarslam.pipeline.backends.graph.builder import GraphBuilder
+    a = np.linspace(0.0, 2 * np.pi, 400, endpoint=False)
+    if room == "round":
+        pts = 0.5 * np.c_[np.cos(a), np.sin(a)]
+    else:
+        s = np.arange(0.0, 2.5, 0.02)
+        pts = np.r_[np.c_[s - 0.5, np.full_like(s, -1.0)], np.c_[np.full_like(s, -0.5), s - 1.0]]
+    anchors = np.array([[0, 0, 0], [3, 0, 0], [3, 3, 0], [0, 3, 0], [0, 0, 0.0]])
+    for full in (True, False):
+        cfg = small_config(loops__refuse_unconstrained_yaw=full)
+        b = GraphBuilder(cfg)
+        for k, p in enumerate(anchors):
+            b.add_submap(_hand_submap(k, p, 3.0 * k, pts if k in (0, 4) else np.zeros((0, 2)), b.c))
+        assert b.loops_tried >= 1
+        if full and refused:
+            assert b.loops_added == 0 and b.reasons["loop_unconstrained_yaw"] == 1
+        else:
+            assert b.loops_added == 1 and not b.reasons["loop_unconstrained_yaw"]
+            rec = b.loop_records[0]
+            assert (rec.i, rec.j) == (0, 4) and np.allclose(rec.measured, 0.0, atol=0.02)

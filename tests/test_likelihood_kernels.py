@@ -150,8 +150,8 @@ def test_score_surface_from_shifted_bilinear_lookups_is_the_numpy_one_bit_for_bi
             per_dx = C.surface_covariance(field, src, w, pose, MatchParams())
             m.setattr(C, "_bilinear_shifted_compiled", None)    # and the numpy lookups
             ref = C.surface_covariance(field, src, w, pose, MatchParams())
-        assert np.array_equal(got[0], ref[0]) and got[1] == ref[1]
-        assert np.array_equal(per_dx[0], ref[0]) and per_dx[1] == ref[1]
+        assert np.array_equal(got[0], ref[0]) and got[1:] == ref[1:]
+        assert np.array_equal(per_dx[0], ref[0]) and per_dx[1:] == ref[1:]
 
 
 def test_surface_kernel_gives_the_shifted_lookups_bit_for_bit():

@@ -234,3 +234,65 @@ def test_cli_evaluate_broken_summary_contract_exit_2(tmp_path):
     assert r.exit_code == 2 and "summary.json: not valid JSON" in " ".join(r.output.split())
     r = CliRunner().invoke(app, ["evaluate", str(tmp_path / "nope"), "--relations", str(rel)])
     assert r.exit_code == 2 and "not a folder" in r.output
+
+
+def test_cli_evaluate_places_the_reference_by_the_log_summary_json_names(tmp_path, small_recording):
+    """Without --log, loops are scored against the reference placed by the odometry of the recording
+    summary.json names (input.source), exactly as with --log; a source that no longer reads is reported
+    and the reference falls back to straight lines between relation stamps."""
+    import dataclasses
+    import json
+    from typer.testing import CliRunner
+    from sonarslam.cli import app
+    from sonarslam.pipeline.mcap_io import write_recording
+    from sonarslam.factors.se2 import between
+    # the small recording driven along a weaving course (odometry = truth + a constant offset)
+    t = small_recording.odom_t
+    yaw = 0.8 * np.sin(1.3 * (t - t[0]))
+    xy = np.cumsum(0.3 * 0.05 * np.c_[np.cos(yaw), np.sin(yaw)], axis=0)
+    odom = np.c_[xy, yaw]
+    rec = dataclasses.replace(small_recording, odom_pose=odom, truth_pose=odom + np.array([0.5, -0.2, 0.0]))
+    write_recording(rec, tmp_path / "run.mcap")
+    k = np.arange(0, len(rec.truth_t) - 40, 40)
+    rel = tmp_path / "truth.relations"
+    z = between(rec.truth_pose[k], rec.truth_pose[k + 40])
+    rows = np.c_[rec.truth_t[k], rec.truth_t[k + 40], z[:, :2], np.zeros((len(k), 3)), z[:, 2]]
+    rel.write_text("".join(" ".join(repr(float(v)) for v in row) + "\n" for row in rows))
+    # anchors between the relation stamps (every 40th sample), one loop that the truth agrees with
+    a = np.array([5, 25, 65, 105])
+    at = rec.truth_t[a]
+    ap = np.array([rec.truth_pose[q] for q in a])
+    loops = [{"i": 0, "j": 3, "t_i": float(at[0]), "t_j": float(at[3]),
+              "measured": between(ap[0], ap[3]).tolist(), "accepted": True, "weight": 1.0}]
+    details = {"anchor_t": at.tolist(), "anchor_poses": ap.tolist(), "loops": loops}
+    out = _output_folder(tmp_path, rec.odom_t, rec.odom_pose, details)
+    summary = json.loads((out / "summary.json").read_text())
+    summary["input"] = {"source": str(tmp_path / "run.mcap")}
+    (out / "summary.json").write_text(json.dumps(summary))
+    runner = CliRunner()
+    r = runner.invoke(app, ["evaluate", str(out), "--relations", str(rel)])
+    assert r.exit_code == 0, r.output
+    by_summary = json.loads((out / "metrics.json").read_text())
+    assert by_summary["reference"]["odometry"] == {"log": str(tmp_path / "run.mcap"),
+                                                   "from": "summary.json input.source"}
+    assert "the odometry of run.mcap" in " ".join(r.output.split())
+    r = runner.invoke(app, ["evaluate", str(out), "--relations", str(rel), "--log", str(tmp_path / "run.mcap")])
+    assert r.exit_code == 0, r.output
+    by_flag = json.loads((out / "metrics.json").read_text())
+    assert by_flag["reference"]["odometry"]["from"] == "--log"
+    assert by_flag["loops"] == by_summary["loops"] and by_flag["submap_yaw"] == by_summary["submap_yaw"]
+    summary["input"]["source"] = str(tmp_path / "moved.mcap")
+    (out / "summary.json").write_text(json.dumps(summary))
+    r = runner.invoke(app, ["evaluate", str(out), "--relations", str(rel)])
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["reference"]["odometry"]["log"] is None and "moved.mcap" in m["reference"]["odometry"]["error"]
+    assert "straight" in r.output and "unreadable" in r.output
+    # through the odometry the reference agrees with the loop (odometry = truth + an offset here); along
+    # straight lines between relation stamps it does not, on this curving course
+    e_odo, e_line = (x["loops"]["per_loop"][0] for x in (by_summary, m))
+    assert e_odo["error_xy_m"] < 1e-6 and e_odo["error_yaw_deg"] < 1e-4
+    assert e_line["error_xy_m"] > 100 * e_odo["error_xy_m"] + 1e-3
+    # an explicit --log that does not read is an error, as before
+    r = runner.invoke(app, ["evaluate", str(out), "--relations", str(rel), "--log", str(tmp_path / "moved.mcap")])
+    assert r.exit_code == 2 and "moved.mcap" in " ".join(r.output.split())

@@ -157,7 +157,9 @@ def evaluate(output: Path = typer.Argument(..., help="A folder written by `sonar
              log: Optional[Path] = typer.Option(
                  None, "--log", help="With --relations: the log the map was made from; its odometry links the "
                  "reference's components into one frame (else each component is its own frame and loops "
-                 "across two are unscored) and gives the raw odometry's per-submap yaw error."),
+                 "across two are unscored), places the reference between relation stamps (else a straight "
+                 "line: degrees off in turns) and gives the raw odometry's per-submap yaw error. Default: the "
+                 "recording summary.json names (input.source), where it exists."),
              as_json: bool = typer.Option(False, "--json", help="Print the metrics as JSON instead of a table.")):
     """Score a mapping output against ground truth and / or a relation file: writes OUTPUT/metrics.json."""
     with errors():
@@ -199,6 +201,11 @@ def _metrics_table(m: dict, output: Path) -> Table:
         ref = m["reference"]
         table.add_row("reference: components / bridges", f"{ref['components']} / {ref['bridges']}")
         row("reference: own relation error [m]", ref["self_relation_error"]["trans_mean_m"])
+        odo = ref.get("odometry")
+        table.add_row("reference between relation stamps", escape(
+            f"the odometry of {Path(odo['log']).name} ({odo['from']})" if odo and odo.get("log")
+            else f"straight lines ({odo['from']} unreadable: {odo['error']})" if odo
+            else "straight lines (no log: pass --log)"))
     if "submap_yaw" in m:
         y = m["submap_yaw"]
         row("per-submap yaw error, optimised, median [deg]", y["optimised"]["median_deg"], "{:.2f}")

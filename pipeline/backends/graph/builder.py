@@ -314,8 +314,8 @@ class GraphBuilder:
         r = match_submap(self.cfg, sm, [self.submaps[q] for q in near], between(est[j], est[near]),
                          between(est[j], est[k]), loop_search_params(self.cfg, self.loop_params, drift_path),
                          self.c, crop=False)
-        if not r.ok:
-            self.reasons[f"loop_{r.reason}"] += 1
+        if not r.ok or (lc.refuse_unconstrained_yaw and not r.yaw_constrained):   # too compact to fix a heading
+            self.reasons[f"loop_{r.reason if not r.ok else 'unconstrained_yaw'}"] += 1
             return False, None
         cov = to_between_covariance(r.pose, inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad))
         if (self.walls and self.cfg.heading.loop_check

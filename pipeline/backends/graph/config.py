@@ -237,6 +237,11 @@ class LoopsConfig(_Section):
     tracking_window_xy_m: float = Field(0.3, ge=0.0)
     tracking_window_yaw_rad: float = Field(0.06, ge=0.0)
     min_inlier_fraction: float = Field(0.6, ge=0.0, le=1.0)
+    # Refuse a loop match whose score surface is flat in yaw (its structure too near the anchor to fix a
+    # heading; the matcher caps its sigma). Off: on the Freiburg logs 3 of 18 such loops were true and it
+    # raises their loop precision, but the crazyflie rice log's held-out likelihood drops 0.13 nats per
+    # reading without them (docs/experiments.md, 2026-12-22 midday).
+    refuse_unconstrained_yaw: bool = False
     max_per_submap: int = Field(1, ge=0)
     extra_sigma_xy_m: float = Field(0.0, ge=0.0)               # added in quadrature to the measured covariance
     extra_sigma_yaw_rad: float = Field(0.0, ge=0.0)
