@@ -28,6 +28,7 @@ from .outputs import atomic_write_bytes, atomic_write_text, json_text, tum_text
 from .recording import Recording, RecordingError
 from .result_mcap import write_results_mcap
 
+MAP_MARGIN_CELLS = 2       # unknown cells kept round the known ones in map.pgm / map.png / result.mcap
 
 class MapExtentError(RecordingError):
     """The poses and ranges of a log would grow the map beyond ``grid.max_cells``."""
@@ -127,9 +128,10 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
         raise RecordingError(f"{rec.metadata.get('source', 'the recording')}: no reading was mapped "
                              f"(of {rec.n_readings}; rejected {rej or 'none'}), so there is no map to write")
     t0 = time.perf_counter()
-    pgm, yaml_text = export.to_map_server(result.grid, "map.pgm", config.grid.occupied_prob,
-                                          config.grid.free_prob)
-    png = export.png_bytes(export.png_image(result.grid))
+    # the map as far as it is known (the grid grows by half its size at a time: up to a third of it slack)
+    grid = result.grid.cropped(MAP_MARGIN_CELLS) if result.grid.known().any() else result.grid
+    pgm, yaml_text = export.to_map_server(grid, "map.pgm", config.grid.occupied_prob, config.grid.free_prob)
+    png = export.png_bytes(export.png_image(grid))
     tum = tum_text(result.t, result.poses)
     result.timings_s["export"] = time.perf_counter() - t0
     if load_time_s is not None:
@@ -137,7 +139,7 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
     with user_path(out, "output folder"):
         out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    write_results_mcap(out / "result.mcap", rec, result.t, result.poses, result.grid,
+    write_results_mcap(out / "result.mcap", rec, result.t, result.poses, grid,
                        config.grid.occupied_prob, config.grid.free_prob)
     result.timings_s["write_result_mcap"] = time.perf_counter() - t0
     if result.pose_graph is not None:

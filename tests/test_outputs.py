@@ -91,3 +91,30 @@ def test_atomic_open_failure_keeps_the_old_file(tmp_path):
             f.write(b"half")
             raise RuntimeError("crash")
     assert p.read_bytes() == b"old" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_written_map_is_cropped_to_what_is_known_and_keeps_its_place(tmp_path, small_recording):
+    """The grid grows by half its size at a time; map.pgm (and map.png, result.mcap) keep only the known
+    cells plus a 2-cell margin, and every known cell stays at its world position (map.yaml origin)."""
+    from sonarslam.gridmap import load_map_server
+    from sonarslam.pipeline.run import MAP_MARGIN_CELLS, map_recording, write_outputs
+    cfg = Config()
+    cfg.backend = "odometry"
+    res = map_recording(small_recording, cfg)
+    g = res.grid
+    g.ensure(g.offset[0] - 300, g.offset[1] - 40, g.offset[0] + 10, g.offset[1] + 500)   # slack, as growth leaves
+    write_outputs(tmp_path / "out", small_recording, res, cfg)
+    occ, cell, origin = load_map_server(tmp_path / "out" / "map.yaml")
+    m = MAP_MARGIN_CELLS
+    j, i = np.nonzero(g.known())                         # cells with any evidence (log-odds != 0)
+    assert occ.shape == (j.max() - j.min() + 1 + 2 * m, i.max() - i.min() + 1 + 2 * m)
+    # every cell's trinary value at the same world position as in the grid
+    tri = g.thresholded(cfg.grid.occupied_prob, cfg.grid.free_prob)
+    jj, ii = np.mgrid[0:tri.shape[0], 0:tri.shape[1]]
+    x = (g.offset[0] + ii + 0.5) * g.cell_size_m
+    y = (g.offset[1] + jj + 0.5) * g.cell_size_m
+    fi = np.floor((x - origin[0]) / cell).astype(int)
+    fj = np.floor((y - origin[1]) / cell).astype(int)
+    inside = (fi >= 0) & (fi < occ.shape[1]) & (fj >= 0) & (fj < occ.shape[0])
+    assert np.array_equal(occ[fj[inside], fi[inside]], tri[inside])
+    assert (tri[~inside] == -1).all() and inside.sum() == (occ.shape[0] - 0) * occ.shape[1]
