@@ -83,7 +83,8 @@ def evaluate_output(out_dir: str | Path, truth_path: Optional[str | Path] = None
                     relations_path: Optional[str | Path] = None,
                     log_path: Optional[str | Path] = None) -> dict[str, Any]:
     """Score OUT/trajectory.tum (and OUT/map.yaml) against a recording with ground truth (``truth_path``)
-    and / or a relation file (``relations_path``, see ``evaluate_relations``); write OUT/metrics.json."""
+    and / or a relation file (``relations_path``, see ``evaluate_relations``); write OUT/metrics.json.
+    ``log_path`` for a graph run defaults to the recording OUT/summary.json names (``input.source``)."""
     out = Path(out_dir)
     if truth_path is None and relations_path is None:
         raise RecordingError("evaluate needs ground truth (--truth) or a relation file (--relations), or both")

@@ -30,6 +30,7 @@ from .result_mcap import write_results_mcap
 
 MAP_MARGIN_CELLS = 2       # unknown cells kept round the known ones in map.pgm / map.png / result.mcap
 
+
 class MapExtentError(RecordingError):
     """The poses and ranges of a log would grow the map beyond ``grid.max_cells``."""
 
