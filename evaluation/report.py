@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from sonarslam.pipeline.outputs import atomic_write_bytes, atomic_write_text, json_text, tum_text
+from sonarslam.pipeline.run import output_grid
 
 from .report_figures import colour, error_figure, maps_figure, trajectories_figure
 from .suite import LogResult, SuiteResult
@@ -347,7 +348,7 @@ def write_report(result: SuiteResult, out_dir: str | Path) -> Path:
             base = f"runs/{name}/{r.backend}"
             f: dict[str, str] = {}
             if r.grid is not None and not r.grid.empty:
-                blobs[f"{base}/map.png"] = export.png_bytes(export.png_image(r.grid))
+                blobs[f"{base}/map.png"] = export.png_bytes(export.png_image(output_grid(r.grid)))
                 f["map"] = f"{base}/map.png"
             blobs[f"{base}/trajectory.tum"] = tum_text(r.t, r.poses).encode()
             f["trajectory"] = f"{base}/trajectory.tum"

@@ -10,6 +10,8 @@ from typing import Optional
 
 import numpy as np
 
+from sonarslam.pipeline.run import output_grid
+
 from .suite import LogResult, SuiteResult
 
 # Tableau colours, one per back-end in suite order (colour-blind friendly enough and stable across logs).
@@ -61,8 +63,7 @@ def _map_rgb(grid, max_px: int = 900) -> tuple[np.ndarray, tuple[float, float, f
     """RGB image (origin lower) and its extent: white free, black occupied, shades between; unknown a light
     blue-grey. A grid wider than ``max_px`` cells is reduced by blocks keeping the darkest known cell of
     each block, so one-cell walls survive the downscaling (plain resampling would erase them)."""
-    if grid.known().any():
-        grid = grid.cropped(2)           # the known cells, not the growth slack of the array
+    grid = output_grid(grid)             # the known cells, not the growth slack of the array
     g = np.round(255.0 * (1.0 - grid.probability())).astype(np.uint8)   # uint8: a 3000^2 grid stays small
     known = grid.known()
     k = max(1, int(math.ceil(max(g.shape) / max_px)))

@@ -120,6 +120,12 @@ def summary_of(rec: Recording, result: BackendResult, config: Config) -> dict[st
     }
 
 
+def output_grid(grid):
+    """The map as the outputs hold it: the known cells plus ``MAP_MARGIN_CELLS`` (the grid grows by half its
+    size at a time, so up to a third of it can be slack); a grid with no known cell as it is."""
+    return grid.cropped(MAP_MARGIN_CELLS) if grid.known().any() else grid
+
+
 def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, config: Config,
                   load_time_s: Optional[float] = None) -> dict[str, Any]:
     """Write OUT/map.yaml, map.pgm, map.png, trajectory.tum, result.mcap, [graph.g2o], summary.json, config.yaml."""
@@ -129,8 +135,7 @@ def write_outputs(out_dir: str | Path, rec: Recording, result: BackendResult, co
         raise RecordingError(f"{rec.metadata.get('source', 'the recording')}: no reading was mapped "
                              f"(of {rec.n_readings}; rejected {rej or 'none'}), so there is no map to write")
     t0 = time.perf_counter()
-    # the map as far as it is known (the grid grows by half its size at a time: up to a third of it slack)
-    grid = result.grid.cropped(MAP_MARGIN_CELLS) if result.grid.known().any() else result.grid
+    grid = output_grid(result.grid)
     pgm, yaml_text = export.to_map_server(grid, "map.pgm", config.grid.occupied_prob, config.grid.free_prob)
     png = export.png_bytes(export.png_image(grid))
     tum = tum_text(result.t, result.poses)

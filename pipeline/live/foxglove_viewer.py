@@ -34,6 +34,7 @@ from ..backends.graph import correct_poses
 from ..mcap_io import typestore
 from ..recording import Ring
 from ..result_mcap import OCCUPANCY_GRID, occupancy_grid_msg
+from ..run import output_grid
 from sonarslam.factors.se2 import compose, inverse
 from .compose import SubmapComposer
 from .mapper import LiveMapper, SubmapEvent
@@ -296,7 +297,7 @@ class FoxgloveViewer:
     def final(self, mapper: LiveMapper, rec, result, status: dict) -> None:
         """The final render (the output's map) and trajectory, and the last status."""
         t = float(rec.odom_t[-1])
-        g = result.grid
+        g = output_grid(result.grid)
         self._log("grid", grid_message(t, g.probability(), g.origin_xy, g.cell_size_m), t)
         gc = mapper.config.grid
         self._log("occupancy", occupancy_cdr(t, g.thresholded(gc.occupied_prob, gc.free_prob), g.origin_xy,
