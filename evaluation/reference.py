@@ -278,12 +278,39 @@ def _initial_guess(n: int, roots: list[int], edges: list[tuple]) -> np.ndarray:
     return init
 
 
+def placement_check(ref: Reference) -> Optional[dict]:
+    """How well the reference places a stamp between its nodes (where the anchors of a run fall): every
+    other interior node left out and placed from the rest, as ``poses_at`` places any query (through the
+    odometry when the reference has it, else on a straight line), against its solved pose. The gaps are
+    doubled, so the figures are pessimistic. None with fewer than 3 nodes."""
+    n = len(ref.t)
+    if n < 3:
+        return None
+    out = np.zeros(n, dtype=bool)
+    out[1:-1:2] = True
+    rest = Reference(ref.t[~out], ref.poses[~out], ref.component[~out], ref.bridged, ref.source,
+                     2.0 * ref.max_gap_s, ref.odom_t, ref.odom_pose)
+    placed = rest.poses_at(ref.t[out])
+    ok = np.isfinite(placed).all(axis=1)
+    if not ok.any():
+        return None
+    d = between(ref.poses[out][ok], placed[ok])
+    yaw = np.degrees(np.abs(wrap_angle(d[:, 2])))
+    xy = np.hypot(d[:, 0], d[:, 1])
+    gap = (ref.t[np.flatnonzero(out) + 1] - ref.t[np.flatnonzero(out) - 1])[ok]
+    return {"through": "odometry" if ref.odom_t is not None else "straight lines", "nodes": int(ok.sum()),
+            "gap_median_s": float(np.median(gap)), "yaw_median_deg": float(np.median(yaw)),
+            "yaw_p90_deg": float(np.percentile(yaw, 90)), "xy_median_m": float(np.median(xy)),
+            "xy_p90_m": float(np.percentile(xy, 90))}
+
+
 def reference_summary(ref: Reference, rel: Relations) -> dict:
     """The figures that say how good the reference is: its own relation error (every relation stamp is a
-    node, so the lookup is exact even across components), path, solve time, components and bridges."""
+    node, so the lookup is exact even across components), how well it places a stamp between its nodes
+    (``placement_check``), path, solve time, components and bridges."""
     own = relation_errors(rel, ref.t, ref.poses).summary()
-    return {**ref.info, "self_relation_error": own, "path_m": ref.path_length_m,
-            "bridged": ref.bridged, "source": ref.source}
+    return {**ref.info, "self_relation_error": own, "placement": placement_check(ref),
+            "path_m": ref.path_length_m, "bridged": ref.bridged, "source": ref.source}
 
 
-__all__ = ["Reference", "ReferenceError", "despiked", "reference_summary", "solve_reference"]
+__all__ = ["Reference", "ReferenceError", "despiked", "placement_check", "reference_summary", "solve_reference"]

@@ -129,3 +129,24 @@ def test_freiburg_reference_is_consistent(name, components):
     assert s["self_relation_error"]["trans_mean_m"] < 0.01
     if name == "intel":
         assert 500 < s["path_m"] < 520           # 509.0 m measured
+
+
+def test_placement_check_says_how_well_stamps_between_nodes_are_placed():
+    """Every other node left out and placed from the rest: exact through odometry that is the truth, off by
+    the chord's sagitta and the arc's heading along straight lines (nodes 2 s apart, 4 s once thinned)."""
+    from sonarslam.evaluation.reference import placement_check
+    t = np.arange(0.0, 41.0, 2.0)
+    rel = chain(t)
+    odom_t = np.arange(0.0, 40.01, 0.05)
+    through = placement_check(solve_reference(rel, odom_t, circle(odom_t)))
+    assert through["through"] == "odometry" and through["nodes"] == 10 and through["gap_median_s"] == 4.0
+    assert through["xy_p90_m"] < 1e-6 and through["yaw_p90_deg"] < 1e-4
+    line = placement_check(solve_reference(rel))
+    # the left-out node is the middle of a 1 rad arc: the chord's midpoint R (1 - cos 0.5) inside it, the
+    # heading interpolated exactly (the circle turns at a constant rate)
+    assert line["through"] == "straight lines"
+    assert line["xy_median_m"] == pytest.approx(R_M * (1 - math.cos(0.5)), rel=1e-4)
+    assert line["yaw_p90_deg"] < 1e-4
+    s = reference_summary(solve_reference(rel), rel)
+    assert s["placement"] == line
+    assert placement_check(solve_reference(chain(np.array([0.0, 1.0])))) is None

@@ -206,6 +206,10 @@ def _metrics_table(m: dict, output: Path) -> Table:
             f"the odometry of {Path(odo['log']).name} ({odo['from']})" if odo and odo.get("log")
             else f"straight lines ({odo['from']} unreadable: {odo['error']})" if odo
             else "straight lines (no log: pass --log)"))
+        pl = ref.get("placement")
+        if pl:
+            table.add_row("reference between stamps, left-out node yaw median / p90 [deg]",
+                          f"{pl['yaw_median_deg']:.2f} / {pl['yaw_p90_deg']:.2f}")
     if "submap_yaw" in m:
         y = m["submap_yaw"]
         row("per-submap yaw error, optimised, median [deg]", y["optimised"]["median_deg"], "{:.2f}")
