@@ -35,9 +35,15 @@ def fork_available() -> bool:
     return "fork" in mp.get_all_start_methods() and os.path.exists("/proc/self/statm")
 
 
+# The back-end extras the suite scores loops from (the graph back-end's anchors and loops).
+LOOP_KEYS = ("anchor_t", "anchor_poses", "anchor_end_t", "anchor_odom", "loops")
+
+
 def _payload(result) -> dict[str, Any]:
+    extra = result.extra if isinstance(getattr(result, "extra", None), dict) else {}
     return {"t": np.asarray(result.t), "poses": np.asarray(result.poses), "grid": result.grid,
-            "counts": dict(result.counts), "timings_s": {k: float(v) for k, v in result.timings_s.items()}}
+            "counts": dict(result.counts), "timings_s": {k: float(v) for k, v in result.timings_s.items()},
+            "loops": {k: extra[k] for k in LOOP_KEYS if k in extra} if "loops" in extra else None}
 
 
 def _worker(conn, rec, cfg) -> None:  # runs in the forked child

@@ -104,8 +104,11 @@ def _load(spec: LogSpec):
 
 
 def score_run(rec, run: RunResult, cfg: Config, relations: Optional[Relations],
-              raster: Optional[tuple[np.ndarray, tuple[int, int]]]) -> None:
-    """Fill ``run.metrics`` (and the error-over-distance curve) from its trajectory and map."""
+              raster: Optional[tuple[np.ndarray, tuple[int, int]]], loops: Optional[dict] = None,
+              reference: Optional[Callable[[], Any]] = None) -> None:
+    """Fill ``run.metrics`` (and the error-over-distance curve) from its trajectory and map; with the
+    back-end's ``loops`` (anchors and loops, ``isolation.LOOP_KEYS``) and ``reference`` (a function giving
+    the log's relations reference, ``evaluation.reference``), the loop precision and recall too."""
     grid = run.grid
     estimate = None
     if raster is not None and grid is not None and not grid.empty:
@@ -116,6 +119,11 @@ def score_run(rec, run: RunResult, cfg: Config, relations: Optional[Relations],
     run.notes.extend(sc.notes)
     if sc.err_dist is not None:
         run.err_dist, run.err_kind = sc.err_dist, sc.err_kind
+    if loops and reference is not None and len(loops.get("anchor_t", [])) >= 2:
+        from .loops import score_loops
+        lp = score_loops(loops, reference(), source=f"{run.backend} run")
+        run.metrics.update({"loop_precision": lp["precision"], "loop_recall": lp["recall"],
+                            "loops_accepted": lp["accepted"], "loops_false_accepted": lp["false_accepted"]})
 
 
 def plan_runs(suite: Suite, backends: Optional[list[str]] = None, logs: Optional[list[str]] = None
@@ -194,6 +202,14 @@ def _run_log(suite: Suite, spec: LogSpec, bnames: list[str], use_fork: bool, tic
         world = World.from_metadata(rec.metadata["world"])
         lr.world_segments = np.asarray(rec.metadata["world"]["segments"], dtype=float).reshape(-1, 4)
     rasters: dict[float, tuple[np.ndarray, tuple[int, int]]] = {}      # one per cell size
+    refs: list = []
+
+    def reference_for():
+        # the relations reference placed through the log's odometry, solved once per log when a run has loops
+        if not refs:
+            from .reference import solve_reference
+            refs.append(solve_reference(relations, rec.odom_t, rec.odom_pose))
+        return refs[0]
 
     def raster_for(cell_size_m: float) -> Optional[tuple[np.ndarray, tuple[int, int]]]:
         # made after the run (not in the parent before the worker forks, where it would count in its peak)
@@ -203,7 +219,8 @@ def _run_log(suite: Suite, spec: LogSpec, bnames: list[str], use_fork: bool, tic
             rasters[cell_size_m] = world.raster(cell_size_m)
         return rasters[cell_size_m]
     for b in bnames:
-        lr.runs.append(_run_backend(suite, spec, b, rec, relations, raster_for, use_fork, ticks, say))
+        lr.runs.append(_run_backend(suite, spec, b, rec, relations, raster_for, use_fork, ticks, say,
+                                    reference_for if relations is not None else None))
     return lr
 
 
@@ -222,7 +239,7 @@ def _describe_log(lr: LogResult, rec, load_s: float) -> None:
 
 def _run_backend(suite: Suite, spec: LogSpec, b: str, rec, relations: Optional[Relations],
                  raster_for: Callable[[float], Optional[tuple[np.ndarray, tuple[int, int]]]], use_fork: bool,
-                 ticks: _Ticker, say: LogFn) -> RunResult:
+                 ticks: _Ticker, say: LogFn, reference_for: Optional[Callable[[], Any]] = None) -> RunResult:
     """One (log, back-end): map (in a worker where ``use_fork``), record the cost, score."""
     overrides = suite.overrides_for(spec, b)
     cfg = suite.config_for(spec, b)
@@ -250,7 +267,7 @@ def _run_backend(suite: Suite, spec: LogSpec, b: str, rec, relations: Optional[R
         **mem})
     raster = raster_for(cfg.grid.cell_size_m)
     try:
-        score_run(rec, run, cfg, relations, raster)
+        score_run(rec, run, cfg, relations, raster, payload.get("loops"), reference_for)
     except Exception as e:  # noqa: BLE001
         run.notes.append(f"scoring failed: {type(e).__name__}: {e}")
         say(f"{spec.name} / {b}: {run.notes[-1]}")

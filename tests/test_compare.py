@@ -309,3 +309,39 @@ def test_cli_command(tmp_path):
     r = CliRunner().invoke(app, ["compare", str(tmp_path / "bad.yaml"), "-o", str(tmp_path / "R2")])
     assert r.exit_code == 2
     assert not (tmp_path / "R2").exists()
+
+
+def test_a_graph_run_with_relations_reports_its_loop_precision(tmp_path):
+    """A suite's graph run on a file log with relations (the simulated loop, one lap and a fifth, written to
+    MCAP; relations from its truth) reports loop precision and recall, the same figures as scoring the
+    run's loops against the reference placed through the log's odometry; the odometry run has none."""
+    from sonarslam.evaluation.loops import score_loops
+    from sonarslam.evaluation.reference import solve_reference
+    from sonarslam.evaluation.sim import simulate
+    from sonarslam.pipeline.config import Config
+    from sonarslam.pipeline.mcap_io import write_recording
+    from sonarslam.pipeline.readers import load_recording
+    from sonarslam.pipeline.run import map_recording
+    rec = simulate("loop", seed=0, duration_scale=0.6)
+    write_recording(rec, tmp_path / "loop.mcap")
+    t1 = np.arange(rec.odom_t[0] + 0.1, rec.odom_t[-1] - 2.0, 0.5)
+    t2 = t1 + 1.0
+    d = between(interpolate_poses(t1, rec.truth_t, rec.truth_pose), interpolate_poses(t2, rec.truth_t, rec.truth_pose))
+    (tmp_path / "loop.relations").write_text("".join(f"{a:.6f} {b:.6f} {m[0]:.9f} {m[1]:.9f} 0 0 0 {m[2]:.9f}\n"
+                                                     for a, b, m in zip(t1, t2, d)))
+    spec = {"name": "loops", "backends": ["odometry", "graph"],
+            "logs": [{"name": "loop-file", "path": "./loop.mcap", "relations": "./loop.relations"}]}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
+    result = run_suite(load_suite(tmp_path / "s.yaml", datasets_root=tmp_path / "datasets"))
+    odo, gr = result.logs[0].runs
+    assert "loop_precision" not in odo.metrics
+    m = gr.metrics
+    assert m["loops_accepted"] >= 1 and 0.0 <= m["loop_precision"] <= 1.0 and 0.0 <= m["loop_recall"] <= 1.0
+    back = load_recording(tmp_path / "loop.mcap")
+    res = map_recording(back, Config())
+    want = score_loops(res.extra, solve_reference(load_relations(tmp_path / "loop.relations"), back.odom_t,
+                                                  back.odom_pose))
+    assert (m["loop_precision"], m["loop_recall"], m["loops_accepted"]) == (want["precision"], want["recall"],
+                                                                          want["accepted"])
+    write_report(result, tmp_path / "REPORT")
+    assert "loop precision (true / scored accepted" in (tmp_path / "REPORT" / "index.html").read_text()
