@@ -36,7 +36,7 @@ def fork_available() -> bool:
 
 
 # The back-end extras the suite scores loops from (the graph back-end's anchors and loops).
-LOOP_KEYS = ("anchor_t", "anchor_poses", "anchor_end_t", "anchor_odom", "loops")
+LOOP_KEYS = ("anchor_t", "anchor_poses", "anchor_end_t", "anchor_odom", "loops", "loop_reach")
 
 
 def _payload(result) -> dict[str, Any]:

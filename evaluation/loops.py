@@ -26,6 +26,16 @@ Definitions (parameters in ``LoopCriteria``, defaults stated there):
   default): the pairs a loop search should find. recall = overlapping pairs with at least one true accepted
   loop / overlapping pairs. True accepted loops between pairs that do not overlap are counted beside it, and
   the recall with any relative heading (``recall_any_heading``: revisits in the opposite direction count).
+- reach (where the back-end lists its loop queries, ``loop_reach``: ``{"k": query submap, "targets": [old
+  submaps searched], "relative": [[x, y, yaw] the running estimate of anchor k in each target's frame],
+  "window_xy_m", "window_yaw_rad": the search half-widths, one number or one per target}``): an overlapping
+  pair (i, k) was *searched* when query k listed i among its targets, and *in reach* when, besides, the
+  reference's relative pose lies inside the window about the running estimate (each translation axis in
+  i's frame, and the yaw); ``recall_in_reach`` = query submaps k with a true accepted loop (to any earlier
+  submap) / query submaps with at least one overlapping pair in reach (``queries_in_reach``; per query, as
+  a search that matches against a local map of all its targets makes one loop).
+  The pairs out of reach are the revisits the search could not find whatever it matched (the running
+  estimate too far off); those in reach and not found, the ones the matcher or the selection lost.
 - per-submap yaw error: |relative yaw between consecutive anchors, estimate minus reference| [deg], median
   and 90th percentile, for the optimised anchors and for the raw odometry (``anchor_odom``, or the
   reference's odometry at the anchor stamps when it was given the log).
@@ -193,6 +203,7 @@ def score_loops(details: dict, ref: Reference, criteria: LoopCriteria = LoopCrit
     any_heading = replace(criteria, overlap_yaw_rad=math.pi)
     pair_set_any = {(int(a), int(b)) for a, b in overlapping_pairs(anchors, ref, any_heading)}
     found = {(lp["i"], lp["j"]) for lp, t, a in zip(loops, true, acc) if t and a}
+    reach = reach_of_pairs(details.get("loop_reach"), pair_set, ref, anchors, source)
     n_acc_scored = int(np.sum(acc & scored))
     n_true_acc = int(np.sum(acc & true))
     acc_err = err_xy[acc & scored]
@@ -210,10 +221,50 @@ def score_loops(details: dict, ref: Reference, criteria: LoopCriteria = LoopCrit
         "overlapping_pairs_any_heading": len(pair_set_any),
         "recall_any_heading": _ratio(len(found & pair_set_any), len(pair_set_any)),
         "accepted_error_xy_m_median": float(np.median(acc_err)) if len(acc_err) else float("nan"),
+        **({} if reach is None else {
+            "overlapping_pairs_searched": len(reach[0]), "overlapping_pairs_in_reach": len(reach[1]),
+            "queries_in_reach": len({k for _, k in reach[1]}),
+            "recall_in_reach": _ratio(len({k for _, k in reach[1]} & {k for _, k in found}),
+                                      len({k for _, k in reach[1]}))}),
         "criteria": {**asdict(criteria), "true_yaw_deg": math.degrees(criteria.true_yaw_rad),
                      "overlap_yaw_deg": math.degrees(criteria.overlap_yaw_rad)},
         "per_loop": per_loop,
     }
+
+
+def reach_of_pairs(entries: Optional[list], pairs: set, ref: Reference, anchors: Anchors,
+                   source: str = "summary.json") -> Optional[tuple[set, set]]:
+    """(searched, in reach): the overlapping ``pairs`` some loop query searched, and those whose reference
+    relative pose lay inside its window (module docstring); None when the run lists no ``loop_reach``."""
+    if entries is None:
+        return None
+    if not isinstance(entries, list):
+        raise LoopsError(f"{source}: backend_details.loop_reach must be a list of query entries")
+    m = len(anchors.t)
+    rp = ref.poses_at(anchors.t)
+    searched, inside = set(), set()
+    for n, e in enumerate(entries):
+        where = f"{source}: backend_details.loop_reach[{n}]"
+        try:
+            k = int(e["k"])
+            tg = np.asarray(e["targets"], dtype=int).reshape(-1)
+            rel = np.asarray(e["relative"], dtype=float).reshape(len(tg), 3)
+            wxy = np.broadcast_to(np.asarray(e["window_xy_m"], dtype=float), tg.shape)
+            wyaw = np.broadcast_to(np.asarray(e["window_yaw_rad"], dtype=float), tg.shape)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LoopsError(f"{where} must hold k, targets, relative (one [x, y, yaw] per target), window_xy_m "
+                             f"and window_yaw_rad (one or one per target): {exc}") from None
+        if not 0 <= k < m or np.any((tg < 0) | (tg >= k)):
+            raise LoopsError(f"{where}: k must be an anchor index and every target an earlier one (k = {k}, "
+                             f"{m} anchors)")
+        for q in np.flatnonzero([(int(i), k) in pairs for i in tg]):
+            i = int(tg[q])
+            searched.add((i, k))
+            r = between(rp[i], rp[k])
+            if (np.all(np.isfinite(r)) and abs(r[0] - rel[q, 0]) <= wxy[q] and abs(r[1] - rel[q, 1]) <= wxy[q]
+                    and abs(float(wrap_angle(r[2] - rel[q, 2]))) <= wyaw[q]):
+                inside.add((i, k))
+    return searched, inside
 
 
 def _yaw_stats(est_dyaw: np.ndarray, ref_dyaw: np.ndarray) -> dict:

@@ -124,6 +124,8 @@ def score_run(rec, run: RunResult, cfg: Config, relations: Optional[Relations],
         lp = score_loops(loops, reference(), source=f"{run.backend} run")
         run.metrics.update({"loop_precision": lp["precision"], "loop_recall": lp["recall"],
                             "loops_accepted": lp["accepted"], "loops_false_accepted": lp["false_accepted"]})
+        if "recall_in_reach" in lp:
+            run.metrics["loop_recall_in_reach"] = lp["recall_in_reach"]
 
 
 def plan_runs(suite: Suite, backends: Optional[list[str]] = None, logs: Optional[list[str]] = None

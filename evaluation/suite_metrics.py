@@ -32,6 +32,8 @@ METRICS: tuple[MetricDef, ...] = (
     MetricDef("rel_n_outside", "relations outside the estimate's time span", "relations", None, "{:.0f}"),
     MetricDef("loop_precision", "loop precision (true / scored accepted, relations reference)", "loops", "high"),
     MetricDef("loop_recall", "loop recall (overlapping submap pairs found)", "loops", "high"),
+    MetricDef("loop_recall_in_reach", "loop recall of the queries with an overlapping pair in their window", "loops",
+              "high"),
     MetricDef("loops_accepted", "loop factors accepted", "loops", None, "{:.0f}"),
     MetricDef("loops_false_accepted", "loop factors accepted but false", "loops", "low", "{:.0f}"),
     MetricDef("map_precision", "map precision (1 cell)", "map", "high"),

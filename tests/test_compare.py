@@ -343,5 +343,6 @@ def test_a_graph_run_with_relations_reports_its_loop_precision(tmp_path):
                                                   back.odom_pose))
     assert (m["loop_precision"], m["loop_recall"], m["loops_accepted"]) == (want["precision"], want["recall"],
                                                                           want["accepted"])
+    assert want["overlapping_pairs_in_reach"] >= 1 and m["loop_recall_in_reach"] == want["recall_in_reach"]
     write_report(result, tmp_path / "REPORT")
     assert "loop precision (true / scored accepted" in (tmp_path / "REPORT" / "index.html").read_text()

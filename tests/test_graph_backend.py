@@ -192,6 +192,15 @@ def test_loop_closes_on_the_second_lap():
     odo = BACKENDS["odometry"](rec, small_config())
     assert res.extra["loop_closures_accepted"] >= 1
     assert ate(rec, res) < 0.3 * ate(rec, odo)
+    # every query lists what it searched (evaluation/loops.py scores the reach): each loop's old submap
+    # among its query's targets, the running estimate of the query in each target's frame, the window
+    reach = {e["k"]: e for e in res.extra["loop_reach"]}
+    assert [e["k"] for e in res.extra["loop_reach"]] == sorted(reach)
+    for e in reach.values():
+        assert all(0 <= i < e["k"] for i in e["targets"]) and len(e["relative"]) == len(e["targets"])
+        assert e["window_xy_m"] > 0 and e["window_yaw_rad"] > 0
+    for lp in res.extra["loops"]:
+        assert lp["i"] in reach[lp["j"]]["targets"]
 
 
 def test_pose_graph_for_the_g2o_export(hallway):

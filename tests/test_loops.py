@@ -111,3 +111,38 @@ def test_contract_violations_name_the_rule(mutate, needle):
     mutate(d)
     with pytest.raises(LoopsError, match=needle):
         score_loops(d, reference(), source="run/summary.json")
+
+
+def reach_entry(k: int, targets: list[int], offsets: list, wxy, wyaw) -> dict:
+    """A query's reach with the running estimate of k in each target's frame = the truth composed with the
+    offset (x, y, yaw)."""
+    p = circle(ANCHOR_T)
+    rel = [compose(between(p[i], p[k]), np.array(o)).tolist() for i, o in zip(targets, offsets)]
+    return {"k": k, "targets": targets, "relative": rel, "window_xy_m": wxy, "window_yaw_rad": wyaw}
+
+
+def test_reach_splits_the_overlapping_pairs_hand_counted():
+    reach = [reach_entry(4, [0, 1], [(0.1, 0.0, 0.0), (0.0, 0.0, 0.0)], 0.3, 0.1),   # (0, 4) in the window
+             reach_entry(5, [1], [(0.5, 0.0, 0.0)], 0.3, 0.1),                        # 0.5 m off: outside
+             reach_entry(6, [2], [(0.0, 0.0, 0.2)], [0.3], [0.1]),                    # 0.2 rad off: outside
+             reach_entry(7, [3], [(0.2, -0.2, 0.05)], [0.3], [0.1])]                  # inside (per axis)
+    loops = [loop(0, 4), loop(3, 7, offset=(0.5, 0.0, 0.0))]                         # true; false
+    m = score_loops(details(loops, loop_reach=reach), reference())
+    assert m["overlapping_pairs"] == 4 and m["overlapping_pairs_searched"] == 4
+    assert m["overlapping_pairs_in_reach"] == 2 and m["queries_in_reach"] == 2
+    assert m["recall_in_reach"] == pytest.approx(1 / 2)        # query 4 found, query 7's loop false
+    # pairs no query searched are neither; a run that lists no reach has no reach keys
+    m = score_loops(details(loops, loop_reach=reach[:1]), reference())
+    assert (m["overlapping_pairs_searched"], m["overlapping_pairs_in_reach"]) == (1, 1)
+    assert "recall_in_reach" not in score_loops(details(loops), reference())
+
+
+@pytest.mark.parametrize("entry, needle", [
+    ({"k": 4, "targets": [4], "relative": [[0, 0, 0]], "window_xy_m": 1, "window_yaw_rad": 1}, "earlier one"),
+    ({"k": 4, "targets": [0, 1], "relative": [[0, 0, 0]], "window_xy_m": 1, "window_yaw_rad": 1},
+     "one \\[x, y, yaw\\] per target"),
+    ({"k": 4, "targets": [0], "relative": [[0, 0, 0]], "window_xy_m": 1}, "window_yaw_rad"),
+])
+def test_reach_contract_violations_name_the_entry(entry, needle):
+    with pytest.raises(LoopsError, match=r"loop_reach\[0\].*" + needle):
+        score_loops(details([], loop_reach=[entry]), reference(), source="run/summary.json")

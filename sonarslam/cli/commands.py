@@ -223,6 +223,10 @@ def _metrics_table(m: dict, output: Path) -> Table:
         row("loop precision (true accepted / scored accepted)", lp["precision"], "{:.3f}")
         row("loop recall (overlapping pairs found)", lp["recall"], "{:.3f}")
         table.add_row("overlapping submap pairs", str(lp["overlapping_pairs"]))
+        if "overlapping_pairs_in_reach" in lp:
+            table.add_row("... searched / in the search window", f"{lp['overlapping_pairs_searched']} / "
+                          f"{lp['overlapping_pairs_in_reach']}")
+            row("loop recall of the queries with a pair in the window", lp["recall_in_reach"], "{:.3f}")
     return table
 
 

@@ -34,7 +34,7 @@ from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import to_between_covariance, transform_points
 
 from sonarslam.factors.se2 import between, compose
-from .loops import LoopCandidate, LoopSearch, injected_loops, odometry_chain, untied_path_m
+from .loops import LoopCandidate, LoopSearch, injected_loops, odometry_chain, reach_entry, untied_path_m
 from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
                        odometry_disagreement, reframe)
 from .heading import HeadingTracker
@@ -89,6 +89,9 @@ class GraphBuilder:
         self._ties: list[tuple[int, int]] = []   # (i, k) of every loop the optimiser kept when it was added
         self.loop_search = LoopSearch(cfg, self.c, self.noise, self.loop_params)
         self.candidates: list[LoopCandidate] = []          # every loop the front-end found (bnb search)
+        # What each loop query could reach (summary.json ``loop_reach``, scored by evaluation/loops.py):
+        # the old submaps searched, the running estimate of the query relative to each, the window.
+        self.reach: list[dict] = []
         self._cand_rec: dict[int, FactorRecord] = {}        # candidate index -> its factor, once in the graph
         self.loops_pruned, self.gnc_solves, self._gnc_at = 0, 0, -1   # gnc_solves: by gnc_every_loops
         # the heading filter's drift sigma: what is left of the drift after the start, or the prior's
@@ -311,9 +314,11 @@ class GraphBuilder:
             drift_path = untied_path_m([q.path_m for q in self.submaps], self._ties, j, k)
         else:
             drift_path = sm.path_m - max(self.submaps[j].path_m, self._last_good_loop_path)
+        params = loop_search_params(self.cfg, self.loop_params, drift_path)
+        self.reach.append(reach_entry(k, near, between(est[near], est[k]), params.window_xy_m,
+                                      params.window_yaw_rad))
         r = match_submap(self.cfg, sm, [self.submaps[q] for q in near], between(est[j], est[near]),
-                         between(est[j], est[k]), loop_search_params(self.cfg, self.loop_params, drift_path),
-                         self.c, crop=False)
+                         between(est[j], est[k]), params, self.c, crop=False)
         if not r.ok or (lc.refuse_unconstrained_yaw and not r.yaw_constrained):   # too compact to fix a heading
             self.reasons[f"loop_{r.reason if not r.ok else 'unconstrained_yaw'}"] += 1
             return False, None
@@ -469,6 +474,7 @@ class GraphBuilder:
             "loop_weights": [float(w) for w in solution.loop_weights],
             "injected_loop_weights": [weight[id(r)] for r in self.injected_records],
             "loops": loops,
+            "loop_reach": sorted(self.reach + self.loop_search.reach, key=lambda e: e["k"]),
             "optimizer_iterations": int(solution.iterations),
             "initial_error": solution.initial_error,
             "final_error": solution.final_error,

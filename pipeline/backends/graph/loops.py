@@ -83,6 +83,7 @@ class LoopSearch:
         self.queries = 0          # branch-and-bound searches (one per target)
         self.evaluations = 0      # lattice nodes scored in all
         self.tried = 0            # submaps for which at least one target was searched
+        self.reach: list[dict] = []   # per query: the targets searched (builder.reach_entry)
 
     def _target(self, submaps: list[Submap], est: np.ndarray, j: int) -> tuple[Optional[GridStack], np.ndarray]:
         """The grid stack and the points of submap j with its neighbours within target_span_m, in j's frame."""
@@ -123,6 +124,7 @@ class LoopSearch:
             return self._candidates_local_map(submaps, est, k, last_tie, older, src, chain, reasons)
         found = []
         searched = False
+        reach: list[tuple[int, float, float]] = []
         for j in older:
             wxy, wyaw = search_window(chain.relative(max(j, last_tie), k)[1], lc)
             if np.hypot(*(est[j, :2] - est[k, :2])) > wxy + lc.search_radius_m:
@@ -132,6 +134,7 @@ class LoopSearch:
                 continue
             guess = between(est[j], est[k])
             searched = True
+            reach.append((j, wxy, wyaw))
             stats: dict = {}
             m = match_branch_bound(stack, src, guess, wxy, wxy, wyaw, min_score=lc.min_score, stats=stats)
             self.queries += 1
@@ -139,6 +142,10 @@ class LoopSearch:
             if m is not None:
                 found.append((m.score, j, m, tgt, (wxy, wyaw)))
         self.tried += int(searched)
+        if reach:
+            tj = [q for q, _, _ in reach]
+            self.reach.append(reach_entry(k, tj, between(est[tj], est[k]), [w for _, w, _ in reach],
+                                          [w for _, _, w in reach]))
         if not found:
             if searched:
                 reasons["loop_no_match"] += 1
@@ -176,6 +183,7 @@ class LoopSearch:
         if len(tgt) < self.params.min_target_points:
             return []
         self.tried += 1
+        self.reach.append(reach_entry(k, near, between(est[near], est[k]), wxy, wyaw))
         stack = build_grid_stack(tgt, lc.grid_cell_m, depth=lc.bnb_depth, max_filter_cells=lc.max_filter_cells)
         stats: dict = {}
         m = match_branch_bound(stack, src, between(est[j], est[k]), wxy, wxy, wyaw, min_score=lc.min_score,
@@ -195,6 +203,18 @@ class LoopSearch:
             return []
         cov_m = to_between_covariance(r.pose, inflated(r.covariance_target, lc.extra_sigma_xy_m, lc.extra_sigma_yaw_rad))
         return [LoopCandidate(j, k, r.pose.copy(), cov_m, float(m.score), frac, (wxy, wyaw))]
+
+
+def reach_entry(k: int, targets, relative: np.ndarray, window_xy_m, window_yaw_rad) -> dict:
+    """One loop query's reach (summary.json ``loop_reach``, scored by evaluation/loops.py): the old submaps
+    ``targets`` it searched, the running estimate of anchor k in each one's frame (``relative``, (T, 3),
+    rounded to 0.1 mm / 0.1 mrad) and the search window's half-widths (m, rad), one for all targets or one
+    per target."""
+    def win(w):
+        return [round(float(v), 4) for v in w] if np.ndim(w) else round(float(w), 4)
+    return {"k": int(k), "targets": [int(q) for q in targets],
+            "relative": np.round(np.asarray(relative, dtype=float).reshape(-1, 3), 4).tolist(),
+            "window_xy_m": win(window_xy_m), "window_yaw_rad": win(window_yaw_rad)}
 
 
 def _overlap_inliers(pts: np.ndarray, tgt: np.ndarray, inlier_m: float, reach_m: float = 0.5) -> float:
