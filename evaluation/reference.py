@@ -25,6 +25,11 @@ laser at the base (intel, aces) or 4 cm ahead of it (fr079), which this module i
 
 Out-of-order odometry samples (intel's /odom has ~2600) are dropped before the odometry is used
 (``despiked``: the graph back-end's ``graph.odometry.despike`` rule, ``despike_odometry``).
+
+Time: a log's odometry may be stamped early or late against its laser (fr079's by 0.14 s, aces' by 0.08 s),
+and a reference placed through it is then degrees off in turns. With ``align_time`` (the default) the
+odometry's stamps are first moved by the offset under which its yaw over the short turning relations agrees
+best with theirs (``odometry_time_offset``; fr079's placement p90 4.1 -> 1.7 deg).
 """
 from __future__ import annotations
 
@@ -177,9 +182,38 @@ class Reference:
         return float(self._cum_path()[-1])
 
 
+TIME_RELATION_MAX_S = 3.0      # relations used to time the odometry: at most this long ...
+TIME_RELATION_MIN_TURN_RAD = 0.15   # ... and turning at least this much
+TIME_MIN_RELATIONS = 20
+
+
+def odometry_time_offset(rel: Relations, odom_t: np.ndarray, odom_pose: np.ndarray, max_s: float = 0.5,
+                         step_s: float = 0.01) -> tuple[float, dict]:
+    """The offset d [s] to add to the odometry's stamps so that its yaw change over each short turning
+    relation (under ``TIME_RELATION_MAX_S``, turning at least ``TIME_RELATION_MIN_TURN_RAD``) matches the
+    relation's: the d on a ``step_s`` grid over +-``max_s`` with the smallest median absolute difference
+    (the odometry read at t1 - d and t2 - d). 0 with fewer than ``TIME_MIN_RELATIONS`` such relations."""
+    ot, op = np.asarray(odom_t, dtype=float), np.asarray(odom_pose, dtype=float)
+    m = ((rel.t2 - rel.t1 <= TIME_RELATION_MAX_S) & (np.abs(rel.motion[:, 2]) >= TIME_RELATION_MIN_TURN_RAD)
+         & (rel.t1 - max_s >= ot[0]) & (rel.t2 + max_s <= ot[-1]))
+    n = int(m.sum())
+    if n < TIME_MIN_RELATIONS:
+        return 0.0, {"offset_s": 0.0, "relations": n, "reason": f"fewer than {TIME_MIN_RELATIONS} short turning relations"}
+    k = int(round(max_s / step_s))
+    grid = step_s * np.arange(-k, k + 1)
+    yaw = np.unwrap(op[:, 2])
+    t1, t2, want = rel.t1[m], rel.t2[m], rel.motion[m, 2]
+    err = np.array([np.median(np.abs(wrap_angle(np.interp(t2 - d, ot, yaw) - np.interp(t1 - d, ot, yaw) - want)))
+                    for d in grid])
+    best = int(np.argmin(err))
+    d = float(round(grid[best], 6))
+    return d, {"offset_s": d, "relations": n, "yaw_median_deg_at_zero": float(np.degrees(err[k])),
+               "yaw_median_deg_at_offset": float(np.degrees(err[best]))}
+
+
 def solve_reference(rel: Relations, odom_t: Optional[np.ndarray] = None, odom_pose: Optional[np.ndarray] = None,
                     sigma_xy_m: float = 0.01, sigma_yaw_rad: float = 0.01, max_gap_s: float = 10.0,
-                    despike: bool = True) -> Reference:
+                    despike: bool = True, align_time: bool = True) -> Reference:
     """Solve the pose graph of a relation file (see the module docstring); odometry (stamps (M,), poses
     (M, 3)) is optional and, when given, bridges the components and guides the interpolation."""
     t0 = time.perf_counter()
@@ -194,7 +228,7 @@ def solve_reference(rel: Relations, odom_t: Optional[np.ndarray] = None, odom_po
     edges = [(int(i), int(j), rel.motion[r]) for r, (i, j) in enumerate(zip(a, b))]
     bridges: list[tuple[int, int, np.ndarray, float, float]] = []
     if odom_t is not None:
-        ot, op, bridges = _odometry_bridges(rel, stamps, comp, odom_t, odom_pose, despike)
+        ot, op, bridges, timing = _odometry_bridges(rel, stamps, comp, odom_t, odom_pose, despike, align_time)
     noise = OdometryNoise()
     graph = gtsam.NonlinearFactorGraph()
     rel_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_xy_m, sigma_xy_m, sigma_yaw_rad]))
@@ -232,14 +266,18 @@ def solve_reference(rel: Relations, odom_t: Optional[np.ndarray] = None, odom_po
         "initial_error": initial_error, "final_error": float(graph.error(result)),
         "solve_s": solve_s,
     }
+    if odom_t is not None:
+        info["odometry_time_offset"] = timing
     return Reference(stamps, poses, comp, bool(bridges) or n_comp == 1, rel.source, float(max_gap_s), ot, op,
                      info)
 
 
 def _odometry_bridges(rel: Relations, stamps: np.ndarray, comp: np.ndarray, odom_t: np.ndarray,
-                      odom_pose: np.ndarray, despike: bool) -> tuple[np.ndarray, np.ndarray, list]:
-    """The odometry (checked, despiked if asked) and one bridge per pair of consecutive stamps in
-    different components: (i, j, odometry motion, path length [m], summed |rotation| [rad])."""
+                      odom_pose: np.ndarray, despike: bool, align_time: bool = True
+                      ) -> tuple[np.ndarray, np.ndarray, list, dict]:
+    """The odometry (checked, despiked if asked, its stamps moved by ``odometry_time_offset`` if asked), one
+    bridge per pair of consecutive stamps in different components: (i, j, odometry motion, path length [m],
+    summed |rotation| [rad]), and the offset's figures."""
     ot, op = np.asarray(odom_t, dtype=float).reshape(-1), np.asarray(odom_pose, dtype=float)
     if op.shape != (len(ot), 3) or len(ot) < 2:
         raise ReferenceError(f"{rel.source}: odometry must be (M,) stamps and (M, 3) poses, M >= 2; got "
@@ -251,12 +289,17 @@ def _odometry_bridges(rel: Relations, stamps: np.ndarray, comp: np.ndarray, odom
                              f"inside the odometry's span [{ot[0]:.3f}, {ot[-1]:.3f}]")
     if despike:
         ot, op = despiked(ot, op)
+    timing = {"offset_s": 0.0, "aligned": False}
+    if align_time:
+        d, timing = odometry_time_offset(rel, ot, op)
+        timing["aligned"] = True
+        ot = ot + d
     cum_d, cum_r = path_increments(op)
     at = interpolate_poses(stamps, ot, op)
     d_at, r_at = np.interp(stamps, ot, cum_d), np.interp(stamps, ot, cum_r)
     bridges = [(int(i), int(i + 1), between(at[i], at[i + 1]), float(d_at[i + 1] - d_at[i]),
                 float(r_at[i + 1] - r_at[i])) for i in np.flatnonzero(comp[1:] != comp[:-1])]
-    return ot, op, bridges
+    return ot, op, bridges, timing
 
 
 def _initial_guess(n: int, roots: list[int], edges: list[tuple]) -> np.ndarray:
@@ -313,4 +356,5 @@ def reference_summary(ref: Reference, rel: Relations) -> dict:
             "path_m": ref.path_length_m, "bridged": ref.bridged, "source": ref.source}
 
 
-__all__ = ["Reference", "ReferenceError", "despiked", "placement_check", "reference_summary", "solve_reference"]
+__all__ = ["Reference", "ReferenceError", "despiked", "odometry_time_offset", "placement_check", "reference_summary",
+           "solve_reference"]

@@ -150,3 +150,33 @@ def test_placement_check_says_how_well_stamps_between_nodes_are_placed():
     s = reference_summary(solve_reference(rel), rel)
     assert s["placement"] == line
     assert placement_check(solve_reference(chain(np.array([0.0, 1.0])))) is None
+
+
+def weave(t: np.ndarray) -> np.ndarray:
+    """A path whose yaw rate changes (a time shift of its odometry shows in its yaw increments)."""
+    tt = np.arange(0.0, t.max() + 1.0, 0.01)
+    yaw = 0.8 * np.sin(0.4 * tt)
+    x = np.cumsum(0.5 * np.cos(yaw)) * 0.01
+    y = np.cumsum(0.5 * np.sin(yaw)) * 0.01
+    return np.c_[np.interp(t, tt, x), np.interp(t, tt, y), np.interp(t, tt, yaw)]
+
+
+def test_odometry_stamped_early_is_timed_by_the_relations_and_placed_better():
+    from sonarslam.evaluation.reference import odometry_time_offset, placement_check
+    t = np.arange(1.0, 60.0, 1.0)
+    p = weave(t)
+    a, b = np.arange(len(t) - 1), np.arange(1, len(t))
+    rel = Relations(t[a], t[b], between(p[a], p[b]), "weave", None)
+    to = np.arange(0.0, 61.0, 0.02)
+    odo_t, odo_p = to - 0.12, weave(to)             # stamped 0.12 s early against the relations
+    d, info = odometry_time_offset(rel, odo_t, odo_p)
+    assert d == pytest.approx(0.12, abs=1e-9) and info["relations"] >= 20
+    assert info["yaw_median_deg_at_offset"] < 0.1 * info["yaw_median_deg_at_zero"]
+    aligned = solve_reference(rel, odo_t, odo_p)
+    plain = solve_reference(rel, odo_t, odo_p, align_time=False)
+    assert aligned.info["odometry_time_offset"]["offset_s"] == pytest.approx(0.12)
+    assert placement_check(aligned)["yaw_p90_deg"] < 0.5 * placement_check(plain)["yaw_p90_deg"]
+    # a straight drive gives no turning relation to time it by
+    line = Relations(t[a], t[b], np.c_[np.full(len(a), 0.5), np.zeros(len(a)), np.zeros(len(a))], "line", None)
+    d, info = odometry_time_offset(line, odo_t, np.c_[0.5 * to, 0 * to, 0 * to])
+    assert d == 0.0 and "fewer than 20" in info["reason"]
