@@ -3,6 +3,9 @@
 ``run`` is the whole flow; each step is one module of this package and reads its own config section
 (``graph.config``):
 
+0. ``time_offset.align_odometry_time`` (``graph.odometry.time_offset_s``): the odometry's time offset
+   against the readings, estimated from the readings of turns (or given), added to the odometry stamps;
+   the corrected trajectory comes at the moved stamps;
 1. ``odometry_prep.prepare_odometry`` (``graph.odometry``): despike, remove a heading drift per metre;
 2. ``submaps.build_submaps`` (``graph.submaps``, ``graph.lines``): cut the readings into submaps and
    fuse each in its anchor's frame (``local_map`` sums several in one frame); with wall frames, where the
@@ -47,6 +50,7 @@ from .config import GraphConfig
 from .correction import correct_poses
 from .odometry_prep import prepare_odometry
 from .submaps import Submap, build_submaps, spaced_readings
+from .time_offset import align_odometry_time
 
 __all__ = ["GraphBuilder", "GraphConfig", "Submap", "build_graph", "build_submaps", "correct_poses", "corrected_poses",
            "render_mask", "run", "run_once", "with_heading", "calibration_pass", "finish", "odometry_only"]
@@ -98,9 +102,20 @@ def with_heading(config, enabled: bool):
 
 
 def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:
-    """Graph back-end: odometry preparation, submaps, factors, optimisation, corrected trajectory, grid;
-    with ``heading.enabled: auto``, the better of the runs without and with wall frames by the held-out
-    readings' likelihood (online mode: without)."""
+    """Graph back-end: the odometry's time offset, odometry preparation, submaps, factors, optimisation,
+    corrected trajectory, grid; with ``heading.enabled: auto``, the better of the runs without and with wall
+    frames by the held-out readings' likelihood (online mode: without)."""
+    t0 = time.perf_counter()
+    recording, offset = align_odometry_time(recording, config.graph.odometry)
+    t_offset = time.perf_counter() - t0
+    result = _run_heading(recording, config, progress)
+    result.extra["odometry_time_offset"] = offset
+    result.timings_s["time_offset"] = t_offset
+    return result
+
+
+def _run_heading(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:
+    """``run`` after the time offset: one run, or both runs of ``heading.enabled: auto`` and the choice."""
     if config.graph.heading.enabled != "auto":
         return run_once(recording, config, progress)
     if config.graph.solver.online:

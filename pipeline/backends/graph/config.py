@@ -77,6 +77,11 @@ class OdometryConfig(_Section):
     despike_tolerance_rad: float = Field(0.02, gt=0.0)
     # A known heading drift per metre of path, removed before anything else.
     yaw_bias_rad_per_m: float = 0.0
+    # The odometry's time offset against the range readings [s], added to the odometry stamps before
+    # anything else: a number, or "auto", estimated from the readings (graph.time_offset; applied only when it
+    # makes the end points of turning stretches clearly sharper), searched within +-time_offset_max_s.
+    time_offset_s: Union[Literal["auto"], float] = "auto"
+    time_offset_max_s: float = Field(0.5, gt=0.0)
 
     @model_validator(mode="before")
     @classmethod
