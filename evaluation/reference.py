@@ -198,7 +198,8 @@ def odometry_time_offset(rel: Relations, odom_t: np.ndarray, odom_pose: np.ndarr
          & (rel.t1 - max_s >= ot[0]) & (rel.t2 + max_s <= ot[-1]))
     n = int(m.sum())
     if n < TIME_MIN_RELATIONS:
-        return 0.0, {"offset_s": 0.0, "relations": n, "reason": f"fewer than {TIME_MIN_RELATIONS} short turning relations"}
+        return 0.0, {"offset_s": 0.0, "relations": n,
+                     "reason": f"fewer than {TIME_MIN_RELATIONS} short turning relations"}
     k = int(round(max_s / step_s))
     grid = step_s * np.arange(-k, k + 1)
     yaw = np.unwrap(op[:, 2])

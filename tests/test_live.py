@@ -165,6 +165,8 @@ def test_replay_at_a_finite_rate_waits_for_the_log_clock(hallway):
 def test_live_refuses_what_needs_the_whole_log():
     with pytest.raises(LiveConfigError, match="despike"):
         live_config(apply_overrides(Config(backend="graph"), {"graph": {"odometry": {"despike": True}}}, "t"))
+    with pytest.raises(LiveConfigError, match="time_offset_s"):
+        live_config(apply_overrides(Config(backend="graph"), {"graph": {"odometry": {"time_offset_s": 0.1}}}, "t"))
     with pytest.raises(LiveConfigError, match="graph back-end"):
         live_config(Config(backend="odometry"))
     assert live_config(Config(backend="graph")).graph.solver.online is True

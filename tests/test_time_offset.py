@@ -94,3 +94,10 @@ def test_a_given_offset_is_applied_as_given_and_a_bad_one_refused():
     np.testing.assert_allclose(aligned.odom_t, rec.odom_t + 0.05)
     with pytest.raises(ValueError, match="time_offset_s"):
         GraphConfig.model_validate({"odometry": {"time_offset_s": "sometimes"}})
+
+
+def test_the_online_mode_does_not_estimate():
+    # the estimate needs the whole log: online (and live, pipeline/live/mapper.live_config) auto is no offset
+    rec = weaving_room(0.12)
+    aligned, info = align_odometry_time(rec, GraphConfig().odometry, online=True)
+    assert aligned is rec and not info["applied"] and "online" in info["reason"]

@@ -41,13 +41,16 @@ def live_config(config):
     need_all = [name for name, on in (("graph.odometry.despike", o.despike),
                                       ("graph.odometry.yaw_bias_rad_per_m", o.yaw_bias_rad_per_m != 0.0),
                                       ("graph.odometry.calibration_passes", o.calibration_passes > 0),
-                                      ("graph.loops.debug_injected", bool(config.graph.loops.debug_injected)))
+                                      ("graph.loops.debug_injected", bool(config.graph.loops.debug_injected)),
+                                      ("graph.odometry.time_offset_s",
+                                       o.time_offset_s != "auto" and float(o.time_offset_s) != 0.0))
                 if on]
     if need_all:
         raise LiveConfigError(f"{', '.join(need_all)}: needs the whole log before the first submap; "
                               "not available in live mapping (set it off / to 0)")
     # graph.heading.enabled: auto (a choice between two finished runs) is run without wall frames here, as
-    # the offline online mode runs it (the builder and the cutter take only `true` as on).
+    # the offline online mode runs it (the builder and the cutter take only `true` as on); likewise
+    # graph.odometry.time_offset_s: auto (an estimate over the whole log) is no offset, online or live.
     return apply_overrides(config, {"graph": {"solver": {"online": True}}}, "live")
 
 

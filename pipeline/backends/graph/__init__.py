@@ -106,7 +106,7 @@ def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> 
     corrected trajectory, grid; with ``heading.enabled: auto``, the better of the runs without and with wall
     frames by the held-out readings' likelihood (online mode: without)."""
     t0 = time.perf_counter()
-    recording, offset = align_odometry_time(recording, config.graph.odometry)
+    recording, offset = align_odometry_time(recording, config.graph.odometry, online=config.graph.solver.online)
     t_offset = time.perf_counter() - t0
     result = _run_heading(recording, config, progress)
     result.extra["odometry_time_offset"] = offset

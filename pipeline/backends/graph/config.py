@@ -79,7 +79,8 @@ class OdometryConfig(_Section):
     yaw_bias_rad_per_m: float = 0.0
     # The odometry's time offset against the range readings [s], added to the odometry stamps before
     # anything else: a number, or "auto", estimated from the readings (graph.time_offset; applied only when it
-    # makes the end points of turning stretches clearly sharper), searched within +-time_offset_max_s.
+    # makes the end points of turning stretches clearly sharper; none in online mode, which has no whole log),
+    # searched within +-time_offset_max_s.
     time_offset_s: Union[Literal["auto"], float] = "auto"
     time_offset_max_s: float = Field(0.5, gt=0.0)
 

@@ -124,11 +124,14 @@ def estimate_time_offset(rec: Recording, max_s: float = 0.5) -> dict:
     return out
 
 
-def align_odometry_time(rec: Recording, odometry_cfg) -> tuple[Recording, dict]:
+def align_odometry_time(rec: Recording, odometry_cfg, online: bool = False) -> tuple[Recording, dict]:
     """``rec`` with its odometry stamps moved by the configured offset (``graph.odometry.time_offset_s``: a
     number, or ``auto`` for ``estimate_time_offset``), and what was done (summary.json
-    ``odometry_time_offset``). The corrected trajectory then comes at the moved stamps."""
+    ``odometry_time_offset``). The corrected trajectory then comes at the moved stamps. ``online``: ``auto``
+    is no offset (the estimate needs the whole log; the live mapper runs so too)."""
     setting = odometry_cfg.time_offset_s
+    if setting == "auto" and online:
+        return rec, {"offset_s": 0.0, "applied": False, "reason": "online mode: the estimate needs the whole log"}
     if setting == "auto":
         info = estimate_time_offset(rec, odometry_cfg.time_offset_max_s)
         d = info["offset_s"] if info["applied"] else 0.0
