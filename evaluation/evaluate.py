@@ -43,22 +43,26 @@ def evaluate_arrays(truth: Recording, t: np.ndarray, poses: np.ndarray, occ: Opt
 
 def evaluate_relations(t: np.ndarray, poses: np.ndarray, relations_path: str | Path,
                        summary: Optional[dict] = None, log_path: Optional[str | Path] = None,
-                       source: str = "summary.json", log_from: str = "--log") -> dict[str, Any]:
+                       source: str = "summary.json") -> dict[str, Any]:
     """Relation error (Kuemmerle) of a trajectory against a relation file and, when the run's summary holds
     the graph back-end's anchors (and loops), the per-submap yaw error (and loop precision / recall)
     against the reference solved from the same file (``evaluation.reference``). ``log_path``: the
     recording whose odometry links the reference's components and places it between relation stamps
     (without it, a straight line: on intel, half the relation stamps left out are then 11.5 deg off at the
-    90th percentile, against 2.6 deg through the odometry; docs/experiments.md, 2026-12-22 midday).
-    ``log_from``: where the path came from; one taken from summary.json that no longer reads is reported
-    in ``reference.odometry.error`` and the reference solved without it. Keys: ``relations``, and
-    ``reference``, ``submap_yaw``, ``loops`` where they apply."""
+    90th percentile, against 2.6 deg through the odometry; docs/experiments.md, 2026-12-22 midday); for a
+    graph run it defaults to the recording the summary names (``input.source``), and one taken from there
+    that no longer reads is reported in ``reference.odometry.error`` and the reference solved without it.
+    Keys: ``relations``, and ``reference``, ``submap_yaw``, ``loops`` where they apply."""
     from .relations import load_relations, relation_errors
     rel = load_relations(relations_path)
     out: dict[str, Any] = {"relations": relation_errors(rel, t, poses).as_dict()}
     summary = summary or {}
     details = summary.get("backend_details", summary.get("backend"))   # see evaluation.loops.backend_details
-    if not (isinstance(details, dict) and "anchor_t" in details) and log_path is None:
+    graph_run = isinstance(details, dict) and "anchor_t" in details
+    log_from = "--log"
+    if log_path is None and graph_run:
+        log_path, log_from = _summary_source(summary), "summary.json input.source"
+    if not graph_run and log_path is None:
         return out
     from .loops import score_loops, submap_yaw_errors
     from .reference import reference_summary, solve_reference
@@ -72,7 +76,7 @@ def evaluate_relations(t: np.ndarray, poses: np.ndarray, relations_path: str | P
             used = {"log": None, "from": log_from, "error": str(e)}
     ref = solve_reference(rel, odo.odom_t if odo else None, odo.odom_pose if odo else None)
     out["reference"] = {**reference_summary(ref, rel), "odometry": used}
-    if isinstance(details, dict) and "anchor_t" in details:
+    if graph_run:
         out["submap_yaw"] = submap_yaw_errors(details, ref, source)
         if "loops" in details:
             out["loops"] = score_loops(details, ref, source=source)
@@ -104,12 +108,7 @@ def evaluate_output(out_dir: str | Path, truth_path: Optional[str | Path] = None
         m["truth"] = str(truth_path)
     if relations_path is not None:
         summary = _read_summary(out / "summary.json")
-        log_from = "--log"
-        details = (summary or {}).get("backend_details", (summary or {}).get("backend"))
-        if log_path is None and isinstance(details, dict) and "anchor_t" in details:
-            log_path, log_from = _summary_source(summary), "summary.json input.source"
-        m.update(evaluate_relations(t, poses, relations_path, summary, log_path, str(out / "summary.json"),
-                                    log_from))
+        m.update(evaluate_relations(t, poses, relations_path, summary, log_path, str(out / "summary.json")))
     write_json(out / "metrics.json", m)
     return m
 

@@ -43,14 +43,16 @@ MIN_WINDOWS = 10
 
 def _echo_points(rec: Recording):
     """Stamps, sensor poses in the robot frame, ranges and window index of the echoes of turning windows,
-    and which of them are scored (taken while turning); None without echoes."""
+    which of them are scored (taken while turning) and the scored ones' index among the windows they fall
+    in (0 .. windows - 1); None without echoes."""
     max_r = np.minimum(rec.ring.max_ranges()[rec.range_sensor] - 1e-6, ECHO_MAX_RANGE_M)
     ok = np.isfinite(rec.range_m) & (rec.range_m < max_r) & (rec.range_m > 0)
     t, s, r = rec.range_t[ok], rec.range_sensor[ok], rec.range_m[ok]
     if len(t) == 0:
         return None
     w = np.floor((t - t[0]) / WINDOW_S).astype(np.int64)
-    yaw = np.interp(t, rec.odom_t, np.unwrap(rec.odom_pose[:, 2]))
+    odom_yaw = np.unwrap(rec.odom_pose[:, 2])
+    yaw = np.interp(t, rec.odom_t, odom_yaw)
     n_w = int(w.max()) + 1
     lo = np.full(n_w, np.inf)
     hi = np.full(n_w, -np.inf)
@@ -62,14 +64,16 @@ def _echo_points(rec: Recording):
     if len(idx) > MAX_POINTS:
         idx = idx[np.round(np.linspace(0, len(idx) - 1, MAX_POINTS)).astype(np.int64)]
     # the end points scored: those of readings taken while turning (the others do not move with d)
-    rate = np.abs(np.interp(t[idx] + 0.25, rec.odom_t, np.unwrap(rec.odom_pose[:, 2]))
-                  - np.interp(t[idx] - 0.25, rec.odom_t, np.unwrap(rec.odom_pose[:, 2]))) / 0.5
-    return t[idx], rec.ring.poses()[s[idx]], r[idx], w[idx], rate >= MIN_RATE_RAD_S
+    rate = np.abs(np.interp(t[idx] + 0.25, rec.odom_t, odom_yaw)
+                  - np.interp(t[idx] - 0.25, rec.odom_t, odom_yaw)) / 0.5
+    scored = rate >= MIN_RATE_RAD_S
+    window_of_scored = np.unique(w[idx][scored], return_inverse=True)[1]
+    return t[idx], rec.ring.poses()[s[idx]], r[idx], w[idx], scored, window_of_scored
 
 
-def _window_scores(rec: Recording, pts, d: float) -> tuple[np.ndarray, np.ndarray]:
-    """(windows, mean capped nearest distance per window) with the odometry read at t - d."""
-    t, sp, r, w, q = pts
+def _window_scores(rec: Recording, pts, d: float) -> np.ndarray:
+    """The mean capped nearest distance per window with the odometry read at t - d."""
+    t, sp, r, w, q, inv = pts
     p = compose(interpolate_poses(t - d, rec.odom_t, rec.odom_pose), sp)
     ep = p[:, :2] + r[:, None] * np.c_[np.cos(p[:, 2]), np.sin(p[:, 2])]
     # one tree, windows kept apart by a third coordinate (revisits of a place in other windows would
@@ -80,8 +84,7 @@ def _window_scores(rec: Recording, pts, d: float) -> tuple[np.ndarray, np.ndarra
     other = np.abs(t[np.where(found, nb, 0)] - t[q][:, None])
     ok = found & (other >= MIN_GAP_S)
     best = np.where(ok, dist, REACH_M).min(axis=1)
-    win, inv = np.unique(w[q], return_inverse=True)
-    return win, np.bincount(inv, best) / np.bincount(inv)
+    return np.bincount(inv, best) / np.bincount(inv)
 
 
 def estimate_time_offset(rec: Recording, max_s: float = 0.5) -> dict:
@@ -92,7 +95,7 @@ def estimate_time_offset(rec: Recording, max_s: float = 0.5) -> dict:
     pts = _echo_points(rec) if rec.n_readings and len(rec.odom_t) >= 2 else None
     if pts is None:
         return {**out, "reason": "no echoes"}
-    n_win = len(np.unique(pts[3][pts[4]]))
+    n_win = int(pts[5].max()) + 1 if len(pts[5]) else 0
     out.update(windows=n_win, points=int(len(pts[0])), scored=int(pts[4].sum()))
     if n_win < MIN_WINDOWS:
         return {**out, "reason": f"fewer than {MIN_WINDOWS} turning windows"}
@@ -101,7 +104,7 @@ def estimate_time_offset(rec: Recording, max_s: float = 0.5) -> dict:
     def score(d: float) -> np.ndarray:
         d = round(float(d), 6)
         if d not in cache:
-            cache[d] = _window_scores(rec, pts, d)[1]
+            cache[d] = _window_scores(rec, pts, d)
         return cache[d]
 
     n_coarse = int(round(max_s / COARSE_STEP_S))
