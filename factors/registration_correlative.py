@@ -313,13 +313,16 @@ def _nelder_mead(fun: Callable[[np.ndarray], float], simplex, xatol: float, fato
 def match_correlative(source: np.ndarray, target: np.ndarray, guess: np.ndarray,
                       params: MatchParams, source_weights: np.ndarray | None = None,
                       field: LikelihoodField | None = None,
-                      gate: Callable[[np.ndarray], Optional[str]] | None = None) -> RegistrationResult:
+                      gate: Callable[[np.ndarray], Optional[str]] | None = None,
+                      covariance: bool = True) -> RegistrationResult:
     """Register ``source`` (N, 2) to ``target`` (M, 2) about ``guess`` = target_T_source (3,).
 
     ``source_weights`` (N,) >= 0 (default 1); ``field`` may be given to reuse a likelihood field built
     from ``target`` with ``build_likelihood_field(target, params, margin)``. ``gate(pose)``: the caller's
     own acceptance test at the refined pose, a failure reason or None, asked before the score-surface
-    covariance (most of a refused match's cost) is computed.
+    covariance (most of a refused match's cost) is computed. ``covariance=False``: the pose only
+    (``covariance_target`` NaN) for a caller that keeps a covariance it has; the score surface is about
+    half of a match's cost.
     """
     src = check_points("source", source)
     tgt = check_points("target", target)
@@ -349,6 +352,10 @@ def match_correlative(source: np.ndarray, target: np.ndarray, guess: np.ndarray,
         r = _fail(reason, guess, len(src), len(tgt))
         r.pose, r.inlier_fraction, r.score, r.evaluations = pose, frac, score, evals
         return r
+    if not covariance:
+        return RegistrationResult(True, pose, np.full((3, 3), np.nan), score=score, inlier_fraction=frac,
+                                  n_source=len(src), n_target=len(tgt), evaluations=evals,
+                                  info={"lattice_pose": lattice, "lattice_score": lattice_score})
     cov, constrained, yaw_constrained = surface_covariance(field, src, w, pose, params)
     if constrained == 0:
         r = _fail(REASON_UNCONSTRAINED, guess, len(src), len(tgt))

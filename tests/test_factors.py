@@ -41,6 +41,10 @@ def test_correlative_recovers_known_offset():
     # exact distances in the refinement: sub-millimetre on noise-free points
     assert np.allclose(r.pose, TRUE, atol=2e-3)
     assert r.inlier_fraction > 0.95
+    # without the score-surface covariance: the same pose, score and inlier fraction, no covariance
+    q = match_correlative(source, target, np.zeros(3), MatchParams(), covariance=False)
+    assert q.ok and np.array_equal(q.pose, r.pose) and q.score == r.score
+    assert q.inlier_fraction == r.inlier_fraction and np.all(np.isnan(q.covariance_target))
 
 
 @pytest.mark.parametrize("front_end", ["icp", "gicp", "kiss"])

@@ -522,7 +522,7 @@ def test_final_solve_weighs_the_runs_loops_by_gnc():
     # rebuild, in order); with final_kernel null the graph is solved as it was built.
     rec = simulate("loop", seed=0, duration_scale=0.6)
     for final, kernel in (("gnc", "gnc"), (None, "cauchy")):
-        cfg = small_config(heading__enabled=False, solver__final_kernel=final)
+        cfg = small_config(heading__enabled=False, solver__final_kernel=final, loops__rematch_passes=0)
         submaps = graph.build_submaps(rec, cfg)
         builder = graph.build_graph(submaps, cfg, recording=rec)
         before = [(r.i, r.j, tuple(r.measured)) for r in builder.loop_records]
@@ -583,3 +583,69 @@ def test_a_loop_match_that_leaves_the_yaw_open_is_refused(room, refused):
             assert b.loops_added == 1 and not b.reasons["loop_unconstrained_yaw"]
             rec = b.loop_records[0]
             assert (rec.i, rec.j) == (0, 4) and np.allclose(rec.measured, 0.0, atol=0.02)
+
+
+def test_the_rematch_at_the_solution_corrects_a_loop_measured_off_in_yaw():
+    """Two passes through a corridor end (submaps 0-2 and 5-7 see the same three walls): a loop 0 -> 6 that
+    was measured 4 deg and 10 cm off is matched again between the ends' local maps (the submaps within
+    rematch_span_m of path of each end, placed by the solution) and comes back at the true relative pose;
+    a loop between two submaps that saw different walls keeps its measurement, counted."""
+    from collections import Counter
+    from sonarslam.factors.pose_graph import FactorRecord
+    from sonarslam.factors.se2 import between
+    from sonarslam.pipeline.backends.graph.builder import GraphBuilder
+    from sonarslam.pipeline.backends.graph.rematch import rematch_loops
+    s = np.arange(0.0, 4.0, 0.02)
+    walls = np.r_[np.c_[s - 1.0, np.full_like(s, -1.0)], np.c_[np.full_like(s, -1.0), s - 1.0],
+                  np.c_[s - 1.0, np.full_like(s, 2.0)]]
+    elsewhere = [np.c_[np.full_like(s, 20.0), s], np.c_[s, np.full_like(s, 30.0)]]
+    cfg = small_config()
+    b = GraphBuilder(cfg)
+    poses = np.array([[0.2 * k, 0.1 * k, 0.05 * k] for k in range(3)] + [[18.0, 1.0, 0.0], [1.0, 28.0, 1.0]]
+                     + [[0.2 * k + 0.05, 0.1 * k - 0.05, 0.05 * k + 0.02] for k in range(3)])
+    path = [0.0, 3.0, 6.0, 100.0, 200.0, 15.0, 18.0, 21.0]
+    seen = [walls] * 3 + elsewhere + [walls] * 3
+    sub = [_hand_submap(k, p, path[k], _in_frame(p, seen[k]), b.c) for k, p in enumerate(poses)]
+    truth = between(poses[0], poses[6])
+    off = compose(truth, [0.08, -0.06, np.radians(4.0)])
+    cov = np.diag([0.05 ** 2, 0.05 ** 2, 0.05 ** 2])
+    loop, stray = FactorRecord("loop", 0, 6, off, cov), FactorRecord("loop", 3, 4, np.zeros(3), cov)
+    stats = Counter()
+    new = rematch_loops(sub, poses, [loop, stray], cfg.graph, b.c, b.loop_params, stats)
+    assert set(new) == {id(loop)} and stats == Counter(rematched=1, kept_low_inlier_fraction=1)
+    d = between(truth, new[id(loop)])
+    assert np.hypot(d[0], d[1]) < 0.02 and abs(d[2]) < np.radians(0.6)
+    assert np.hypot(*between(truth, off)[:2]) > 0.09      # the first measurement was off
+
+
+def _in_frame(pose, pts):
+    """``pts`` (world frame) in the frame of ``pose``."""
+    from sonarslam.factors.registration import transform_points
+    from sonarslam.factors.se2 import between as _between
+    return transform_points(_between(pose, np.zeros(3)), pts)
+
+
+def test_the_rematch_moves_the_loops_of_a_simulated_lap_towards_the_truth():
+    """The loop scenario up to 60 %, wall frames off: after the rematch (loops.rematch_passes 1) the loops'
+    measurements are nearer the truth in translation than as first measured (median over the loops, 0.050
+    -> 0.015 m) and stay within half a degree in yaw (0.23 -> 0.36 deg: both below the matcher's 0.5 deg yaw
+    step), every loop is rematched or kept and counted, and the covariances are the first ones."""
+    from sonarslam.factors.se2 import between, interpolate_poses
+    rec = simulate("loop", seed=0, duration_scale=0.6)
+    errors = {}
+    for passes in (0, 1):
+        cfg = small_config(heading__enabled=False, loops__rematch_passes=passes)
+        builder = graph.build_graph(graph.build_submaps(rec, cfg), cfg, recording=rec)
+        covs = [r.covariance.copy() for r in builder.loop_records]
+        sol = builder.solve()
+        t = np.array([s.t_anchor for s in builder.submaps])
+        truth = interpolate_poses(t, rec.truth_t, rec.truth_pose)
+        e = np.array([between(between(truth[r.i], truth[r.j]), r.measured) for r in builder.loop_records])
+        errors[passes] = (np.median(np.hypot(e[:, 0], e[:, 1])), np.median(np.abs(e[:, 2])))
+        assert all(np.array_equal(a, r.covariance) for a, r in zip(covs, builder.loop_records))
+        st = builder.details(sol)["loop_rematch"]
+        n = sum(v for k, v in st.items() if k != "time_s")
+        assert n == (len(builder.loop_records) if passes else 0)
+        if passes:
+            assert st["rematched"] >= 1
+    assert errors[1][0] < 0.5 * errors[0][0] and errors[1][1] < np.radians(0.5)

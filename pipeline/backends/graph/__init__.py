@@ -15,8 +15,9 @@
    node per anchor, odometry, sequential or sparse, line and loop factors, added one submap at a time
    (``matching`` registers a submap against a local map);
 4. ``GraphBuilder.solve`` (``graph.solver``): Levenberg-Marquardt (or GNC) over the whole graph, with the
-   odometry calibration (``graph.odometry.calibration``) as variables, or the last ISAM2 estimate in online
-   mode; with ``odometry.calibration_passes`` the odometry is corrected by the estimate and steps 2-4 run
+   odometry calibration (``graph.odometry.calibration``) as variables, then every loop matched again at the
+   solution and solved once more (``rematch``, ``graph.loops.rematch_passes``); or the last ISAM2 estimate
+   in online mode; with ``odometry.calibration_passes`` the odometry is corrected by the estimate and steps 2-4 run
    again;
 5. ``correction.correct_poses``: every odometry pose and every reading's pose corrected through its two
    surrounding anchors; the final grid by ``pipeline.render.render_grid`` (``graph.render``).

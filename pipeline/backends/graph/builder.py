@@ -1,7 +1,8 @@
 """The pose graph, built one finished submap at a time: the incremental interface of the graph back-end.
 
 ``GraphBuilder(config)`` takes submaps in time order (``add_submap``) and keeps a running estimate of
-every anchor (``estimate``); ``solve()`` optimises the whole graph at the end. The batch back-end
+every anchor (``estimate``); ``solve()`` optimises the whole graph at the end (in batch mode with the loops
+matched again at its solution, ``rematch``). The batch back-end
 (``graph.run``) and a live mapper drive the same object. Per submap, in order:
 
 1. ``_add_odometry``: a node and an odometry factor from the previous anchor;
@@ -38,6 +39,7 @@ from .loops import LoopCandidate, LoopSearch, injected_loops, odometry_chain, re
 from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
                        odometry_disagreement, reframe)
 from .heading import HeadingTracker
+from .rematch import rematch_loops
 from .submaps import Submap
 
 
@@ -94,6 +96,8 @@ class GraphBuilder:
         self.reach: list[dict] = []
         self._cand_rec: dict[int, FactorRecord] = {}        # candidate index -> its factor, once in the graph
         self.loops_pruned, self.gnc_solves, self._gnc_at = 0, 0, -1   # gnc_solves: by gnc_every_loops
+        self.rematch_stats: Counter = Counter()             # the final re-match's outcomes (rematch.py)
+        self.rematch_time_s = 0.0                           # and the time of its matches
         # the heading filter's drift sigma: what is left of the drift after the start, or the prior's
         sd = initial_calibration_sigma or (oc.calibration_drift_sigma_rad_per_m if oc.calibration else None)
         self.heading = HeadingTracker(cfg.heading, sd, float(self.c_hat[0]))
@@ -396,6 +400,9 @@ class GraphBuilder:
                 self._rebuild_loops(keep)
                 res = self.graph.optimize(s.max_iterations, s.relative_error_tol, initial=res.poses,
                                           initial_calibration=res.calibration)
+        for _ in range(self.cfg.loops.rematch_passes if self.loop_records else 0):
+            # every loop matched again at the solution, between local maps it placed (rematch.py)
+            res = self._rematch_loops(res)
         if res.calibration is not None and self.support() < self.cfg.odometry.calibration_min_factors:
             # Too little to estimate a global variable from: held at its start (zero or the wall search's).
             poses, iterations, final_error = self.graph.optimize_calibration_fixed(
@@ -407,6 +414,29 @@ class GraphBuilder:
             self.c_hat = np.asarray(res.calibration, dtype=float)
         return Solution(res.poses, res.iterations, res.initial_error, res.final_error, res.loop_weights,
                         None if res.calibration is None else np.asarray(res.calibration, dtype=float))
+
+    def _rematch_loops(self, res):
+        """``rematch.rematch_loops`` at the solution ``res``, the loops replaced in the graph, solved again."""
+        s = self.cfg.solver
+        t0 = time.perf_counter()
+        new = rematch_loops(self.submaps, res.poses, self.loop_records, self.cfg, self.c, self.loop_params,
+                            self.rematch_stats)
+        self.rematch_time_s += time.perf_counter() - t0
+        if not new:
+            return res
+        pg, moved = self.graph.copy(None, res.poses, res.calibration, keep=lambda r: id(r) not in new)
+        replaced = {}
+        for rec in self.loop_records:
+            if id(rec) in new:
+                replaced[id(rec)] = pg.add("loop", rec.i, rec.j, new[id(rec)], rec.covariance)
+            else:
+                replaced[id(rec)] = moved[id(rec)]
+        self._cand_rec = {q: replaced[id(r)] for q, r in self._cand_rec.items()}
+        self.loop_records = [replaced[id(r)] for r in self.loop_records]
+        self.injected_records = [moved[id(r)] for r in self.injected_records]
+        self.graph = pg
+        return pg.optimize(s.max_iterations, s.relative_error_tol, initial=res.poses,
+                           initial_calibration=res.calibration)
 
     def support(self) -> int:
         """Non-odometry factors in the graph (what the calibration is estimated from)."""
@@ -467,6 +497,7 @@ class GraphBuilder:
                                           + (n_loops - accepted)),
             "loop_candidates": len(self.candidates),
             "loop_closures_pruned": int(self.loops_pruned),
+            "loop_rematch": {**dict(sorted(self.rematch_stats.items())), "time_s": self.rematch_time_s},
             "gnc_solves": int(self.gnc_solves),
             "loop_search": {"target_searches": self.loop_search.queries,
                             "nodes_scored": self.loop_search.evaluations, "time_s": self.timings["loop"]},

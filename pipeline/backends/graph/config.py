@@ -254,6 +254,14 @@ class LoopsConfig(_Section):
     kernel: Literal["cauchy", "gnc"] = "cauchy"
     kernel_scale: float = Field(1.0, gt=0.0)                   # whitened units
     accept_weight: float = Field(0.5, gt=0.0, lt=1.0)          # robust weight below this: counted rejected
+    # The loops matched again at the solution, this many times, each followed by a solve (graph/rematch.py):
+    # both ends as local maps of the submaps within rematch_span_m of path, in a window about the solution's
+    # relative pose; the new pose replaces the measurement, the covariance stays (docs/experiments.md,
+    # 2026-12-22 evening: intel 0.084 -> 0.075 m, loop precision up on all three Freiburg logs).
+    rematch_passes: int = Field(1, ge=0)
+    rematch_span_m: float = Field(5.0, ge=0.0)
+    rematch_window_xy_m: float = Field(0.3, ge=0.0)
+    rematch_window_yaw_rad: float = Field(0.1, ge=0.0)
     debug_injected: list[InjectedLoop] = Field(default_factory=list)   # tests and benchmarks only
 
 
