@@ -61,10 +61,13 @@ def status_of(mapper: LiveMapper, lag_s: float, state: str, queued: int = 0, cac
 
 def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, viewer: Optional[LiveViewer] = None,
              recording: Optional[Recording] = None, metadata: Optional[dict] = None,
-             log: Optional[Callable[[str], None]] = None, log_every_s: float = 5.0) -> dict:
+             log: Optional[Callable[[str], None]] = None, log_every_s: float = 5.0,
+             record_input: Optional[str | Path] = None) -> dict:
     """Map ``chunks`` live and write the outputs. ``recording``: the replayed Recording (its metadata and
     truth go into the outputs); else the input as received (with ``metadata``). ``log``: a console line
-    every ``log_every_s`` of wall time and whenever the lag passes 1 s. Returns summary.json's content."""
+    every ``log_every_s`` of wall time and whenever the lag passes 1 s. ``record_input``: also write the
+    input as received (``mcap_io.write_recording``, the native MCAP), which ``sonarslam map`` with
+    ``graph.solver.online: true`` maps to the live result. Returns summary.json's content."""
     mapper = LiveMapper(ring, config)
     wall0 = time.perf_counter()
     lags: list[float] = []
@@ -132,6 +135,9 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
     result.timings_s["live_wall"] = wall
     result.extra["live"] = live
     summary = write_outputs(out_dir, rec, result, mapper.config)
+    if record_input is not None:
+        from ..mcap_io import write_recording
+        write_recording(rec_live, record_input)
     if viewer is not None:
         viewer.final(mapper, rec, result, status_of(mapper, 0.0, "done"))
     return summary

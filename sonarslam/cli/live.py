@@ -29,7 +29,10 @@ def live_cmd(output: Path = typer.Option(..., "-o", "--output", help="Output fol
              map_interval_s: float = typer.Option(0.5, "--map-interval", help="Send the live map at most this "
                                                   "often [s] (and at every loop closure)."),
              record_view: Optional[Path] = typer.Option(None, "--record-view", help="Also write every message "
-                                                        "sent to Foxglove into this MCAP (see pipeline/live/snapshot.py).")):
+                                                        "sent to Foxglove into this MCAP (see pipeline/live/snapshot.py)."),
+             record_input: Optional[Path] = typer.Option(None, "--record-input", help="Also write the input as "
+                                                         "received (an MCAP recording): `sonarslam map` with "
+                                                         "graph.solver.online: true maps it to the live result.")):
     """Map live with the graph back-end (ISAM2) from a replayed log or a robot, served to Foxglove."""
     from .common import console, errors as _errors
     with _errors():
@@ -62,7 +65,8 @@ def live_cmd(output: Path = typer.Option(..., "-o", "--output", help="Output fol
                 viewer.wait_for_client(wait_client_s)
         try:
             summary = run_live(source, ring_used, cfg, output, viewer=viewer, recording=recording, metadata=meta,
-                               log=lambda s: console.print(s, markup=False, highlight=False))
+                               log=lambda s: console.print(s, markup=False, highlight=False),
+                               record_input=record_input)
             if viewer is not None and hold_s > 0:
                 viewer.hold(hold_s)
         finally:
