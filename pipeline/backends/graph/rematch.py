@@ -36,28 +36,30 @@ def end_map(submaps: list[Submap], poses: np.ndarray, k: int, span_m: float, cel
     return local_map([submaps[q] for q in idx], between(poses[k], poses[idx]), cell_size_m)
 
 
-def rematch_loops(submaps: list[Submap], poses: np.ndarray, records, config, cell_size_m: float,
+def rematch_loops(submaps: list[Submap], poses: np.ndarray, records, graph_cfg, cell_size_m: float,
                   params: MatchParams, stats: Counter) -> dict[int, np.ndarray]:
     """The new measurement of each loop factor in ``records`` (FactorRecords i -> j) at ``poses`` (the
-    solution), as {id(record): i_T_j}; loops whose new match fails are left out. ``stats`` counts the
-    outcomes (summary.json ``loop_rematch``)."""
-    lc = config.loops
-    thr = config.submaps.occupied_logodds
+    solution), as {id(record): i_T_j}; loops whose new match fails are left out. ``graph_cfg``: the
+    ``graph`` section; ``params``: the loop matcher's (window and prior replaced here). ``stats`` counts
+    the outcomes (summary.json ``loop_rematch``)."""
+    lc = graph_cfg.loops
+    thr = graph_cfg.submaps.occupied_logodds
     p = dataclasses.replace(params, window_xy_m=lc.rematch_window_xy_m, window_yaw_rad=lc.rematch_window_yaw_rad,
                             prior_sigma_xy_m=None, min_inlier_fraction=0.0)
-    maps: dict[int, LocalMap] = {}
+    maps: dict[int, tuple[LocalMap, np.ndarray]] = {}
 
-    def end(k: int) -> LocalMap:
+    def end(k: int) -> tuple[LocalMap, np.ndarray]:
+        """The end map of anchor k and its occupied points, built once per anchor."""
         if k not in maps:
-            maps[k] = end_map(submaps, poses, k, lc.rematch_span_m, cell_size_m)
+            lm = end_map(submaps, poses, k, lc.rematch_span_m, cell_size_m)
+            maps[k] = (lm, lm.points(thr))
         return maps[k]
 
     out: dict[int, np.ndarray] = {}
     for rec in records:
-        target, query = end(rec.i), end(rec.j)
-        src, tgt = query.points(thr), target.points(thr)
+        (target, tgt), (_, src) = end(rec.i), end(rec.j)
         if len(src) < p.min_source_points or len(tgt) < p.min_target_points:
-            stats["too_few_points"] += 1
+            stats["kept_too_few_points"] += 1
             continue
         r = match_correlative(src, tgt, between(poses[rec.i], poses[rec.j]), p, covariance=False)
         if not r.ok:
