@@ -134,10 +134,10 @@ def run_live(chunks: Iterable[Chunk], ring: Ring, config, out_dir: str | Path, v
     result.timings_s["total"] = wall
     result.timings_s["live_wall"] = wall
     result.extra["live"] = live
-    summary = write_outputs(out_dir, rec, result, mapper.config)
-    if record_input is not None:
+    if record_input is not None:           # first: the input is kept even if an output cannot be written
         from ..mcap_io import write_recording
         write_recording(rec_live, record_input)
+    summary = write_outputs(out_dir, rec, result, mapper.config)
     if viewer is not None:
         viewer.final(mapper, rec, result, status_of(mapper, 0.0, "done"))
     return summary
