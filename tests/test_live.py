@@ -147,6 +147,25 @@ def test_run_live_writes_the_files_of_map(hallway, tmp_path):
     assert live["input_span_s"] == pytest.approx(hallway.duration_s, abs=0.1)
 
 
+def test_record_input_writes_what_was_received(hallway, tmp_path):
+    # run_live(record_input=...): the input as received, as an MCAP recording that reads back as the same
+    # odometry and readings (stamps to the nanosecond the format keeps) and ring (a replay's chunks carry no
+    # truth; a robot's frames do, and then it is written too)
+    from sonarslam.pipeline.readers import load_recording
+    run_live(replay_chunks(hallway, math.inf), hallway.ring, Config(backend="graph"), tmp_path / "live",
+             recording=hallway, record_input=tmp_path / "input.mcap")
+    back = load_recording(tmp_path / "input.mcap")
+    assert len(back.odom_t) == len(hallway.odom_t) and back.n_readings == hallway.n_readings
+    assert np.allclose(back.odom_t, hallway.odom_t, rtol=0.0, atol=1e-9)
+    assert np.allclose(back.odom_pose, hallway.odom_pose, rtol=0.0, atol=1e-9)
+    assert np.allclose(back.range_t, hallway.range_t, rtol=0.0, atol=1e-9)
+    assert np.array_equal(back.range_sensor, hallway.range_sensor)
+    assert np.array_equal(np.isnan(back.range_m), np.isnan(hallway.range_m))
+    assert np.allclose(back.range_m, hallway.range_m, rtol=0.0, atol=1e-6, equal_nan=True)
+    assert np.allclose([dataclasses.astuple(a) for a in back.ring.sensors],
+                       [dataclasses.astuple(a) for a in hallway.ring.sensors], rtol=0.0, atol=1e-6)
+
+
 def test_replay_at_a_finite_rate_waits_for_the_log_clock(hallway):
     clock = [100.0]
     slept = []
