@@ -585,7 +585,7 @@ def test_a_loop_match_that_leaves_the_yaw_open_is_refused(room, refused):
             assert (rec.i, rec.j) == (0, 4) and np.allclose(rec.measured, 0.0, atol=0.02)
 
 
-def test_the_rematch_at_the_solution_corrects_a_loop_measured_off_in_yaw():
+def test_the_rematch_at_the_solution_corrects_a_loop_measured_off_in_yaw(monkeypatch):
     """Two passes through a corridor end (submaps 0-2 and 5-7 see the same three walls): a loop 0 -> 6 that
     was measured 4 deg and 10 cm off is matched again between the ends' local maps (the submaps within
     rematch_span_m of path of each end, placed by the solution) and comes back at the true relative pose;
@@ -613,6 +613,10 @@ def test_the_rematch_at_the_solution_corrects_a_loop_measured_off_in_yaw():
     stats = Counter()
     new = rematch_loops(sub, poses, [loop, stray], cfg.graph, b.c, b.loop_params, stats)
     assert set(new) == {id(loop)} and stats == Counter(rematched=1, kept_low_inlier_fraction=1)
+    import sonarslam.pipeline.backends.graph.rematch as rematch_module   # one thread: the same, bit for bit
+    monkeypatch.setattr(rematch_module, "_threads", lambda n: 1)
+    again = rematch_loops(sub, poses, [loop, stray], cfg.graph, b.c, b.loop_params, Counter())
+    assert set(again) == {id(loop)} and np.array_equal(again[id(loop)], new[id(loop)])
     d = between(truth, new[id(loop)])
     assert np.hypot(d[0], d[1]) < 0.02 and abs(d[2]) < np.radians(0.6)
     assert np.hypot(*between(truth, off)[:2]) > 0.09      # the first measurement was off

@@ -14,7 +14,9 @@ keeps its first measurement (the final GNC solve still weighs it).
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -55,20 +57,39 @@ def rematch_loops(submaps: list[Submap], poses: np.ndarray, records, graph_cfg, 
             maps[k] = (lm, lm.points(thr))
         return maps[k]
 
-    out: dict[int, np.ndarray] = {}
-    for rec in records:
-        (target, tgt), (_, src) = end(rec.i), end(rec.j)
+    def one(rec) -> tuple[str, np.ndarray | None]:
+        """The outcome of one loop's rematch and its new measurement (None where it keeps the first)."""
+        (target, tgt), (_, src) = maps[rec.i], maps[rec.j]
         if len(src) < p.min_source_points or len(tgt) < p.min_target_points:
-            stats["kept_too_few_points"] += 1
-            continue
+            return "kept_too_few_points", None
         r = match_correlative(src, tgt, between(poses[rec.i], poses[rec.j]), p, covariance=False)
         if not r.ok:
-            stats[f"kept_{r.reason}"] += 1
-            continue
+            return f"kept_{r.reason}", None
         frac, n_over = overlap_inliers(target, transform_points(r.pose, src), tgt, p.inlier_distance_m)
         if n_over < p.min_source_points or frac < lc.min_inlier_fraction:
-            stats["kept_low_inlier_fraction"] += 1
-            continue
-        out[id(rec)] = r.pose.copy()
-        stats["rematched"] += 1
+            return "kept_low_inlier_fraction", None
+        return "rematched", r.pose.copy()
+
+    for rec in records:                     # the end maps first (numpy, one thread) ...
+        end(rec.i), end(rec.j)
+    # ... then the matches, independent of each other, on the cores this process may use (the compiled
+    # kernels release the GIL; in `heading: auto` the other run has often finished by now): the same
+    # results in the same order however many threads
+    with ThreadPoolExecutor(max_workers=_threads(len(records))) as pool:
+        outcomes = list(pool.map(one, records))
+    out: dict[int, np.ndarray] = {}
+    for rec, (outcome, pose) in zip(records, outcomes):
+        stats[outcome] += 1
+        if pose is not None:
+            out[id(rec)] = pose
     return out
+
+
+def _threads(n_jobs: int) -> int:
+    """Threads for ``n_jobs`` matches: the cores this process may run on, at most 2 (this machine's count;
+    more gave nothing to measure here), at least 1."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:                  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, 2, n_jobs))
