@@ -34,3 +34,12 @@ def no_progress(done: int, total: int, stage: str) -> None:  # noqa: ARG001 - th
 
 def progress_or_null(progress: Optional[ProgressFn]) -> ProgressFn:
     return progress if progress is not None else no_progress
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity; the machine's count where that is unknown)."""
+    import os
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:                     # not Linux
+        return os.cpu_count() or 1

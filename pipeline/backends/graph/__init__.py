@@ -44,7 +44,7 @@ from ...heldout import heldout_log_likelihood
 from ...render import classify_readings, render_grid
 from ...recording import Recording
 from sonarslam.factors.se2 import interpolate_poses
-from ..base import BackendResult, ProgressFn, progress_or_null
+from ..base import BackendResult, ProgressFn, progress_or_null, usable_cores
 from .builder import GraphBuilder
 from .heading import wall_frame_calibration
 from .config import GraphConfig
@@ -164,11 +164,7 @@ def _concurrent(config) -> bool:
     import multiprocessing as mp
     if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
         return False
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:                     # not Linux
-        cores = os.cpu_count() or 1
-    return cores > 1
+    return usable_cores() > 1
 
 
 def _pair_child(conn, recording: Recording, config) -> None:   # runs in the forked child

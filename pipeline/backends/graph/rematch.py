@@ -14,7 +14,6 @@ keeps its first measurement (the final GNC solve still weighs it).
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 
@@ -24,6 +23,7 @@ from sonarslam.factors.registration import MatchParams, transform_points
 from sonarslam.factors.registration_correlative import match_correlative
 from sonarslam.factors.se2 import between
 
+from ..base import usable_cores
 from .local_map import LocalMap, local_map
 from .matching import overlap_inliers
 from .submaps import Submap
@@ -48,14 +48,11 @@ def rematch_loops(submaps: list[Submap], poses: np.ndarray, records, graph_cfg, 
     thr = graph_cfg.submaps.occupied_logodds
     p = dataclasses.replace(params, window_xy_m=lc.rematch_window_xy_m, window_yaw_rad=lc.rematch_window_yaw_rad,
                             prior_sigma_xy_m=None, min_inlier_fraction=0.0)
+    # the end map of every anchor a loop ends at, and its occupied points (numpy, one thread) ...
     maps: dict[int, tuple[LocalMap, np.ndarray]] = {}
-
-    def end(k: int) -> tuple[LocalMap, np.ndarray]:
-        """The end map of anchor k and its occupied points, built once per anchor."""
-        if k not in maps:
-            lm = end_map(submaps, poses, k, lc.rematch_span_m, cell_size_m)
-            maps[k] = (lm, lm.points(thr))
-        return maps[k]
+    for k in sorted({r.i for r in records} | {r.j for r in records}):
+        lm = end_map(submaps, poses, k, lc.rematch_span_m, cell_size_m)
+        maps[k] = (lm, lm.points(thr))
 
     def one(rec) -> tuple[str, np.ndarray | None]:
         """The outcome of one loop's rematch and its new measurement (None where it keeps the first)."""
@@ -70,8 +67,6 @@ def rematch_loops(submaps: list[Submap], poses: np.ndarray, records, graph_cfg, 
             return "kept_low_inlier_fraction", None
         return "rematched", r.pose.copy()
 
-    for rec in records:                     # the end maps first (numpy, one thread) ...
-        end(rec.i), end(rec.j)
     # ... then the matches, independent of each other, on the cores this process may use (the compiled
     # kernels release the GIL; in `heading: auto` the other run has often finished by now): the same
     # results in the same order however many threads
@@ -88,8 +83,4 @@ def rematch_loops(submaps: list[Submap], poses: np.ndarray, records, graph_cfg, 
 def _threads(n_jobs: int) -> int:
     """Threads for ``n_jobs`` matches: the cores this process may run on, at most 2 (this machine's count;
     more gave nothing to measure here), at least 1."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:                  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, 2, n_jobs))
+    return max(1, min(usable_cores(), 2, n_jobs))
