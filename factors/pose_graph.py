@@ -30,6 +30,7 @@ import numpy as np
 from .calibration import (CALIBRATION_DIM, CalibrationPrior, OdometrySegments, calibrated_increments,
                           calibrated_odometry_factor, calibration_key, calibration_prior_factor,
                           concatenate_segments, fit_calibration_relative)
+from .se2 import between, inverse
 
 KINDS = ("prior", "odometry", "sequential", "line", "loop", "sparse", "heading")
 
@@ -151,9 +152,10 @@ class PoseGraph:
         return calibration_prior_factor(self.calibration_key(), self.calibration_prior)
 
     def add_calibrated_odometry(self, i: int, j: int, segment: OdometrySegments,
-                                covariance: np.ndarray) -> FactorRecord:
+                                covariance: np.ndarray, _noise_model=None) -> FactorRecord:
         """An ``odometry`` factor between nodes i and j whose measurement is ``segment`` (a batch of one,
-        ``segments[k]``) under the calibration variable; ``measured`` holds the raw increment."""
+        ``segments[k]``) under the calibration variable; ``measured`` holds the raw increment.
+        (``_noise_model``: ``copy``'s, the source record's model where it is the same.)"""
         if not self.calibrated:
             raise ValueError("add_calibrated_odometry needs enable_calibration() first")
         if len(segment) != 1:
@@ -165,6 +167,8 @@ class PoseGraph:
                            np.asarray(covariance, dtype=float).copy(), robust=("odometry" in self.robust_kinds),
                            segment=segment)
         rec.index = int(self.graph.size())
+        if _noise_model is not None:
+            self._noise_models[id(rec)] = (rec, _noise_model)
         self.graph.add(self.make_factor(rec))
         self.records.append(rec)
         return rec
@@ -219,8 +223,10 @@ class PoseGraph:
         return gtsam.BetweenFactorPose2(self.key(rec.i), self.key(rec.j), _pose2(rec.measured),
                                         self._record_noise(rec))
 
-    def add(self, kind: str, i: int, j: int, measured: np.ndarray, covariance: np.ndarray) -> FactorRecord:
-        """Add a factor; ``kind`` in KINDS. Factors of ``robust_kinds`` get the robust kernel."""
+    def add(self, kind: str, i: int, j: int, measured: np.ndarray, covariance: np.ndarray,
+            _noise_model=None) -> FactorRecord:
+        """Add a factor; ``kind`` in KINDS. Factors of ``robust_kinds`` get the robust kernel.
+        (``_noise_model``: ``copy``'s, the source record's model where it is the same.)"""
         if kind not in KINDS:
             raise ValueError(f"factor kind must be one of {KINDS}, got {kind!r}")
         for n in (i, j):
@@ -229,6 +235,8 @@ class PoseGraph:
         rec = FactorRecord(kind, int(i), int(j), np.asarray(measured, dtype=float).copy(),
                            np.asarray(covariance, dtype=float).copy(), robust=(kind in self.robust_kinds))
         rec.index = int(self.graph.size())
+        if _noise_model is not None:
+            self._noise_models[id(rec)] = (rec, _noise_model)
         self.graph.add(self.make_factor(rec))
         self.records.append(rec)
         return rec
@@ -248,10 +256,15 @@ class PoseGraph:
         for p in poses[: self.n_nodes]:
             pg.add_node(p)
         moved: dict[int, FactorRecord] = {}
+        same_kernel = (pg.loop_kernel == "cauchy") == (self.loop_kernel == "cauchy")
         for r in self.records:
             if keep is None or keep(r):
-                moved[id(r)] = (pg.add_calibrated_odometry(r.i, r.j, r.segment, r.covariance) if r.segment is not None
-                                else pg.add(r.kind, r.i, r.j, r.measured, r.covariance))
+                # a noise model depends on the covariance and, for a robust factor, on the kernel: where
+                # those are this graph's, its model (immutable) serves the copy too
+                model = self._record_noise(r) if (same_kernel or not r.robust) else None
+                moved[id(r)] = (pg.add_calibrated_odometry(r.i, r.j, r.segment, r.covariance, _noise_model=model)
+                                if r.segment is not None
+                                else pg.add(r.kind, r.i, r.j, r.measured, r.covariance, _noise_model=model))
         return pg, moved
 
     def counts(self) -> dict[str, int]:
@@ -537,20 +550,21 @@ class PoseGraph:
         # it is evaluated when a later round asks for it (``joint_acc``: where it was accepted), so a call
         # that ends after its first round, or the alternating solver, never evaluates it.
         c_acc, f_acc, poses_acc, joint_acc = None, np.inf, None, None
+        cal_rows = [n for n, r in enumerate(self.records) if r.segment is not None]
         while rounds < max(1, max_rounds):
-            opt = gtsam.LevenbergMarquardtOptimizer(self._fixed_calibration_graph(c, segs), poses, lm)
+            fixed = self._fixed_calibration_graph(c, segs)
+            opt = gtsam.LevenbergMarquardtOptimizer(fixed, poses, lm)
             poses = opt.optimize()
             iterations += int(opt.iterations())
             rounds += 1
             if segs is None:
                 break
-            joint = gtsam.Values(poses)
-            joint.insert(self.calibration_key(), c)
+            joint = (fixed, poses, c)
             f = None
             if reduced and c_acc is not None:
                 if f_acc is None:
-                    f_acc = float(self.graph.error(joint_acc))
-                f = float(self.graph.error(joint))
+                    f_acc = self._joint_error(*joint_acc)
+                f = self._joint_error(*joint)
             if f is not None and f > f_acc * (1.0 + 1e-9):
                 # The Gauss-Newton step raised the cost (poses re-solved): halve it from the last accepted c.
                 backtracks += 1
@@ -563,8 +577,7 @@ class PoseGraph:
                 continue
             c_acc, f_acc, poses_acc, joint_acc = c, f, poses, joint
             if reduced:
-                delta = self.graph.linearize(joint).optimize()
-                c_new = c + np.asarray(delta.at(self.calibration_key()))
+                c_new = c + self._reduced_calibration_step(fixed, poses, c, segs, cal_rows)
             else:
                 arr = self.values_to_array(poses)
                 rel = np.array([_arr(_pose2(arr[r.i]).between(_pose2(arr[r.j]))) for r in cal_recs])
@@ -579,28 +592,80 @@ class PoseGraph:
         return values, iterations, {"calibration_rounds": rounds, "calibration_last_step_sigmas": moved,
                                     "calibration_backtracks": backtracks}
 
+    def _joint_error(self, fixed: gtsam.NonlinearFactorGraph, poses: gtsam.Values, c: np.ndarray) -> float:
+        """The joint graph's cost at (``poses``, ``c``) from ``fixed``, the graph of this calibration
+        (``_fixed_calibration_graph(c)``): a calibrated factor's error at c is its between factor's, so the
+        same sum without the Python callbacks, plus the calibration prior's."""
+        cv = gtsam.Values()
+        cv.insert(self.calibration_key(), np.asarray(c, dtype=float))
+        return float(fixed.error(poses)) + float(self.calibration_prior_factor().error(cv))
+
+    def _reduced_calibration_step(self, fixed: gtsam.NonlinearFactorGraph, poses: gtsam.Values, c: np.ndarray,
+                                  segs: OdometrySegments, cal_rows: list[int]) -> np.ndarray:
+        """The calibration part (3,) of the Gauss-Newton step of the joint graph linearised at (``poses``,
+        ``c``): ``graph.linearize(joint).optimize()``'s, without the calibrated factors' Python callbacks.
+
+        ``fixed`` (the graph of calibration ``c``, calibrated records at ``cal_rows``) is linearised in C++;
+        a calibrated factor's pose columns and right-hand side are its between factor's, and its
+        calibration columns follow from them: the error Log(Z^-1 X_i^-1 X_j) has d/dZ = -H_j Ad(E^-1)
+        (E the error pose, H_j the whitened d/dX_j, Pose2.between's d/dX_j being the identity), times
+        dZ/dc as a right perturbation (``calibrated_increments``' Jacobian rotated into Z's frame), all
+        segments at once. tests/test_pose_graph.py checks it against the callbacks' step."""
+        lin = fixed.linearize(poses)
+        arr = self.values_to_array(poses)
+        recs = [self.records[n] for n in cal_rows]
+        zc, J = calibrated_increments(segs, c, jacobian=True)
+        ii = np.array([r.i for r in recs])
+        jj = np.array([r.j for r in recs])
+        E = between(zc, between(arr[ii], arr[jj]))              # Z^-1 X_i^-1 X_j
+        Ei = inverse(E)
+        ce, se = np.cos(Ei[:, 2]), np.sin(Ei[:, 2])
+        ad = np.zeros((len(recs), 3, 3))                         # Pose2.AdjointMap of E^-1
+        ad[:, 0, 0], ad[:, 0, 1], ad[:, 0, 2] = ce, -se, Ei[:, 1]
+        ad[:, 1, 0], ad[:, 1, 1], ad[:, 1, 2] = se, ce, -Ei[:, 0]
+        ad[:, 2, 2] = 1.0
+        cph, sph = np.cos(zc[:, 2]), np.sin(zc[:, 2])
+        jz = np.empty_like(J)
+        jz[:, 0, :] = cph[:, None] * J[:, 0, :] + sph[:, None] * J[:, 1, :]
+        jz[:, 1, :] = -sph[:, None] * J[:, 0, :] + cph[:, None] * J[:, 1, :]
+        jz[:, 2, :] = J[:, 2, :]
+        adjz = np.einsum("kab,kbc->kac", ad, jz)
+        unit = gtsam.noiseModel.Unit.Create(3)
+        kc = self.calibration_key()
+        out = gtsam.GaussianFactorGraph()
+        cal_at = dict(zip(cal_rows, range(len(cal_rows))))
+        for n in range(int(lin.size())):
+            f = lin.at(n)
+            m = cal_at.get(n)
+            if m is None:
+                out.push_back(f)
+                continue
+            A, b = f.jacobian()
+            ki, kj = f.keys()
+            a_i, a_j = A[:, :3], A[:, 3:]
+            out.push_back(gtsam.JacobianFactor(ki, np.ascontiguousarray(a_i), kj, np.ascontiguousarray(a_j),
+                                               kc, -a_j @ adjz[m], b, unit))
+        cv = gtsam.Values()
+        cv.insert(kc, np.asarray(c, dtype=float))
+        out.push_back(self.calibration_prior_factor().linearize(cv))
+        return np.asarray(out.optimize().at(kc), dtype=float)
+
     def _gnc_calibrated(self, start: gtsam.Values, max_iterations: int, relative_error_tol: float,
                         rounds: int = 2) -> tuple[gtsam.Values, dict]:
         """GNC with calibration. GTSAM's GNC clones factors and a Python CustomFactor cannot be cloned, so:
-        (0) a joint Levenberg-Marquardt with a Cauchy kernel (scale ``loop_kernel_scale``) on the robust
-        factors estimates the calibration (held at its initial value, GNC would see every loop of a
-        drifting odometry as an outlier: measured, 3 deg/m on the test course rejects all of them); then
-        ``rounds`` times: GNC-TLS over the graph with the calibration held fixed (calibrated odometry as
-        plain between factors of their segments under it), and a joint LM over the factors GNC kept
-        (robust ones of weight >= 0.5) that re-estimates the calibration."""
+        (0) the graph with a Cauchy kernel (scale ``loop_kernel_scale``) on the robust factors, poses and
+        calibration solved by the reduced solver (``_alternating``), estimates the calibration (held at its
+        initial value, GNC would see every loop of a drifting odometry as an outlier: measured, 3 deg/m on
+        the test course rejects all of them); then ``rounds`` times: GNC-TLS over the graph with the
+        calibration held fixed (calibrated odometry as plain between factors of their segments under it),
+        and the reduced solver over the factors GNC kept (robust ones of weight >= 0.5), which re-estimates
+        the calibration (the reduced solver instead of a joint Levenberg-Marquardt, which evaluates the
+        calibrated factors' Python callbacks at every iteration: docs/experiments.md, 2026-12-22 night)."""
         lm = gtsam.LevenbergMarquardtParams()
         lm.setMaxIterations(max_iterations)
         lm.setRelativeErrorTol(relative_error_tol)
-        cauchy = gtsam.NonlinearFactorGraph()
-        cauchy.add(self.calibration_prior_factor())
-        kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(self.loop_kernel_scale)
-        for rec in self.records:
-            f = self.make_factor(rec)
-            if rec.robust:
-                f = f.cloneWithNewNoiseModel(gtsam.noiseModel.Robust.Create(kernel, f.noiseModel())) \
-                    if rec.segment is None else self._robust_calibrated(rec, kernel)
-            cauchy.add(f)
-        values = gtsam.LevenbergMarquardtOptimizer(cauchy, start, lm).optimize()
+        cauchy, _ = self.copy("cauchy")
+        values, _, _ = cauchy._alternating(start, max_iterations, relative_error_tol, 20, 1e-3, reduced=True)
         known = [n for n, r in enumerate(self.records) if not r.robust]
         weights = np.ones(len(self.records))
         for _ in range(rounds):
@@ -610,21 +675,13 @@ class PoseGraph:
             opt = gtsam.GncLMOptimizer(fixed, poses, _gnc_params(lm, known))
             solved = opt.optimize()
             weights = np.asarray(opt.getWeights())
-            joint = gtsam.NonlinearFactorGraph()
-            joint.add(self.calibration_prior_factor())
-            for n, rec in enumerate(self.records):
-                if not rec.robust or weights[n] >= 0.5:
-                    joint.add(self.make_factor(rec))
+            kept, _ = self.copy("none", keep=lambda r, w=dict(zip(map(id, self.records), weights)):
+                                not r.robust or w[id(r)] >= 0.5)
             solved.insert(self.calibration_key(), c)
-            values = gtsam.LevenbergMarquardtOptimizer(joint, solved, lm).optimize()
+            values, _, _ = kept._alternating(solved, max_iterations, relative_error_tol, 20, 1e-3, reduced=True)
         info = {"gnc_weights_loops": [float(weights[n]) for n, r in enumerate(self.records) if r.kind == "loop"],
                 "gnc_calibration_rounds": rounds}
         return values, info
-
-    def _robust_calibrated(self, rec: FactorRecord, kernel):
-        base = gtsam.noiseModel.Gaussian.Covariance(0.5 * (rec.covariance + rec.covariance.T))
-        return calibrated_odometry_factor(self.key(rec.i), self.key(rec.j), self.calibration_key(), rec.segment,
-                                          rec.covariance, noise_model=gtsam.noiseModel.Robust.Create(kernel, base))
 
 
 class Isam2Session:

@@ -30,6 +30,50 @@ from sonarslam.factors.se2 import wrap_angle
 _SCAN_CHUNK = 1024
 
 
+def _nearest_in_cones_numpy(rx: np.ndarray, ry: np.ndarray, valid: np.ndarray, sens: np.ndarray,
+                            half: np.ndarray, rmax: np.ndarray) -> np.ndarray:
+    """(n, S) distance from each sensor to the nearest valid return (robot frame, ``rx``, ``ry`` (n, B))
+    inside its cone and range, inf where none: every (scan, beam, sensor) at once."""
+    dx = rx[..., None] - sens[:, 0]
+    dy = ry[..., None] - sens[:, 1]
+    dist = np.hypot(dx, dy)
+    off = np.abs(wrap_angle(np.arctan2(dy, dx) - sens[:, 2]))
+    inside = valid[..., None] & (off <= half) & (dist <= rmax)
+    return np.where(inside, dist, np.inf).min(axis=1)
+
+
+def _nearest_in_cones_loops(rx: np.ndarray, ry: np.ndarray, valid: np.ndarray, sens: np.ndarray,
+                            half: np.ndarray, rmax: np.ndarray) -> np.ndarray:
+    """``_nearest_in_cones_numpy`` scan by scan and sensor by sensor (the same hypot, arctan2 and wrap, for
+    numba): no (n, B, S) temporaries, and no bearing where the distance rules the return out."""
+    n, nb = rx.shape
+    ns = sens.shape[0]
+    out = np.full((n, ns), np.inf)
+    two_pi = 2.0 * np.pi
+    for i in range(n):
+        for k in range(ns):
+            best = np.inf
+            for j in range(nb):
+                if not valid[i, j]:
+                    continue
+                dx = rx[i, j] - sens[k, 0]
+                dy = ry[i, j] - sens[k, 1]
+                dist = np.hypot(dx, dy)
+                if dist > rmax[k] or dist >= best:         # (the bearing only where it can matter)
+                    continue
+                if abs((np.arctan2(dy, dx) - sens[k, 2] + np.pi) % two_pi - np.pi) <= half[k]:
+                    best = dist
+            out[i, k] = best
+    return out
+
+
+try:                                   # compiled where numba is installed
+    import numba as _numba
+    _nearest_in_cones = _numba.njit(cache=True, nogil=True)(_nearest_in_cones_loops)
+except ImportError:                    # pragma: no cover - exercised where numba is absent
+    _nearest_in_cones = _nearest_in_cones_numpy
+
+
 def virtual_ranges(ranges_m: np.ndarray, beam_angles_rad: np.ndarray, laser_pose: np.ndarray, ring: Ring,
                    laser_range_min_m: float = 0.0, laser_range_max_m: float = np.inf
                    ) -> tuple[np.ndarray, np.ndarray]:
@@ -66,13 +110,7 @@ def virtual_ranges(ranges_m: np.ndarray, beam_angles_rad: np.ndarray, laser_pose
         c, s = np.cos(laser_pose[2]), np.sin(laser_pose[2])
         rx = laser_pose[0] + c * lx - s * ly                # (n', B)
         ry = laser_pose[1] + s * lx + c * ly
-        # Seen from each sensor: distance and bearing off its axis, (n', B, S).
-        dx = rx[..., None] - sens[:, 0]
-        dy = ry[..., None] - sens[:, 1]
-        dist = np.hypot(dx, dy)
-        off = np.abs(wrap_angle(np.arctan2(dy, dx) - sens[:, 2]))
-        inside = valid[..., None] & (off <= half) & (dist <= rmax)
-        nearest = np.where(inside, dist, np.inf).min(axis=1)  # (n', S)
+        nearest = _nearest_in_cones(rx, ry, valid, sens, half, rmax)   # (n', S)
         got = np.isfinite(nearest)
         out[a:a + _SCAN_CHUNK][got] = nearest[got]
         # A cone holding an invalid beam: the beam's ray (from the laser, up to the sensor's max range)

@@ -10,6 +10,7 @@ from sonarslam.evaluation.sim.robot import OdometryModel
 from sonarslam.pipeline.backends import graph
 from sonarslam.pipeline.backends.graph.builder import GraphBuilder
 from sonarslam.pipeline.backends.graph.config import HeadingConfig
+from sonarslam.pipeline.backends.graph import heading
 from sonarslam.pipeline.backends.graph.heading import wall_frame, wall_frame_calibration, wall_runs, wrap_quarter
 from sonarslam.pipeline.config import Config, apply_overrides
 from sonarslam.factors.se2 import interpolate_poses
@@ -63,6 +64,30 @@ def test_a_trail_drawn_while_the_robot_turns_is_no_run():
     assert len(angles) == 1
     angles, _ = wall_runs(tr, np.zeros(25, int), np.linspace(0.0, 3 * hc.max_run_turn_rad, 25), hc)
     assert len(angles) == 0
+
+
+@pytest.mark.skipif(heading._candidate_runs_compiled is None, reason="numba is not installed")
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_run_finder_returns_the_ranges_of_the_numpy_one(seed):
+    # random polylines with corners, gaps beyond max_gap_m, a zero-length chord and headings that cross
+    # +-pi (numpy's unwrap at its boundary): the same ranges, in the same order
+    rng = np.random.default_rng(seed)
+    hc = HeadingConfig(enabled=True)
+    pts = [np.zeros(2)]
+    for _ in range(300):
+        step = rng.normal(0.0, 0.05, 2) + (0.08 * np.array([np.cos(rng.uniform(0, 6.3)), 0.0])
+                                          if rng.random() < 0.1 else 0.0)
+        pts.append(pts[-1] + (step if rng.random() > 0.03 else rng.normal(0.0, 1.5, 2)))
+    p = np.array(pts)
+    p[40:45] = p[40]                                     # repeated points: a chord of length 0
+    h = np.pi - 0.3 + np.cumsum(rng.normal(0.0, 0.05, len(p)))
+    h = (h + np.pi) % (2 * np.pi) - np.pi                # wrapped, crossing the boundary
+    h[100] = h[99] + np.pi                               # a jump of exactly pi
+    args = (float(hc.max_gap_m), float(hc.inlier_m), int(hc.min_points), 0.2, 0.3)
+    want = heading._candidate_runs_python(p, h, *args)
+    got = heading._candidate_runs_compiled(np.ascontiguousarray(p), np.ascontiguousarray(h), *args)
+    assert len(want) > 3
+    np.testing.assert_array_equal(got, want)
 
 
 @pytest.fixture(scope="module")

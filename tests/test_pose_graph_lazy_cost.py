@@ -1,5 +1,7 @@
 """The reduced calibration solver evaluates the joint graph's cost only when a round compares it: the same
-result, bit for bit, as the loop that evaluated it every round (kept here as the reference)."""
+result, bit for bit, as the loop that evaluated it every round (kept here as the reference); its cost and
+its Gauss-Newton step come from the fixed-calibration graph, not the calibrated factors' callbacks: the
+callbacks' numbers to rounding."""
 import gtsam
 import numpy as np
 import pytest
@@ -23,16 +25,16 @@ def eager_alternating(self, start, max_iterations, relative_error_tol, max_round
     poses = self._poses_only(start)
     iterations, rounds, moved, backtracks = 0, 0, np.inf, 0
     c_acc, f_acc, poses_acc = None, np.inf, None
+    cal_rows = [n for n, r in enumerate(self.records) if r.segment is not None]
     while rounds < max(1, max_rounds):
-        opt = gtsam.LevenbergMarquardtOptimizer(self._fixed_calibration_graph(c, segs), poses, lm)
+        fixed = self._fixed_calibration_graph(c, segs)
+        opt = gtsam.LevenbergMarquardtOptimizer(fixed, poses, lm)
         poses = opt.optimize()
         iterations += int(opt.iterations())
         rounds += 1
         if segs is None:
             break
-        joint = gtsam.Values(poses)
-        joint.insert(self.calibration_key(), c)
-        f = float(self.graph.error(joint))
+        f = self._joint_error(fixed, poses, c)
         if reduced and c_acc is not None and f > f_acc * (1.0 + 1e-9):
             backtracks += 1
             c = c_acc + 0.5 * (c - c_acc)
@@ -44,8 +46,7 @@ def eager_alternating(self, start, max_iterations, relative_error_tol, max_round
             continue
         c_acc, f_acc, poses_acc = c, f, poses
         if reduced:
-            delta = self.graph.linearize(joint).optimize()
-            c_new = c + np.asarray(delta.at(self.calibration_key()))
+            c_new = c + self._reduced_calibration_step(fixed, poses, c, segs, cal_rows)
         else:
             arr = self.values_to_array(poses)
             rel = np.array([_arr(_pose2(arr[r.i]).between(_pose2(arr[r.j]))) for r in cal_recs])
@@ -79,3 +80,25 @@ def test_lazy_cost_gives_the_eager_loops_result_bit_for_bit(monkeypatch, solver)
         assert got.iterations == ref.iterations and got.info == ref.info
         seen_rounds.add(got.info["calibration_rounds"])
     assert 1 in seen_rounds and max(seen_rounds) > 2
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_cost_and_step_without_callbacks_are_the_joint_graphs(seed):
+    # at poses solved under a calibration 30 % short of the joint optimum (a step of some size), and at
+    # the odometry's own poses (far from any optimum)
+    c_true = np.array([3 * DEG, 0.02, -0.03])
+    pg, ta, oa, segs, odom, truth, ai = build(c_true, seed=seed)
+    c = 0.7 * pg.optimize(calibration_solver="joint").calibration
+    recs = [r for r in pg.records if r.segment is not None]
+    sg = cal.concatenate_segments([r.segment for r in recs])
+    rows = [n for n, r in enumerate(pg.records) if r.segment is not None]
+    fixed = pg._fixed_calibration_graph(c, sg)
+    solved = gtsam.LevenbergMarquardtOptimizer(fixed, pg._poses_only(pg.initial), gtsam.LevenbergMarquardtParams()).optimize()
+    for poses in (solved, pg._poses_only(pg.initial)):
+        joint = gtsam.Values(poses)
+        joint.insert(pg.calibration_key(), c)
+        want = np.asarray(pg.graph.linearize(joint).optimize().at(pg.calibration_key()))
+        got = pg._reduced_calibration_step(fixed, poses, c, sg, rows)
+        assert np.abs(want).max() > 1e-3
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+        assert pg._joint_error(fixed, poses, c) == pytest.approx(float(pg.graph.error(joint)), rel=1e-12)

@@ -109,3 +109,19 @@ def test_invalid_cones_counted():
     assert rejected == {"cone_invalid_laser": 1}
     np.testing.assert_array_equal(rs, [0])
     np.testing.assert_allclose(rm, [2.1])
+
+
+def test_the_compiled_cone_search_gives_the_numpy_ranges_bit_for_bit():
+    # returns all round the ring, some invalid, some beyond every sensor's range, some on a cone's edge
+    from sonarslam.pipeline import virtual_ring as vr
+    rng = np.random.default_rng(3)
+    n, b = 400, 181
+    rx, ry = rng.uniform(-6.0, 6.0, (n, b)), rng.uniform(-6.0, 6.0, (n, b))
+    valid = rng.random((n, b)) > 0.1
+    sens, half, rmax = RING.poses(), RING.beam_half_angles(), RING.max_ranges()
+    edge = sens[0, :2] + 1.0 * np.array([np.cos(sens[0, 2] + half[0]), np.sin(sens[0, 2] + half[0])])
+    rx[0, 0], ry[0, 0], valid[0, 0] = edge[0], edge[1], True
+    want = vr._nearest_in_cones_numpy(rx, ry, valid, sens, half, rmax)
+    got = vr._nearest_in_cones(rx, ry, valid, sens, half, rmax)
+    assert np.isfinite(want).any() and np.isinf(want).any()
+    np.testing.assert_array_equal(got, want)

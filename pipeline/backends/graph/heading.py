@@ -56,6 +56,109 @@ def side_looking(mount_yaw: np.ndarray, tolerance_rad: float = 0.35) -> np.ndarr
     return np.abs(np.abs(np.angle(np.exp(1j * np.asarray(mount_yaw, dtype=float)))) - 0.5 * np.pi) <= tolerance_rad
 
 
+def _unwrapped_ptp(h: np.ndarray) -> float:
+    """``np.ptp(np.unwrap(h))`` of a 1-D array, written out (numpy 2's unwrap, period 2 pi: the same
+    modulo, corrections and running sum), for the compiled run finder."""
+    period = 2.0 * np.pi
+    lo_v = hi_v = h[0]
+    acc = 0.0
+    for k in range(1, h.shape[0]):
+        dd = h[k] - h[k - 1]
+        ddmod = np.mod(dd + np.pi, period) - np.pi
+        if ddmod == -np.pi and dd > 0:
+            ddmod = np.pi
+        corr = ddmod - dd
+        if abs(dd) < np.pi:
+            corr = 0.0
+        acc += corr
+        u = h[k] + acc
+        if u < lo_v:
+            lo_v = u
+        if u > hi_v:
+            hi_v = u
+    return hi_v - lo_v
+
+
+def _candidate_runs(p: np.ndarray, h: np.ndarray, max_gap_m: float, inlier_m: float, min_points: int,
+                    min_line_length_m: float, turn_limit_rad: float) -> np.ndarray:
+    """(R, 2) index ranges [u, v) of one sensor's points ``p`` (N, 2, in time order; headings ``h``) that
+    ``wall_runs`` fits a line to: split at gaps beyond ``max_gap_m``, split-and-merge's split (``_split``,
+    depth first with an explicit stack: the same ranges in the same order), at least ``min_points`` points
+    and ``min_line_length_m`` end to end, a turn of at most ``turn_limit_rad``. Plain loops for numba."""
+    n = p.shape[0]
+    out = np.empty((n, 2), dtype=np.int64)
+    r = 0
+    stack = np.empty((2 * n + 2, 2), dtype=np.int64)
+    a = 0
+    while a < n:
+        b = a + 1
+        while b < n and np.hypot(p[b, 0] - p[b - 1, 0], p[b, 1] - p[b - 1, 1]) <= max_gap_m:
+            b += 1
+        if b - a >= min_points:
+            top = 0
+            stack[0, 0], stack[0, 1] = a, b
+            top = 1
+            while top > 0:
+                top -= 1
+                lo, hi = stack[top, 0], stack[top, 1]
+                split_at = -1
+                if hi - lo >= 3:
+                    d0, d1 = p[hi - 1, 0] - p[lo, 0], p[hi - 1, 1] - p[lo, 1]
+                    nrm = np.hypot(d0, d1)
+                    best, m = -1.0, 0
+                    for k in range(lo, hi):
+                        if nrm < 1e-9:
+                            dev = np.hypot(p[k, 0] - p[lo, 0], p[k, 1] - p[lo, 1])
+                        else:
+                            dev = abs(d0 * (p[k, 1] - p[lo, 1]) - d1 * (p[k, 0] - p[lo, 0])) / nrm
+                        if dev > best:
+                            best, m = dev, k - lo
+                    if best > inlier_m:
+                        split_at = lo + m
+                if split_at < 0:
+                    if hi - lo >= min_points:
+                        length = np.hypot(p[hi - 1, 0] - p[lo, 0], p[hi - 1, 1] - p[lo, 1])
+                        if length >= min_line_length_m and _unwrapped_ptp(h[lo:hi]) <= turn_limit_rad:
+                            out[r, 0], out[r, 1] = lo, hi
+                            r += 1
+                    continue
+                stack[top, 0], stack[top, 1] = split_at, hi      # the right part after the left one
+                stack[top + 1, 0], stack[top + 1, 1] = lo, split_at + 1
+                top += 2
+        a = b
+    return out[:r]
+
+
+def _candidate_runs_python(p: np.ndarray, h: np.ndarray, max_gap_m: float, inlier_m: float, min_points: int,
+                           min_line_length_m: float, turn_limit_rad: float) -> np.ndarray:
+    """``_candidate_runs`` with numpy and the recursive ``_split`` (where numba is absent; the reference
+    the compiled one is tested against)."""
+    gaps = np.flatnonzero(np.hypot(*np.diff(p, axis=0).T) > max_gap_m)
+    bounds = np.r_[0, gaps + 1, len(p)]
+    out = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        if b - a < min_points:
+            continue
+        pieces: list = []
+        _split(p[a:b], inlier_m, pieces, a)
+        for u, v in pieces:
+            if v - u < min_points:
+                continue
+            d = p[v - 1] - p[u]
+            if float(np.hypot(d[0], d[1])) < min_line_length_m or float(np.ptp(np.unwrap(h[u:v]))) > turn_limit_rad:
+                continue
+            out.append((u, v))
+    return np.array(out, dtype=np.int64).reshape(-1, 2)
+
+
+try:                                   # compiled where numba is installed
+    import numba as _numba
+    _unwrapped_ptp = _numba.njit(cache=True, nogil=True)(_unwrapped_ptp)
+    _candidate_runs_compiled = _numba.njit(cache=True, nogil=True)(_candidate_runs)
+except ImportError:                    # pragma: no cover - exercised where numba is absent
+    _candidate_runs_compiled = None
+
+
 def wall_runs(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc,
               side: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
     """(angles, lengths) of the straight runs that each sensor's echo points (N, 2, in time order, with the
@@ -65,34 +168,24 @@ def wall_runs(points: np.ndarray, sensor: np.ndarray, heading: np.ndarray, hc,
     whose points lie within ``max_rms_m`` (rms) of their fitted line. A side-looking sensor (``side``, (S,)
     bool by sensor index) may turn up to ``side_run_turn_rad``: its axis point stays on the wall's foot
     (off it by r (1 - cos turn) inward), where an oblique sensor's point slides across the wall."""
+    find = _candidate_runs_compiled or _candidate_runs_python
     angles, lengths = [], []
     for s in np.unique(sensor):
         sel = np.flatnonzero(sensor == s)
-        p, h = points[sel], heading[sel]
+        p = np.ascontiguousarray(points[sel], dtype=float)
+        h = np.ascontiguousarray(heading[sel], dtype=float)
         if len(p) < hc.min_points:
             continue
-        gaps = np.flatnonzero(np.hypot(*np.diff(p, axis=0).T) > hc.max_gap_m)
-        bounds = np.r_[0, gaps + 1, len(p)]
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            if b - a < hc.min_points:
+        limit = hc.side_run_turn_rad if side is not None and side[s] else hc.max_run_turn_rad
+        for u, v in find(p, h, float(hc.max_gap_m), float(hc.inlier_m), int(hc.min_points),
+                         float(hc.min_line_length_m), float(limit)):
+            d = p[v - 1] - p[u]
+            c = p[u:v] - p[u:v].mean(axis=0)
+            _, sv, vt = np.linalg.svd(c, full_matrices=False)
+            if sv[1] / np.sqrt(v - u) > hc.max_rms_m:
                 continue
-            pieces: list = []
-            _split(p[a:b], hc.inlier_m, pieces, a)
-            for u, v in pieces:
-                if v - u < hc.min_points:
-                    continue
-                d = p[v - 1] - p[u]
-                length = float(np.hypot(d[0], d[1]))
-                turn = float(np.ptp(np.unwrap(h[u:v])))
-                limit = hc.side_run_turn_rad if side is not None and side[s] else hc.max_run_turn_rad
-                if length < hc.min_line_length_m or turn > limit:
-                    continue
-                c = p[u:v] - p[u:v].mean(axis=0)
-                _, sv, vt = np.linalg.svd(c, full_matrices=False)
-                if sv[1] / np.sqrt(v - u) > hc.max_rms_m:
-                    continue
-                angles.append(float(np.arctan2(vt[0, 1], vt[0, 0])))
-                lengths.append(length)
+            angles.append(float(np.arctan2(vt[0, 1], vt[0, 0])))
+            lengths.append(float(np.hypot(d[0], d[1])))
     return np.array(angles), np.array(lengths)
 
 
