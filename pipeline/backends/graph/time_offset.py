@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from sonarslam.factors.se2 import compose, interpolate_poses
 
 from ...recording import Recording
+from ..base import usable_cores
 
 ECHO_MAX_RANGE_M = 3.0       # end points of echoes up to this range
 WINDOW_S = 8.0               # a stretch over which the odometry is good to a few centimetres
@@ -79,7 +80,7 @@ def _window_scores(rec: Recording, pts, d: float) -> np.ndarray:
     # one tree, windows kept apart by a third coordinate (revisits of a place in other windows would
     # otherwise fill the k nearest)
     xyw = np.c_[ep, w * (10.0 * REACH_M)]
-    dist, nb = cKDTree(xyw).query(xyw[q], k=8, distance_upper_bound=REACH_M)
+    dist, nb = cKDTree(xyw).query(xyw[q], k=8, distance_upper_bound=REACH_M, workers=usable_cores())
     found = np.isfinite(dist)
     other = np.abs(t[np.where(found, nb, 0)] - t[q][:, None])
     ok = found & (other >= MIN_GAP_S)
