@@ -610,7 +610,7 @@ class PoseGraph:
         calibration columns follow from them: the error Log(Z^-1 X_i^-1 X_j) has d/dZ = -H_j Ad(E^-1)
         (E the error pose, H_j the whitened d/dX_j, Pose2.between's d/dX_j being the identity), times
         dZ/dc as a right perturbation (``calibrated_increments``' Jacobian rotated into Z's frame), all
-        segments at once. tests/test_pose_graph.py checks it against the callbacks' step."""
+        segments at once. tests/test_pose_graph_lazy_cost.py checks it against the callbacks' step."""
         lin = fixed.linearize(poses)
         arr = self.values_to_array(poses)
         recs = [self.records[n] for n in cal_rows]
@@ -664,8 +664,9 @@ class PoseGraph:
         lm = gtsam.LevenbergMarquardtParams()
         lm.setMaxIterations(max_iterations)
         lm.setRelativeErrorTol(relative_error_tol)
+        rounds_cal, tol_cal = 20, 1e-3          # ``optimize``'s max_calibration_rounds, calibration_tol
         cauchy, _ = self.copy("cauchy")
-        values, _, _ = cauchy._alternating(start, max_iterations, relative_error_tol, 20, 1e-3, reduced=True)
+        values, _, _ = cauchy._alternating(start, max_iterations, relative_error_tol, rounds_cal, tol_cal, reduced=True)
         known = [n for n, r in enumerate(self.records) if not r.robust]
         weights = np.ones(len(self.records))
         for _ in range(rounds):
@@ -678,7 +679,8 @@ class PoseGraph:
             kept, _ = self.copy("none", keep=lambda r, w=dict(zip(map(id, self.records), weights)):
                                 not r.robust or w[id(r)] >= 0.5)
             solved.insert(self.calibration_key(), c)
-            values, _, _ = kept._alternating(solved, max_iterations, relative_error_tol, 20, 1e-3, reduced=True)
+            values, _, _ = kept._alternating(solved, max_iterations, relative_error_tol, rounds_cal, tol_cal,
+                                             reduced=True)
         info = {"gnc_weights_loops": [float(weights[n]) for n, r in enumerate(self.records) if r.kind == "loop"],
                 "gnc_calibration_rounds": rounds}
         return values, info

@@ -93,7 +93,8 @@ def test_cost_and_step_without_callbacks_are_the_joint_graphs(seed):
     sg = cal.concatenate_segments([r.segment for r in recs])
     rows = [n for n, r in enumerate(pg.records) if r.segment is not None]
     fixed = pg._fixed_calibration_graph(c, sg)
-    solved = gtsam.LevenbergMarquardtOptimizer(fixed, pg._poses_only(pg.initial), gtsam.LevenbergMarquardtParams()).optimize()
+    lm = gtsam.LevenbergMarquardtParams()
+    solved = gtsam.LevenbergMarquardtOptimizer(fixed, pg._poses_only(pg.initial), lm).optimize()
     for poses in (solved, pg._poses_only(pg.initial)):
         joint = gtsam.Values(poses)
         joint.insert(pg.calibration_key(), c)
