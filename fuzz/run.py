@@ -18,7 +18,10 @@ import atheris
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-with atheris.instrument_imports(include=["sonarslam", "mcap", "rosbags", "yaml"]):
+# The compiled kernels' modules are left alone: numba compiles from bytecode, which instrumenting breaks.
+KERNELS = ["sonarslam.pipeline._virtual_ring_numba", "sonarslam.gridmap._fusion_numba"]
+
+with atheris.instrument_imports(include=["sonarslam", "mcap", "rosbags", "yaml"], exclude=KERNELS):
     import targets
     # The targets import lazily; import here what they reach, so that it is instrumented.
     import sonarslam.evaluation.relations  # noqa: F401

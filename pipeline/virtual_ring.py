@@ -42,34 +42,8 @@ def _nearest_in_cones_numpy(rx: np.ndarray, ry: np.ndarray, valid: np.ndarray, s
     return np.where(inside, dist, np.inf).min(axis=1)
 
 
-def _nearest_in_cones_loops(rx: np.ndarray, ry: np.ndarray, valid: np.ndarray, sens: np.ndarray,
-                            half: np.ndarray, rmax: np.ndarray) -> np.ndarray:
-    """``_nearest_in_cones_numpy`` scan by scan and sensor by sensor (the same hypot, arctan2 and wrap, for
-    numba): no (n, B, S) temporaries, and no bearing where the distance rules the return out."""
-    n, nb = rx.shape
-    ns = sens.shape[0]
-    out = np.full((n, ns), np.inf)
-    two_pi = 2.0 * np.pi
-    for i in range(n):
-        for k in range(ns):
-            best = np.inf
-            for j in range(nb):
-                if not valid[i, j]:
-                    continue
-                dx = rx[i, j] - sens[k, 0]
-                dy = ry[i, j] - sens[k, 1]
-                dist = np.hypot(dx, dy)
-                if dist > rmax[k] or dist >= best:         # (the bearing only where it can matter)
-                    continue
-                if abs((np.arctan2(dy, dx) - sens[k, 2] + np.pi) % two_pi - np.pi) <= half[k]:
-                    best = dist
-            out[i, k] = best
-    return out
-
-
-try:                                   # compiled where numba is installed
-    import numba as _numba
-    _nearest_in_cones = _numba.njit(cache=True, nogil=True)(_nearest_in_cones_loops)
+try:                                   # compiled where numba is installed (its own module: see there)
+    from ._virtual_ring_numba import nearest_in_cones as _nearest_in_cones
 except ImportError:                    # pragma: no cover - exercised where numba is absent
     _nearest_in_cones = _nearest_in_cones_numpy
 
