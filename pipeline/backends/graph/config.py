@@ -145,6 +145,10 @@ class LinesConfig(_Section):
     """Collinear-wall factors between a submap and its previous neighbours (``graph.lines``)."""
     enabled: bool = True
     neighbours: int = Field(3, ge=1)
+    # The lines' direction sigmas times this. At the simulated truth the line factors' median chi2 is 3.5
+    # times a right covariance's at 1.0 (1.25 at 2.0); 2.0 improves every simulated run but makes aces'
+    # heading choice fail on 2 of 7 perturbed draws (0.27, 0.15 m): not changed (docs/experiments.md,
+    # 2026-12-22 night).
     sigma_scale: float = Field(1.0, gt=0.0)
     occupied_logodds: float = Field(1.5, gt=0.0)
     inlier_m: float = Field(0.04, gt=0.0)
