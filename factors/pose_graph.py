@@ -539,7 +539,8 @@ class PoseGraph:
         lm = gtsam.LevenbergMarquardtParams()
         lm.setMaxIterations(max_iterations)
         lm.setRelativeErrorTol(relative_error_tol)
-        cal_recs = [r for r in self.records if r.segment is not None]
+        cal_rows = [n for n, r in enumerate(self.records) if r.segment is not None]   # rows of ``fixed`` too
+        cal_recs = [self.records[n] for n in cal_rows]
         segs = concatenate_segments([r.segment for r in cal_recs]) if cal_recs else None
         covs = np.array([r.covariance for r in cal_recs])
         sig = self.calibration_prior.sigmas()
@@ -550,7 +551,6 @@ class PoseGraph:
         # it is evaluated when a later round asks for it (``joint_acc``: where it was accepted), so a call
         # that ends after its first round, or the alternating solver, never evaluates it.
         c_acc, f_acc, poses_acc, joint_acc = None, np.inf, None, None
-        cal_rows = [n for n, r in enumerate(self.records) if r.segment is not None]
         while rounds < max(1, max_rounds):
             fixed = self._fixed_calibration_graph(c, segs)
             opt = gtsam.LevenbergMarquardtOptimizer(fixed, poses, lm)
