@@ -4,7 +4,7 @@ World: a corridor ring with five sides (8 m centreline sides, 2.4 m wide, recess
 the walls; walls at multiples of 72 deg), driven twice counter-clockwise at 0.2 m/s with pioneer-front8.
 It is built here, not a built-in scenario (it exists to test one option); registered for this process
 only. Prints the graph back-end's ATE with heading off / factors + loop check / loop check only / auto
-(the default: the better of off and on by the held-out readings' likelihood, and which it chose), per seed.
+(the default: on unless off predicts the held-out readings significantly better, and which it chose), per seed.
 
     nice .venv/bin/python benchmarks/bench_heading.py [--seeds 0 1 2]
 """

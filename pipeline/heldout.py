@@ -22,7 +22,7 @@ Used by the graph back-end to choose between its heading models (``graph.heading
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -43,6 +43,40 @@ class HeldOut:
     mean_ll: float          # mean log-likelihood [nats] per scored reading (NaN if none)
     scored: int             # readings scored
     unknown: int            # held-out echoes left out: the other blocks' map knew nothing along them
+    index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)  # scored readings
+    ll: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)        # ... their log-likelihoods
+    block: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)  # ... time blocks
+
+
+@dataclass(frozen=True)
+class Paired:
+    """The held-out likelihood of run b against run a over the readings both score (``paired_difference``)."""
+    mean: float             # mean of b - a [nats per reading] over the blocks' means
+    se: float               # its standard error over the blocks (NaN with fewer than two blocks)
+    z: float                # mean / se (NaN where se is NaN or zero)
+    blocks: int             # time blocks with a reading both score
+    readings: int           # readings both score
+
+    def as_dict(self) -> dict:
+        return {"mean_nats": self.mean, "se_nats": self.se, "z": self.z, "blocks": self.blocks,
+                "readings": self.readings}
+
+
+def paired_difference(a: HeldOut, b: HeldOut) -> Paired:
+    """How much better b predicts the held-out readings than a, with its standard error. Paired: only the
+    readings both runs score, so a run is not judged on readings the other left out. Readings of one time
+    block share the block's pose errors and map, so they are not independent: the difference is averaged
+    per block first and the error taken over the blocks' means (a batch-means estimate)."""
+    common, ia, ib = np.intersect1d(a.index, b.index, assume_unique=True, return_indices=True)
+    if not len(common):
+        return Paired(float("nan"), float("nan"), float("nan"), 0, 0)
+    d = b.ll[ib] - a.ll[ia]
+    blocks, inv = np.unique(a.block[ia], return_inverse=True)
+    means = np.bincount(inv, weights=d) / np.bincount(inv)
+    mean = float(means.mean())
+    se = float(means.std(ddof=1) / np.sqrt(len(means))) if len(means) > 1 else float("nan")
+    z = mean / se if np.isfinite(se) and se > 0 else float("nan")
+    return Paired(mean, se, float(z), int(len(blocks)), int(len(common)))
 
 
 def predicted_ranges(grid, sensor_poses: np.ndarray, beta: np.ndarray, r_max: np.ndarray,
@@ -87,9 +121,10 @@ def heldout_log_likelihood(rec, t: np.ndarray, poses: np.ndarray, config, block_
         return HeldOut(float("nan"), 0, 0)
     robot = rec.reading_poses(np.asarray(t, dtype=float), np.asarray(poses, dtype=float))
     proj = ReadingProjector(rec, config)
-    fold = (np.floor((rec.range_t - rec.range_t[0]) / block_s).astype(np.int64) % 2).astype(bool)
+    block = np.floor((rec.range_t - rec.range_t[0]) / block_s).astype(np.int64)
+    fold = (block % 2).astype(bool)
     echo = proj.used & np.isfinite(rec.range_m)
-    lls, unknown = [], 0
+    lls, scored, unknown = [], [], 0
     for f in (False, True):
         grid, _ = render_grid(rec, robot, config, mask=fold != f)
         idx = np.flatnonzero(echo & (fold == f))
@@ -103,5 +138,9 @@ def heldout_log_likelihood(rec, t: np.ndarray, poses: np.ndarray, config, block_
         r_hat, known = predicted_ranges(grid, sp, proj.beta[idx], r_max)
         unknown += int((~known).sum())
         lls.append(beam_log_likelihood(rec.range_m[idx][known], r_hat[known], r_max[known]))
+        scored.append(idx[known])
     ll = np.concatenate(lls) if lls else np.zeros(0)
-    return HeldOut(float(ll.mean()) if len(ll) else float("nan"), int(len(ll)), unknown)
+    index = np.concatenate(scored) if scored else np.zeros(0, dtype=np.int64)
+    order = np.argsort(index, kind="stable")
+    return HeldOut(float(ll.mean()) if len(ll) else float("nan"), int(len(ll)), unknown,
+                   index[order], ll[order], block[index[order]])

@@ -178,18 +178,22 @@ def test_a_side_looking_sensor_may_turn_more_along_its_run():
     assert len(wall_runs(tr, np.zeros(25, int), turning, hc, ~side)[0]) == 0
 
 
-def test_auto_returns_the_run_whose_trajectory_better_predicts_held_out_readings():
-    from sonarslam.pipeline.heldout import heldout_log_likelihood
+def test_auto_keeps_the_wall_frames_unless_the_run_without_predicts_held_out_readings_significantly_better():
+    from sonarslam.pipeline.heldout import heldout_log_likelihood, paired_difference
     rec = simulate("thesis-room", seed=0, duration_s=150.0)
     base = Config(backend="graph")
     assert base.graph.heading.enabled == "auto"
     res = graph.run(rec, base)
     sel = res.extra["heading_selection"]
     runs = {name: graph.run_once(rec, graph.with_heading(base, name == "on")) for name in ("off", "on")}
+    scores = {name: heldout_log_likelihood(rec, r.t, r.poses, base) for name, r in runs.items()}
     for name, r in runs.items():
-        assert sel[name]["heldout_mean_ll"] == heldout_log_likelihood(rec, r.t, r.poses, base).mean_ll
+        assert sel[name]["heldout_mean_ll"] == scores[name].mean_ll
         assert sel[name]["scored"] > 500
-    best = max(("off", "on"), key=lambda n: sel[n]["heldout_mean_ll"])
+    paired = paired_difference(scores["off"], scores["on"])
+    assert sel["on_minus_off"] == paired.as_dict()
+    assert paired.blocks >= 7 and paired.readings > 500 and paired.se > 0
+    best = "off" if paired.z <= -base.graph.heading.auto_off_min_z else "on"
     assert sel["chosen"] == best
     assert np.array_equal(res.poses, runs[best].poses)
     assert "heading_select" in res.timings_s
@@ -217,6 +221,7 @@ def test_auto_keeps_the_wall_frames_out_of_a_building_whose_walls_do_not_meet_at
     sel = res.extra["heading_selection"]
     assert sel["chosen"] == "off", sel
     assert sel["off"]["heldout_mean_ll"] > sel["on"]["heldout_mean_ll"] + 0.5
+    assert sel["on_minus_off"]["z"] <= -2 * Config().graph.heading.auto_off_min_z     # far beyond the noise
     assert ate_rmse(res.t, res.poses, rec.truth_t, rec.truth_pose) < 0.05
 
 
@@ -316,3 +321,41 @@ def test_submaps_cut_without_fusing_give_the_same_cuts_and_wall_frames(hallway_r
         [(s.start, s.stop, s.path_m, s.end_path_m, s.t_anchor) for s in submaps]
     assert [s.wall_frame for s in bare] == [s.wall_frame for s in submaps]
     assert all(len(s.points) == 0 and not s.lines and s.logodds.shape == (1, 1) for s in bare)
+
+
+def test_with_heading_factors_the_map_yaw_is_theirs_and_the_result_starts_at_the_odometry_start():
+    # The heading factors all measure against the building frame of the first wall frame; with the first
+    # anchor's yaw held (the prior's 0.001 rad) that frame's error bends the map, with it free the frame is
+    # their consensus and the solution is turned back rigidly onto the start.
+    from sonarslam.pipeline.backends.graph.builder import FREE_YAW_SIGMA_RAD
+    from sonarslam.factors.se2 import between
+    rec = simulate("thesis-room", seed=1, duration_s=200.0)
+    cfg = Config(backend="graph")
+    assert cfg.graph.heading.free_building_frame
+    cap = {}
+    orig = graph.finish
+
+    def finish(original, recording, submaps, builder, solution, *a, **k):
+        cap["builder"], cap["solution"] = builder, solution
+        return orig(original, recording, submaps, builder, solution, *a, **k)
+
+    graph.finish = finish
+    try:
+        on = graph.run_once(rec, graph.with_heading(cfg, True))
+        b_on, s_on = cap["builder"], cap["solution"]
+        off = graph.run_once(rec, graph.with_heading(cfg, False))
+        b_off = cap["builder"]
+    finally:
+        graph.finish = orig
+    prior = lambda b: next(r for r in b.graph.records if r.kind == "prior")
+    assert on.extra["factors"]["heading"] > 0
+    assert np.sqrt(prior(b_on).covariance[2, 2]) == FREE_YAW_SIGMA_RAD
+    assert np.sqrt(prior(b_off).covariance[2, 2]) == cfg.graph.solver.prior_sigma_yaw_rad
+    anchors = np.array(on.extra["anchor_poses"])
+    assert np.allclose(anchors[0], on.extra["anchor_odom"][0], atol=1e-12)      # on the start exactly
+    solved = np.asarray(s_on.poses)
+    assert abs(solved[0, 2] - anchors[0, 2]) > 1e-4            # the solve did turn the map (its frame's error)
+    assert np.allclose(between(anchors[:-1], anchors[1:]), between(solved[:-1], solved[1:]), atol=1e-9)
+    assert np.allclose(on.poses[0], rec.odom_pose[0], atol=1e-9)
+    # off: the prior holds anchor 0 and nothing is turned
+    assert np.array_equal(np.array(off.extra["anchor_poses"]), b_off.on_start(np.array(off.extra["anchor_poses"])))

@@ -23,9 +23,10 @@
    surrounding anchors; the final grid by ``pipeline.render.render_grid`` (``graph.render``).
 
 With ``graph.heading.enabled: auto`` (the default) steps 1-5 run twice, without and with the right-angle
-wall frames (``heading``), and the run whose trajectory better predicts held-out readings
-(``pipeline.heldout``: each 20 s block of readings against the map of the other blocks) is returned: the
-wall frames help in a rectilinear building and bend the map of any other; no ground truth decides.
+wall frames (``heading``), and the run with them is returned unless the run without predicts held-out
+readings significantly better (``pipeline.heldout``: each 20 s block of readings against the map of the other
+blocks; ``heading.auto_off_min_z`` standard errors of the paired difference): the wall frames help in a
+rectilinear building and bend the map of any other; no ground truth decides.
 """
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ import numpy as np
 from sonarslam.factors.calibration import correct_odometry, segments_from_odometry
 from sonarslam.factors.odometry import path_increments
 
-from ...heldout import heldout_log_likelihood
+from ...heldout import heldout_log_likelihood, paired_difference
 from ...render import classify_readings, render_grid
 from ...recording import Recording
 from sonarslam.factors.se2 import interpolate_poses
@@ -104,8 +105,8 @@ def with_heading(config, enabled: bool):
 
 def run(recording: Recording, config, progress: Optional[ProgressFn] = None) -> BackendResult:
     """Graph back-end: the odometry's time offset, odometry preparation, submaps, factors, optimisation,
-    corrected trajectory, grid; with ``heading.enabled: auto``, the better of the runs without and with wall
-    frames by the held-out readings' likelihood (online mode: without)."""
+    corrected trajectory, grid; with ``heading.enabled: auto``, the run with wall frames unless the one without
+    predicts the held-out readings significantly better (``_choose_heading``; online mode: without)."""
     t0 = time.perf_counter()
     recording, offset = align_odometry_time(recording, config.graph.odometry, online=config.graph.solver.online)
     t_offset = time.perf_counter() - t0
@@ -128,19 +129,35 @@ def _run_heading(recording: Recording, config, progress: Optional[ProgressFn] = 
         res_off, sc_off = _run_scored(recording, config, False, progress)
         res_on, sc_on = _run_scored(recording, config, True, progress)
     runs, scores = [res_off, res_on], [sc_off, sc_on]
-    k = 1 if scores[1].mean_ll > scores[0].mean_ll else 0    # NaN (nothing scored): without
+    paired = paired_difference(sc_off, sc_on)
+    k = _choose_heading(sc_off, sc_on, paired, config.graph.heading.auto_off_min_z)
     chosen = runs[k]
     # the stages' times summed over both runs (both were needed to choose)
     timings = {key: sum(r.timings_s.get(key, 0.0) for r in runs) for key in sorted(set().union(*(r.timings_s for r in runs)))}
     chosen.timings_s.clear()
     chosen.timings_s.update(timings)
     chosen.extra["heading_selection"] = {
-        "chosen": "on" if k else "off", "concurrent": concurrent,
+        "chosen": "on" if k else "off", "concurrent": concurrent, "on_minus_off": paired.as_dict(),
         **{name: {"heldout_mean_ll": sc.mean_ll, "scored": sc.scored, "unknown": sc.unknown,
                   "loop_closures_accepted": r.extra.get("loop_closures_accepted"),
                   "loop_closures_tried": r.extra.get("loop_closures_tried")}
            for name, sc, r in zip(("off", "on"), scores, runs)}}
     return chosen
+
+
+def _choose_heading(sc_off, sc_on, paired, off_min_z: float) -> int:
+    """1 (the run with wall frames) unless the run without predicts the held-out readings better by at
+    least ``off_min_z`` standard errors of the paired difference; 0 where the run with them scored nothing.
+    Where the two are within their noise, the wall frames stay: on every real log with ground truth and
+    every perturbed draw measured the run with them mapped at least as well, and most choices the plain
+    means made the other way were by less than one standard error (docs/experiments.md, 2026-12-22, late)."""
+    if not sc_on.scored:
+        return 0
+    if not sc_off.scored:
+        return 1
+    if not np.isfinite(paired.z):        # too short a log for an error (under two blocks): the means
+        return 1 if sc_on.mean_ll >= sc_off.mean_ll else 0
+    return 0 if paired.z <= -off_min_z else 1
 
 
 def _run_scored(recording: Recording, config, enabled: bool, progress: Optional[ProgressFn] = None):
@@ -297,7 +314,7 @@ def finish(original: Recording, recording: Recording, submaps: list[Submap], bui
             # the odometry between anchors, under the last pass's residual calibration
             recording = dataclasses.replace(recording, odom_pose=correct_odometry(recording.odom_pose, last))
     t0 = time.perf_counter()
-    anchors = solution.poses
+    anchors = builder.on_start(solution.poses)
     t_anchor = np.array([s.t_anchor for s in submaps])
     poses, poses_r = corrected_poses(original, recording, t_anchor, anchors)
     add_time("correct", t0)

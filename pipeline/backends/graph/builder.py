@@ -34,7 +34,7 @@ from sonarslam.factors.lines import match_lines
 from sonarslam.factors.odometry import OdometryNoise
 from sonarslam.factors.registration import to_between_covariance, transform_points
 
-from sonarslam.factors.se2 import between, compose
+from sonarslam.factors.se2 import between, compose, inverse
 from .loops import LoopCandidate, LoopSearch, injected_loops, odometry_chain, reach_entry, untied_path_m
 from .matching import (_fuse, best_support, inflated, loop_search_params, match_params, match_submap,
                        odometry_disagreement, reframe)
@@ -151,12 +151,22 @@ class GraphBuilder:
         self.timings["reoptimize"] += time.perf_counter() - t0
 
     # --- the steps ---------------------------------------------------------------------------------
+    @property
+    def free_yaw(self) -> bool:
+        """Whether the map's yaw is the heading factors' to fix (``heading.free_building_frame``)."""
+        return bool(self.walls and self.cfg.heading.factors and self.cfg.heading.free_building_frame
+                    and self.isam is None)
+
     def _add_first(self, sm: Submap) -> None:
         s = self.cfg.solver
         self._est.append(sm.anchor_odom.copy())
         self.graph.add_node(self._est[0])
+        # The heading factors all measure against one building frame taken from the first wall frame, whose
+        # own error would bend the map between the first anchor (held by this prior) and the others; with
+        # the prior's yaw left free the frame is their consensus (``on_start`` turns the result back).
+        yaw_sigma = FREE_YAW_SIGMA_RAD if self.free_yaw else s.prior_sigma_yaw_rad
         self.graph.add("prior", 0, 0, self._est[0],
-                       np.diag([s.prior_sigma_xy_m ** 2, s.prior_sigma_xy_m ** 2, s.prior_sigma_yaw_rad ** 2]))
+                       np.diag([s.prior_sigma_xy_m ** 2, s.prior_sigma_xy_m ** 2, yaw_sigma ** 2]))
         if self.isam is not None:
             self._est[0] = self.isam.step()[0]
 
@@ -512,6 +522,17 @@ class GraphBuilder:
             "registration_rejected": dict(sorted(self.reasons.items())),
         }
 
+    def on_start(self, poses: np.ndarray) -> np.ndarray:
+        """``poses`` (K, 3) turned and moved rigidly so the first anchor is where its prior holds it (the
+        odometry's start): a run whose yaw the heading factors fixed (``free_yaw``) has its map turned by the
+        building frame's error; the relative poses stay as solved. Otherwise ``poses`` as they are."""
+        poses = np.asarray(poses, dtype=float)
+        if not self.free_yaw or not len(poses):
+            return poses
+        prior = next(r for r in self.graph.records if r.kind == "prior")
+        T = compose(prior.measured, inverse(poses[0]))
+        return compose(np.repeat(T[None, :], len(poses), axis=0), poses)
+
     def edges(self) -> list:
         """Every between factor for the g2o export (loops the kernel switched off too, so a reader can
         re-optimise with its own kernel), information = covariance^-1."""
@@ -525,6 +546,10 @@ def _chi2(rec: FactorRecord, poses: np.ndarray) -> float:
     z = between(poses[rec.i], poses[rec.j])
     e = np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*rec.measured).between(gtsam.Pose2(*z))))
     return float(e @ np.linalg.solve(rec.covariance, e))
+
+
+# The first anchor's yaw sigma [rad] where the heading factors fix the map's yaw: no preference in a turn.
+FREE_YAW_SIGMA_RAD = 3.0
 
 
 @dataclasses.dataclass

@@ -146,9 +146,9 @@ class LinesConfig(_Section):
     enabled: bool = True
     neighbours: int = Field(3, ge=1)
     # The lines' direction sigmas times this. At the simulated truth the line factors' median chi2 is 3.5
-    # times a right covariance's at 1.0 (1.25 at 2.0); 2.0 improves every simulated run but makes aces'
-    # heading choice fail on 2 of 7 perturbed draws (0.27, 0.15 m): not changed (docs/experiments.md,
-    # 2026-12-22 night).
+    # times a right covariance's at 1.0 (1.25 at 2.0); 2.0 improves every simulated run but made aces'
+    # heading choice fail on 2 of 7 perturbed draws (0.27, 0.15 m), and with the paired heading choice and
+    # the free building frame it gives intel 0.087 m: not changed (docs/experiments.md, 2026-12-22 night, late).
     sigma_scale: float = Field(1.0, gt=0.0)
     occupied_logodds: float = Field(1.5, gt=0.0)
     inlier_m: float = Field(0.04, gt=0.0)
@@ -163,12 +163,19 @@ class LinesConfig(_Section):
 
 class HeadingConfig(_Section):
     """``heading``: walls that meet at right angles fix each submap's heading (a rectilinear building).
-    ``auto`` (default): the run with them and the run without, the one whose trajectory better predicts
-    held-out readings kept (``graph.run``; docs/experiments.md, 2026-12-16); the online mode runs without."""
+    ``auto`` (default): the run with them and the run without; the one with them kept unless the one without
+    predicts held-out readings significantly better (``graph.run``; docs/experiments.md, 2026-12-16 and
+    2026-12-22 late); the online mode runs without."""
     enabled: Union[bool, Literal["auto"]] = "auto"             # measure the submaps' wall frames
     # auto: its two runs at once, the one without the frames in a forked process (the same results)
     auto_concurrent: bool = True
+    # auto: the run without the frames is kept only where it predicts the held-out readings better by at
+    # least this many standard errors (paired over the readings both score, errors over 20-s blocks)
+    auto_off_min_z: float = Field(2.0, ge=0.0)
     factors: bool = True                                       # heading factors from them
+    # the map's yaw left to the heading factors' consensus instead of the first anchor's (whose building
+    # frame, one wall frame's, would bend the map by its error); the result turned back onto the start
+    free_building_frame: bool = True
     loop_check: bool = True                                    # loops whose yaw contradicts them refused
     transfer_submaps: int = Field(2, ge=0)                     # a neighbour's frame serves within this
     echo_max_range_m: float = Field(3.0, gt=0.0)               # echo points up to this range
