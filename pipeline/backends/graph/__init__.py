@@ -147,10 +147,8 @@ def _run_heading(recording: Recording, config, progress: Optional[ProgressFn] = 
 
 def _choose_heading(sc_off, sc_on, paired, off_min_z: float) -> int:
     """1 (the run with wall frames) unless the run without predicts the held-out readings better by at
-    least ``off_min_z`` standard errors of the paired difference; 0 where the run with them scored nothing.
-    Where the two are within their noise, the wall frames stay: on every real log with ground truth and
-    every perturbed draw measured the run with them mapped at least as well, and most choices the plain
-    means made the other way were by less than one standard error (docs/experiments.md, 2026-12-22, late)."""
+    least ``off_min_z`` standard errors of the paired difference (``heldout.paired_difference``); 0 where
+    the run with them scored nothing. Within the noise the wall frames stay (docs/experiments.md)."""
     if not sc_on.scored:
         return 0
     if not sc_off.scored:

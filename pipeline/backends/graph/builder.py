@@ -42,6 +42,9 @@ from .heading import HeadingTracker
 from .rematch import rematch_loops
 from .submaps import Submap
 
+# The first anchor's yaw sigma [rad] where the heading factors fix the map's yaw: no preference in a turn.
+FREE_YAW_SIGMA_RAD = 3.0
+
 
 def odometry_noise(odo_cfg) -> OdometryNoise:
     return OdometryNoise(odo_cfg.floor_xy_m, odo_cfg.xy_var_m2_per_m, odo_cfg.floor_yaw_rad,
@@ -530,8 +533,7 @@ class GraphBuilder:
         if not self.free_yaw or not len(poses):
             return poses
         prior = next(r for r in self.graph.records if r.kind == "prior")
-        T = compose(prior.measured, inverse(poses[0]))
-        return compose(np.repeat(T[None, :], len(poses), axis=0), poses)
+        return compose(compose(prior.measured, inverse(poses[0])), poses)
 
     def edges(self) -> list:
         """Every between factor for the g2o export (loops the kernel switched off too, so a reader can
@@ -546,10 +548,6 @@ def _chi2(rec: FactorRecord, poses: np.ndarray) -> float:
     z = between(poses[rec.i], poses[rec.j])
     e = np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*rec.measured).between(gtsam.Pose2(*z))))
     return float(e @ np.linalg.solve(rec.covariance, e))
-
-
-# The first anchor's yaw sigma [rad] where the heading factors fix the map's yaw: no preference in a turn.
-FREE_YAW_SIGMA_RAD = 3.0
 
 
 @dataclasses.dataclass
