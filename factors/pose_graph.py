@@ -30,6 +30,7 @@ import numpy as np
 from .calibration import (CALIBRATION_DIM, CalibrationPrior, OdometrySegments, calibrated_increments,
                           calibrated_odometry_factor, calibration_key, calibration_prior_factor,
                           concatenate_segments, fit_calibration_relative)
+from .consistency import adjoint
 from .se2 import between, inverse
 
 KINDS = ("prior", "odometry", "sequential", "line", "loop", "sparse", "heading")
@@ -344,7 +345,8 @@ class PoseGraph:
         if calibration_solver not in ("joint", "alternating", "reduced"):
             raise ValueError(f"calibration_solver must be joint, alternating or reduced, got {calibration_solver!r}")
         if self.loop_kernel == "gnc" and self.calibrated:
-            values, info = self._gnc_calibrated(start, max_iterations, relative_error_tol)
+            values, info = self._gnc_calibrated(start, max_iterations, relative_error_tol, max_calibration_rounds,
+                                                calibration_tol)
             iterations = -1
         elif self.calibrated and calibration_solver != "joint":
             values, iterations, info = self._alternating(start, max_iterations, relative_error_tol,
@@ -619,11 +621,7 @@ class PoseGraph:
         jj = np.array([r.j for r in recs])
         E = between(zc, between(arr[ii], arr[jj]))              # Z^-1 X_i^-1 X_j
         Ei = inverse(E)
-        ce, se = np.cos(Ei[:, 2]), np.sin(Ei[:, 2])
-        ad = np.zeros((len(recs), 3, 3))                         # Pose2.AdjointMap of E^-1
-        ad[:, 0, 0], ad[:, 0, 1], ad[:, 0, 2] = ce, -se, Ei[:, 1]
-        ad[:, 1, 0], ad[:, 1, 1], ad[:, 1, 2] = se, ce, -Ei[:, 0]
-        ad[:, 2, 2] = 1.0
+        ad = adjoint(Ei)                                         # Pose2.AdjointMap of E^-1
         cph, sph = np.cos(zc[:, 2]), np.sin(zc[:, 2])
         jz = np.empty_like(J)
         jz[:, 0, :] = cph[:, None] * J[:, 0, :] + sph[:, None] * J[:, 1, :]
@@ -651,7 +649,7 @@ class PoseGraph:
         return np.asarray(out.optimize().at(kc), dtype=float)
 
     def _gnc_calibrated(self, start: gtsam.Values, max_iterations: int, relative_error_tol: float,
-                        rounds: int = 2) -> tuple[gtsam.Values, dict]:
+                        rounds_cal: int, tol_cal: float, rounds: int = 2) -> tuple[gtsam.Values, dict]:
         """GNC with calibration. GTSAM's GNC clones factors and a Python CustomFactor cannot be cloned, so:
         (0) the graph with a Cauchy kernel (scale ``loop_kernel_scale``) on the robust factors, poses and
         calibration solved by the reduced solver (``_alternating``), estimates the calibration (held at its
@@ -660,11 +658,12 @@ class PoseGraph:
         calibration held fixed (calibrated odometry as plain between factors of their segments under it),
         and the reduced solver over the factors GNC kept (robust ones of weight >= 0.5), which re-estimates
         the calibration (the reduced solver instead of a joint Levenberg-Marquardt, which evaluates the
-        calibrated factors' Python callbacks at every iteration: docs/experiments.md, 2026-12-22 night)."""
+        calibrated factors' Python callbacks at every iteration: docs/experiments.md, 2026-12-22 night).
+        ``rounds_cal``, ``tol_cal``: the reduced solver's rounds and tolerance (``optimize``'s
+        ``max_calibration_rounds``, ``calibration_tol``)."""
         lm = gtsam.LevenbergMarquardtParams()
         lm.setMaxIterations(max_iterations)
         lm.setRelativeErrorTol(relative_error_tol)
-        rounds_cal, tol_cal = 20, 1e-3          # ``optimize``'s max_calibration_rounds, calibration_tol
         cauchy, _ = self.copy("cauchy")
         values, _, _ = cauchy._alternating(start, max_iterations, relative_error_tol, rounds_cal, tol_cal, reduced=True)
         known = [n for n, r in enumerate(self.records) if not r.robust]

@@ -95,7 +95,6 @@ def _candidate_runs(p: np.ndarray, h: np.ndarray, max_gap_m: float, inlier_m: fl
         while b < n and np.hypot(p[b, 0] - p[b - 1, 0], p[b, 1] - p[b - 1, 1]) <= max_gap_m:
             b += 1
         if b - a >= min_points:
-            top = 0
             stack[0, 0], stack[0, 1] = a, b
             top = 1
             while top > 0:
